@@ -1,0 +1,55 @@
+# sensplan workspace: `make demo` and `make test` set everything up in .venv first.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+PKGS := sens_planner sens_controller panda_sim
+
+# DDS discovery and data stay on loopback, for every process started from here.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export AMENT_PREFIX_PATH := $(abspath $(VENV))
+
+.PHONY: setup test lint demo bench lock clean
+
+setup: $(VENV)/.packages
+
+$(VENV)/.deps: requirements.lock
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11) and "Python 3.11 is required (the ros-jazzy wheels are cp311)")'
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps -r requirements.lock
+	@touch $@
+
+$(VENV)/.msgs: $(VENV)/.deps tools/build_msgs.py $(shell find src/sens_msgs -type f)
+	$(BIN)/python tools/build_msgs.py
+	@touch $@
+
+$(VENV)/.packages: $(VENV)/.msgs $(foreach p,$(PKGS),src/$(p)/setup.py src/$(p)/setup.cfg)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps \
+		--no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
+	@# setup.cfg puts executables in lib/<package>/, where `ros2 run` looks; put them on PATH too.
+	@for p in $(PKGS); do for exe in $(VENV)/lib/$$p/*; do \
+		[ -e "$$exe" ] && ln -sf "../lib/$$p/$$(basename $$exe)" $(BIN)/; done; done; true
+	@touch $@
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: lint
+	$(BIN)/python -m pytest
+
+demo: setup
+	$(BIN)/sens-check
+
+bench: setup
+	@ls bench/*.py >/dev/null 2>&1 || { echo "no benchmarks yet"; exit 0; }
+	@for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+# Re-resolve the pins from requirements.in (needs the registries).
+lock:
+	$(PYTHON) -m pip install --quiet --dry-run --ignore-installed --report /tmp/sensplan-lock.json \
+		-r requirements.in
+	$(PYTHON) tools/lock.py /tmp/sensplan-lock.json > requirements.lock
+
+clean:
+	rm -rf $(VENV) build install log

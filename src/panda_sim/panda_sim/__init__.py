@@ -1,0 +1,1 @@
+"""MuJoCo simulation of the Panda with an uncertain payload (ROS-free core)."""

@@ -1,0 +1,23 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "panda_sim"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+    ],
+    zip_safe=True,
+    maintainer="sensplan maintainers",
+    maintainer_email="maintainers@sensplan.dev",
+    description="MuJoCo simulation of the Panda with a payload box, and a real-Panda bridge.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "sens-check = panda_sim.check:main",
+        ],
+    },
+)

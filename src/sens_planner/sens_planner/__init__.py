@@ -1,0 +1,1 @@
+"""Sensitivity-aware trajectory planning for a Panda with an uncertain payload."""

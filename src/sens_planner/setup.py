@@ -1,0 +1,23 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "sens_planner"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={PACKAGE: ["description/*.urdf"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/description", ["sens_planner/description/panda.urdf"]),
+    ],
+    zip_safe=True,
+    maintainer="sensplan maintainers",
+    maintainer_email="maintainers@sensplan.dev",
+    description="Sensitivity-aware trajectory planning for a Panda with an uncertain payload.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [],
+    },
+)

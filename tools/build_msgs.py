@@ -1,0 +1,132 @@
+#!/usr/bin/env python3
+"""Build and install the sens_msgs interface package into the running venv.
+
+Run with the venv's interpreter, from anywhere:
+
+    python tools/build_msgs.py
+
+The venv needs the ``ros-jazzy-*`` wheels from PyPI (rclpy, common interfaces and the
+rosidl/ament_cmake build wheels) plus numpy.  After this script,
+``from sens_msgs.msg import ...`` works in the venv without sourcing anything.
+
+Steps:
+1. The wheels' exported CMake files name the build farm's Python and numpy include
+   directories; rewrite them to this venv's own (idempotent: once rewritten, nothing
+   matches any more).
+2. Drop ``build/sens_msgs`` if it was configured for another venv.
+3. Configure ``src/sens_msgs`` with plain CMake into ``build/sens_msgs`` (Release),
+   build with ``-j2`` and install into the venv (``sys.prefix``).
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+SOURCE = REPO / "src" / "sens_msgs"
+BUILD = REPO / "build" / "sens_msgs"
+
+# Include directories of the manylinux build farm that produced the wheels.
+FARM_PYTHON_INCLUDE = "/opt/python/cp311-cp311/include/python3.11"
+FARM_NUMPY_INCLUDE = "/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include"
+
+
+def fix_exported_cmake(prefix: Path) -> int:
+    """Point the wheels' CMake exports at this venv's include dirs; return files changed."""
+    import numpy  # only needed here, and a clear ImportError if missing
+
+    replacements = {
+        FARM_PYTHON_INCLUDE: sysconfig.get_paths()["include"],
+        FARM_NUMPY_INCLUDE: numpy.get_include(),
+    }
+    changed = 0
+    for path in (prefix / "share").rglob("*.cmake"):
+        text = path.read_text()
+        new = text
+        for old, repl in replacements.items():
+            new = new.replace(old, repl)
+        if new != text:
+            path.write_text(new)
+            changed += 1
+    return changed
+
+
+def drop_stale_build(prefix: Path) -> None:
+    """Remove the build dir if it was configured for another venv.
+
+    CMake caches every ``<pkg>_DIR`` it found, so reusing a build dir from another
+    venv would silently build against that venv's packages.
+    """
+    cache = BUILD / "CMakeCache.txt"
+    if not cache.exists():
+        return
+    expected = f"ament_cmake_DIR:PATH={prefix / 'share' / 'ament_cmake' / 'cmake'}\n"
+    if expected not in cache.read_text():
+        print(f"build_msgs: {BUILD} was configured for another prefix, removing it")
+        shutil.rmtree(BUILD)
+
+
+class StepFailed(Exception):
+    pass
+
+
+def run(step: str, cmd: list, env: dict) -> None:
+    """Run one cmake step; raise StepFailed with a one-line reason on failure."""
+    print("+", " ".join(cmd), flush=True)
+    try:
+        subprocess.run(cmd, env=env, check=True)
+    except FileNotFoundError:
+        raise StepFailed(f"{cmd[0]} not found (install cmake)") from None
+    except subprocess.CalledProcessError as exc:
+        raise StepFailed(f"{step} failed (exit code {exc.returncode}), see output above") from None
+
+
+def main() -> int:
+    prefix = Path(sys.prefix)
+    if prefix == Path(sys.base_prefix):
+        print("build_msgs: run this with a venv's python, not the system one", file=sys.stderr)
+        return 1
+    python = prefix / "bin" / "python"
+
+    try:
+        changed = fix_exported_cmake(prefix)
+    except ImportError as exc:
+        print(f"build_msgs: {exc} (pip install numpy)", file=sys.stderr)
+        return 1
+    print(f"build_msgs: rewrote include paths in {changed} exported CMake file(s)")
+
+    drop_stale_build(prefix)
+    env = dict(os.environ)
+    env["AMENT_PREFIX_PATH"] = str(prefix)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+    try:
+        run(
+            "configure",
+            [
+                "cmake",
+                "-S",
+                str(SOURCE),
+                "-B",
+                str(BUILD),
+                "-DCMAKE_BUILD_TYPE=Release",
+                f"-DCMAKE_PREFIX_PATH={prefix}",
+                f"-DCMAKE_INSTALL_PREFIX={prefix}",
+                f"-DPython3_EXECUTABLE={python}",
+            ],
+            env,
+        )
+        run("build", ["cmake", "--build", str(BUILD), "-j2"], env)
+        run("install", ["cmake", "--install", str(BUILD)], env)
+    except StepFailed as exc:
+        print(f"build_msgs: sens_msgs {exc}", file=sys.stderr)
+        return 1
+    print(f"build_msgs: sens_msgs installed into {prefix}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
