@@ -8,6 +8,8 @@ PKGS := sens_planner sens_controller panda_sim
 # DDS discovery and data stay on loopback, for every process started from here.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
+# OpenBLAS threads fight with Pinocchio's: small linear algebra runs ~100x slower without this.
+export OPENBLAS_NUM_THREADS := 1
 
 .PHONY: setup test lint demo bench lock clean
 

@@ -1,0 +1,112 @@
+"""Control law (6)-(7), the discrete closed loop and its exact sensitivities.
+
+References: Pinocchio-backed forward dynamics, central finite differences of the same
+closed loop, and the MuJoCo simulator running the same law.
+"""
+
+import numpy as np
+import pytest
+
+from panda_sim.mujoco_model import PandaSim
+from sens_planner.closed_loop import ClosedLoop
+from sens_planner.control_law import Gains
+from sens_planner.robot import READY_JOINTS
+from sens_planner.trajectory import Trajectory, TrajectorySpec
+
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def loop(dynamics):
+    return ClosedLoop(dynamics, DT)
+
+
+def make_trajectory(dynamics, offset=(0.1, 0.25, -0.15), duration=2.2):
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(READY_JOINTS))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + np.asarray(offset), duration)
+    spline = spec.spline()
+    return Trajectory(spline, spline.min_cost(*spec.constraints(spline)), READY_JOINTS, R, spec)
+
+
+def x0_of(loop, q0):
+    return np.r_[q0, np.zeros(loop.nx - loop.nq)]
+
+
+@pytest.mark.parametrize("integral", [False, True])
+def test_law_linearizes_the_task_exactly(dynamics, loop, uncertain_payload, rng, integral):
+    """With the plant at p_c: J_s q̈ + J̇_s q̇ = s̈_d + D ė + K e + K_I z, where q̈ = FD(u)."""
+    gains = Gains.paper(integral)
+    p_c = uncertain_payload.nominal
+    for _ in range(10):
+        q = READY_JOINTS + 0.2 * rng.standard_normal(7)
+        v, z = rng.standard_normal(7), 0.01 * rng.standard_normal(6)
+        ref, R_ref = rng.standard_normal(18), np.eye(3)
+        out = loop.law.function(q, v, z, ref, R_ref, p_c, gains.vector(), DT)
+        tau, z_next, s = (np.asarray(o).ravel() for o in out)
+        qdd = np.asarray(dynamics.forward_dynamics(q, v, tau, p_c)).ravel()
+        _, J, Jdot_v = (np.asarray(o) for o in dynamics.task(q, v, R_ref))
+        expected = (
+            ref[12:] + gains.D_s * (ref[6:12] - J @ v) + gains.K_s * (ref[:6] - s) + gains.K_I * z
+        )
+        task_acc = J @ qdd + Jdot_v.ravel()
+        assert np.abs(task_acc - expected).max() <= 1e-8 * max(1, np.abs(expected).max())
+        assert np.allclose(z_next, z + DT * (ref[:6] - s), atol=1e-15)
+
+
+@pytest.mark.parametrize("integral", [False, True])
+def test_sensitivity_equals_finite_differences(dynamics, uncertain_payload, integral):
+    """Π and Θ of the nominal run equal central differences of perturbed runs of the same loop."""
+    loop = ClosedLoop(dynamics, DT)
+    traj = make_trajectory(dynamics, duration=0.6)
+    refs = traj.references(DT)
+    gains = Gains.paper(integral).vector()
+    p_c, delta = uncertain_payload.nominal, uncertain_payload.delta
+    x0, R = x0_of(loop, READY_JOINTS), traj.reference_orientation
+    nominal = loop.simulate(x0, refs, R, p_c, gains)
+    for j in range(len(p_c)):
+        step = 1e-3 * max(delta[j], 0.1)  # tiny δ (inertias) would drown in round-off
+        plus = loop.simulate(x0, refs, R, p_c, gains, p=p_c + step * np.eye(10)[j])
+        minus = loop.simulate(x0, refs, R, p_c, gains, p=p_c - step * np.eye(10)[j])
+        Pi_fd = (plus.x - minus.x) / (2 * step)
+        Theta_fd = (plus.u - minus.u) / (2 * step)
+        XPi_fd = (plus.X - minus.X) / (2 * step)
+        for exact, fd in [
+            (nominal.Pi[..., j], Pi_fd),
+            (nominal.Theta[..., j], Theta_fd),
+            (nominal.XPi[..., j], XPi_fd),
+        ]:
+            assert np.linalg.norm(exact - fd) <= 1e-5 * np.linalg.norm(fd), j
+
+
+def test_mujoco_runs_the_planners_closed_loop(dynamics, loop, uncertain_payload, robot, rng):
+    """Nominal: MuJoCo = planner to round-off. Perturbed by 10 % of δp: ΔX = XΠp Δp within 5 %."""
+    traj = make_trajectory(dynamics)
+    refs = traj.references(DT)
+    gains = Gains.paper().vector()
+    p_c, R = uncertain_payload.nominal, traj.reference_orientation
+    nominal = loop.simulate(x0_of(loop, READY_JOINTS), refs, R, p_c, gains)
+    sim = PandaSim(robot)
+    law = loop.law.function
+
+    def run(p):
+        sim.set_payload(p)
+        sim.reset(READY_JOINTS)
+        z = np.zeros(6)
+        for ref in refs:
+            tau, z, _ = law(sim.q, sim.v, z, ref, R, p_c, gains, DT)
+            sim.step(np.asarray(tau).ravel())
+        pos = np.asarray(dynamics.ee_pose(sim.q)[0]).ravel()
+        return sim.q, pos
+
+    q_nom, pos_nom = run(p_c)
+    assert np.abs(q_nom - nominal.x[-1, :7]).max() <= 1e-9
+    # The 1 kHz loop tracks the reference up to its own discretisation (tens of µm).
+    assert np.linalg.norm(pos_nom - traj.spec.target) <= 5e-5
+    XPi_final = loop.simulate(
+        x0_of(loop, READY_JOINTS), np.vstack([refs, refs[-1]]), R, p_c, gains
+    ).XPi[-1]
+    for _ in range(3):
+        dp = 0.1 * uncertain_payload.delta * rng.choice([-1.0, 1.0], 10)
+        _, pos = run(p_c + dp)
+        actual, predicted = pos - pos_nom, XPi_final[:3] @ dp
+        assert np.linalg.norm(actual - predicted) <= 0.05 * np.linalg.norm(actual)
