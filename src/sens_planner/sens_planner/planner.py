@@ -28,7 +28,15 @@ from .payload import N_PARAMS, UncertainPayload
 from .trajectory import Trajectory, TrajectorySpec
 from .tubes import sensitivity_norm, tube_radii
 
-SOLVERS = {"gradient": nlopt.LD_SLSQP, "cobyla": nlopt.LN_COBYLA}
+SOLVERS = {
+    "gradient": nlopt.LD_SLSQP,
+    "mma": nlopt.LD_MMA,
+    "ccsaq": nlopt.LD_CCSAQ,
+    "cobyla": nlopt.LN_COBYLA,
+}
+
+
+ACTIVE_MARGIN = 0.05  # constraints this far (fraction of the limit) from active are screened
 
 
 class PlanningError(ValueError):
@@ -224,7 +232,7 @@ class _OptProblem:
         self.a_init, self.N = init.coeffs, N
         self.n_z = N.shape[1]
         # z moves control points by metres / radians; bound the search to a workspace scale.
-        self.z_bound = np.full(self.n_z, 1.0)
+        self.z_bound = np.full(self.n_z, 0.05)
         dt = loop.dt
         times = dt * np.arange(int(round(spec.duration / dt)) + 1)
         n_steps = times.size
@@ -278,12 +286,14 @@ class _OptProblem:
         key = z.tobytes()
         if key not in self._cache:
             XPi, ks = (np.asarray(o) for o in self._forward(z))
-            self._cache = {key: (XPi, float(ks))}
+            self._cache = {key: (XPi, ks.item())}
         return self._cache[key]
 
     def cost(self, z: np.ndarray, with_grad: bool):
         """Norm (14) at t̄ relative to INIT's, and its gradient."""
         XPi, ks = self._eval(z)
+        if not np.all(np.isfinite(XPi)):  # the loop diverged: far outside the feasible set
+            return 1e6, (np.zeros(self.n_z) if with_grad else None)
         A = XPi @ self.W @ XPi.T
         lam, vecs = np.linalg.eigh(A)
         cost = lam[-1] / self.norm_init
@@ -295,8 +305,16 @@ class _OptProblem:
         return cost, np.asarray(grad).ravel()
 
     def constraint(self, z: np.ndarray, with_grad: bool):
+        """Smooth max of the normalized torque and joint constraints (<= 0 feasible), gradient.
+
+        Far from active (below -ACTIVE_MARGIN) the gradient is reported as zero, which
+        drops the constraint from the solver's local model and saves a reverse sweep;
+        once a step brings it near, its exact gradient is computed again.
+        """
         XPi, ks = self._eval(z)
         if not with_grad:
             return ks, None
+        if ks < -ACTIVE_MARGIN:
+            return ks, np.zeros(self.n_z)
         grad = self._reverse(z, XPi, ks, np.zeros_like(XPi), 1.0)
         return ks, np.asarray(grad).ravel()

@@ -1,0 +1,235 @@
+"""`sens-plan`: plan an INIT or OPT trajectory from the command line and write it to a file.
+
+Bad input ends with one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .control_law import Gains
+from .payload import InvalidPayload, UncertainPayload
+from .planner import SOLVERS, Evaluation, Planner, PlannerConfig, PlanningError, Progress
+from .robot import READY_JOINTS
+from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
+
+# The paper's three cases, from the ready pose (EE at about [0.307, 0, 0.487] m). Targets
+# are base-frame positions (m); the paper does not give its own.
+PRESETS = {
+    "traj1": {"target": [0.45, 0.30, 0.30], "tbar": TBAR_FINAL},
+    "traj2": {"target": [0.50, -0.25, 0.35], "tbar": TBAR_FINAL},
+    "traj3": {
+        "target": [0.50, 0.0, 0.30],
+        "tbar": TBAR_WAYPOINT,
+        "t_w": 1.2,
+        "velocity": [0.3, 0.0, 0.0],
+    },
+}
+REACH_M = 0.855  # Panda reach from the shoulder (joint 2 axis)
+SHOULDER_M = np.array([0.0, 0.0, 0.333])
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse's default prints the usage too)
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="sens-plan", description=__doc__.splitlines()[0])
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument(
+        "--target", nargs=3, type=float, metavar=("X", "Y", "Z"), help="EE target, base frame (m)"
+    )
+    where.add_argument("--preset", choices=sorted(PRESETS), help="the paper's Traj1-3 cases")
+    p.add_argument(
+        "--start-joints",
+        nargs=7,
+        type=float,
+        metavar="Q",
+        help="start configuration (rad; default: the ready pose)",
+    )
+    p.add_argument("--tbar", choices=[TBAR_FINAL], help="minimise the sensitivity at t_f")
+    p.add_argument("--tw", type=float, metavar="T", help="minimise it at t_w = T s instead")
+    p.add_argument(
+        "--velocity",
+        nargs=3,
+        type=float,
+        metavar=("VX", "VY", "VZ"),
+        help="EE velocity at t_w (m/s)",
+    )
+    p.add_argument("--duration", type=float, default=2.2, help="t_f in s (default 2.2)")
+    p.add_argument("--segments", type=int, default=4, help="Bézier segments (default 4)")
+    p.add_argument("--degree", type=int, default=7, help="Bézier degree (default 7)")
+    p.add_argument("--integral", action="store_true", help="plan for K_I = 60 (integral action)")
+    p.add_argument("--method", choices=["init", "opt"], default="opt")
+    p.add_argument("--solver", choices=sorted(SOLVERS), default="gradient")
+    p.add_argument("--time-budget", type=float, default=60.0, help="OPT wall time limit (s)")
+    p.add_argument("--max-iterations", type=int, default=60)
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("trajectory.json"),
+        help="trajectory file to write (default trajectory.json)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object, no table")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def spec_from_args(args, start_position: np.ndarray) -> TrajectorySpec:
+    preset = PRESETS.get(args.preset, {})
+    target = np.asarray(args.target if args.target is not None else preset["target"], float)
+    if not np.all(np.isfinite(target)):
+        raise UsageError("--target must be finite")
+    if np.linalg.norm(target - SHOULDER_M) > REACH_M:
+        raise UsageError(f"target {target.tolist()} is out of the Panda's reach ({REACH_M} m)")
+    t_w = args.tw if args.tw is not None else preset.get("t_w")
+    if args.tbar is not None and args.tw is not None:
+        raise UsageError("give --tbar tf or --tw T, not both")
+    kind = TBAR_WAYPOINT if (args.tw is not None or (args.tbar is None and t_w)) else TBAR_FINAL
+    velocity = args.velocity if args.velocity is not None else preset.get("velocity")
+    if kind == TBAR_FINAL and args.velocity is not None:
+        raise UsageError("--velocity goes with --tw")
+    return TrajectorySpec(
+        start_position=start_position,
+        target=target,
+        duration=args.duration,
+        tbar_kind=kind,
+        t_w=t_w if kind == TBAR_WAYPOINT else None,
+        velocity=velocity if kind == TBAR_WAYPOINT else None,
+        segments=args.segments,
+        degree=args.degree,
+    )
+
+
+def summary(ev: Evaluation) -> dict:
+    return {
+        "norm": ev.norm,
+        "tube_radius": ev.tube_at_tbar[:3].tolist(),
+        "tube_radius_velocity": ev.tube_at_tbar[3:].tolist(),
+        "torque_margin": ev.torque_margin,
+        "joint_margin": ev.joint_margin,
+    }
+
+
+def run(args) -> dict:
+    if not (np.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
+    config = PlannerConfig(
+        gains=Gains.paper(integral=args.integral),
+        payload=UncertainPayload(),
+        solver=args.solver,
+        time_budget=args.time_budget,
+        max_iterations=args.max_iterations,
+    )
+    planner = Planner(config)
+    q0 = np.asarray(args.start_joints if args.start_joints else READY_JOINTS, dtype=float)
+    start_position, _ = planner.start_pose(q0)
+    spec = spec_from_args(args, start_position)
+    log = (lambda *a: None) if (args.quiet or args.json) else _stderr
+    start = time.perf_counter()
+    log("planning INIT (minimum snap) ...")
+    init = planner.init(spec, q0)
+    ev_init = planner.evaluate(init)
+    if ev_init.joint_margin < 0:
+        raise PlanningError("INIT leaves the joint limits: choose another target or start")
+    result = {"init": summary(ev_init)}
+    traj, ev = init, ev_init
+    if args.method == "opt":
+        log(
+            f"optimizing ({args.solver}, at most {args.max_iterations} iterations, "
+            f"{args.time_budget:g} s) ..."
+        )
+
+        def progress(p: Progress):
+            log(
+                f"  iteration {p.iteration:3d}  norm/INIT {p.cost:.4f}  "
+                f"worst constraint {p.worst_constraint:+.3f}  {p.elapsed:6.1f} s"
+            )
+
+        traj = planner.optimize(init, progress=progress)
+        ev = planner.evaluate(traj)
+        result["opt"] = summary(ev)
+    solve_seconds = time.perf_counter() - start
+    constraints_ok = ev.torque_margin >= 0 and ev.joint_margin >= 0
+    traj.info.update(
+        norm_init=ev_init.norm,
+        norm=ev.norm,
+        tube_radius=ev.tube_at_tbar[:3].tolist(),
+        solve_seconds=solve_seconds,
+        constraints_ok=constraints_ok,
+    )
+    path = traj.save(args.out)
+    return {
+        "method": args.method,
+        "tbar": spec.tbar_kind,
+        "t_bar": spec.tbar,
+        "target": spec.target.tolist(),
+        "norm_init": ev_init.norm,
+        "norm_opt": ev.norm if args.method == "opt" else None,
+        "tube_radius_init": ev_init.tube_at_tbar[:3].tolist(),
+        "tube_radius_opt": ev.tube_at_tbar[:3].tolist() if args.method == "opt" else None,
+        "torque_margin": ev.torque_margin,
+        "joint_margin": ev.joint_margin,
+        "constraints_ok": constraints_ok,
+        "solve_seconds": solve_seconds,
+        "iterations": traj.info.get("iterations", 0),
+        "trajectory_file": str(path),
+    }
+
+
+def print_table(r: dict) -> None:
+    mm = lambda v: "  ".join(f"{1e3 * x:7.3f}" for x in v)  # noqa: E731
+    print(f"t̄ = {r['tbar']} ({r['t_bar']:.3f} s), target {r['target']} m")
+    print(f"{'':10} {'norm (14)':>12}   tube radius at t̄ x, y, z [mm]")
+    print(f"{'INIT':10} {r['norm_init']:12.4e}   {mm(r['tube_radius_init'])}")
+    if r["norm_opt"] is not None:
+        print(f"{'OPT':10} {r['norm_opt']:12.4e}   {mm(r['tube_radius_opt'])}")
+        print(
+            f"{'OPT/INIT':10} {r['norm_opt'] / r['norm_init']:12.3f}   "
+            + "  ".join(
+                f"{o / i:7.3f}"
+                for o, i in zip(r["tube_radius_opt"], r["tube_radius_init"], strict=True)
+            )
+        )
+    print(
+        f"solve time {r['solve_seconds']:.1f} s; worst margins: torque {r['torque_margin']:.1%} "
+        f"of the limit, joints {r['joint_margin']:.3f} rad; constraints "
+        f"{'met' if r['constraints_ok'] else 'VIOLATED'}"
+    )
+    print(f"wrote {r['trajectory_file']}")
+
+
+def _stderr(*parts):
+    print(*parts, file=sys.stderr, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        result = run(args)
+    except (UsageError, PlanningError, InvalidPayload, ValueError) as err:
+        print(f"sens-plan: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("sens-plan: interrupted", file=sys.stderr)
+        return 130
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print_table(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

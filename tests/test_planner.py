@@ -1,0 +1,134 @@
+"""INIT and OPT trajectories, the trajectory file, and the sens-plan command line."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sens_planner.cli import PRESETS
+from sens_planner.planner import Planner, PlannerConfig, PlanningError
+from sens_planner.robot import READY_JOINTS
+from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
+from sens_planner.tubes import sensitivity_norm, tube_radii
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner(PlannerConfig(max_iterations=8, time_budget=60))
+
+
+@pytest.fixture(scope="module")
+def init_traj1(planner):
+    start, _ = planner.start_pose(READY_JOINTS)
+    spec = TrajectorySpec(start, PRESETS["traj1"]["target"])
+    return planner.init(spec, READY_JOINTS)
+
+
+def test_init_meets_boundary_conditions(planner, init_traj1):
+    traj = init_traj1
+    ref = traj.sample(np.array([0.0, traj.duration]))
+    assert np.allclose(ref[0, :6], np.r_[traj.spec.start_position, 0, 0, 0], atol=1e-9)
+    assert np.allclose(ref[:, 6:], 0, atol=1e-9)  # at rest at both ends
+    assert np.allclose(ref[1, :3], traj.spec.target, atol=1e-9)
+    # Minimum snap leaves the free final orientation where it started.
+    assert np.abs(ref[1, 3:6]).max() < 1e-9
+
+
+def test_waypoint_spec_passes_target_with_velocity(planner):
+    start, _ = planner.start_pose(READY_JOINTS)
+    p = PRESETS["traj3"]
+    spec = TrajectorySpec(
+        start, p["target"], tbar_kind=TBAR_WAYPOINT, t_w=p["t_w"], velocity=p["velocity"]
+    )
+    traj = planner.init(spec, READY_JOINTS)
+    s, ds = traj.sample(np.array([p["t_w"]]))[0, :3], traj.sample(np.array([p["t_w"]]))[0, 6:9]
+    assert np.allclose(s, p["target"], atol=1e-9) and np.allclose(ds, p["velocity"], atol=1e-9)
+    end = traj.sample(np.array([traj.duration]))[0]
+    assert np.allclose(end[6:], 0, atol=1e-9)
+
+
+def test_evaluation_is_tubes_of_the_rollout(planner, init_traj1):
+    ev = planner.evaluate(init_traj1)
+    W = planner.config.payload.W
+    k = ev.tbar_index
+    assert ev.rollout.t[k] == pytest.approx(init_traj1.duration)
+    assert ev.norm == pytest.approx(sensitivity_norm(ev.rollout.XPi[k], W))
+    assert np.allclose(ev.ee_tube, tube_radii(ev.rollout.XPi, W))
+    # λmax bounds every component's squared radius from above (Rayleigh quotient).
+    assert np.all(ev.tube_at_tbar**2 <= ev.norm * (1 + 1e-12))
+    assert ev.torque_margin > 0 and ev.joint_margin > 0
+
+
+def test_opt_lowers_the_norm_within_the_limits(planner, init_traj1):
+    ev_init = planner.evaluate(init_traj1)
+    opt = planner.optimize(init_traj1)
+    ev = planner.evaluate(opt)  # on the 1 kHz loop
+    assert ev.norm < 0.95 * ev_init.norm
+    assert ev.torque_margin >= 0 and ev.joint_margin >= 0
+    M, b = opt.spec.constraints(opt.spline)
+    assert np.abs(M @ opt.coeffs - b).max() < 1e-9  # M a = b still holds
+
+
+def test_trajectory_file_round_trip(tmp_path, init_traj1):
+    path = init_traj1.save(tmp_path / "t.json")
+    back = Trajectory.load(path)
+    t = np.linspace(0, init_traj1.duration, 50)
+    assert np.allclose(back.sample(t), init_traj1.sample(t), atol=1e-12)
+    assert np.allclose(back.reference_orientation, init_traj1.reference_orientation, atol=1e-12)
+    assert np.allclose(back.start_joints, init_traj1.start_joints)
+
+
+def test_unreachable_spec_is_refused(planner):
+    start, _ = planner.start_pose(READY_JOINTS)
+    with pytest.raises((PlanningError, ValueError)):
+        planner.init(TrajectorySpec(start, [0.45, 0.3, 0.3], duration=0.2), READY_JOINTS)
+
+
+def sens_plan(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "sens_planner.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_cli_json(tmp_path):
+    out = tmp_path / "plan.json"
+    r = sens_plan("--preset", "traj2", "--method", "init", "--json", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    result = json.loads(r.stdout)
+    for key in [
+        "norm_init",
+        "norm_opt",
+        "solve_seconds",
+        "tube_radius_init",
+        "tube_radius_opt",
+        "constraints_ok",
+        "trajectory_file",
+    ]:
+        assert key in result
+    assert len(result["tube_radius_init"]) == 3 and result["constraints_ok"] is True
+    assert Trajectory.load(out).method == "init"
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--target", "2", "2", "2"],
+        ["--target", "0.4", "0", "nan"],
+        ["--preset", "traj1", "--duration", "0"],
+        ["--preset", "traj1", "--duration", "0.2"],
+        ["--preset", "traj1", "--start-joints", "0", "0", "0", "0", "0", "0", "0"],
+        ["--preset", "traj1", "--tw", "5"],
+        ["--target", "0.4", "0.1"],
+    ],
+)
+def test_cli_bad_input_ends_with_one_error_line_and_exit_2(args, tmp_path):
+    r = sens_plan(*args, "--method", "init", "--out", str(tmp_path / "x.json"))
+    assert r.returncode == 2
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert lines[-1].startswith("sens-plan: error:"), r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "x.json").exists()
