@@ -126,19 +126,22 @@ class ClosedLoop:
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
         u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains)
         x_next = self._advance(x, qdd, s, ref, h)
-        # Directional derivatives of (u, q̈_c) along the columns of Π: (∂/∂x) Π.
-        d = cs.jtimes(cs.vertcat(u, qdd), x, Pi)
+        # (∂/∂x) Π for y = (u, q̈_c), as ∂y/∂q Π_q + ∂y/∂q̇ Π_v + ∂y/∂z Π_z: 7 + 7 cheap + 6
+        # trivial directions cost about half of 10 directional derivatives over all of x.
+        y = cs.vertcat(u, qdd)
+        Pi_q0, Pi_v0, Pi_z0 = Pi[:n, :], Pi[n : 2 * n, :], Pi[2 * n :, :]
+        d = cs.jacobian(y, q) @ Pi_q0 + cs.jacobian(y, v) @ Pi_v0 + cs.jacobian(y, z) @ Pi_z0
         Theta, dqdd = d[:n, :], d[n:, :]
         # F_p: q̈_p = -B⁻¹ ∂ID/∂p at (q, v, q̈_c), p = p_c (ID is linear in the payload's
         # dynamic parameters, so this is cheap).
         p = cs.SX.sym("p", N_PARAMS)
         dID_dp = cs.substitute(cs.jacobian(dyn.rnea_sx(q, v, qdd, p), p), p, p_c)
         qdd_p = -chol_solve(cs.chol(dyn.mass_matrix_sx(q, p_c)), dID_dp)
-        Pi_v = Pi[n : 2 * n, :] + h * (dqdd + qdd_p)
-        Pi_q = Pi[:n, :] + h * Pi_v
-        Pi_z = Pi[2 * n :, :] - h * (cs.jacobian(s, q) @ Pi[:n, :])
+        Pi_v = Pi_v0 + h * (dqdd + qdd_p)
+        Pi_q = Pi_q0 + h * Pi_v
+        Pi_z = Pi_z0 - h * (cs.jacobian(s, q) @ Pi_q0)
         X = self.ee_state_sx(x)
-        XPi = cs.jtimes(X, x, Pi)
+        XPi = cs.jacobian(X, q) @ Pi_q0 + cs.jacobian(X, v) @ Pi_v0
         outputs = cs.cse([x_next, cs.vertcat(Pi_q, Pi_v, Pi_z), u, Theta, X, XPi])
         return cs.Function(
             "sensitivity_step",

@@ -1,0 +1,178 @@
+"""Planner benchmark: sensitivity rollout time, OPT vs INIT on Traj1 and random targets, solvers.
+
+Run by `make bench` (or `.venv/bin/python bench/plan_bench.py [--targets N] [--cobyla-factor F]`).
+Prints a table and writes bench/results/plan.json. Nothing here is asserted: the figures
+are measurements to compare with the targets of the planner issue and the paper.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sens_planner.cli import PRESETS
+from sens_planner.planner import Planner, PlannerConfig, PlanningError
+from sens_planner.robot import READY_JOINTS
+from sens_planner.trajectory import TrajectorySpec
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def rollout_time(planner: Planner, traj, repeats: int = 7) -> dict:
+    """Median wall time of one nominal closed loop + 200 sensitivities, at 1 kHz and at plan_dt."""
+    out = {}
+    for name, loop in [("1kHz", planner.exec_loop), ("plan_dt", planner.plan_loop)]:
+        refs = traj.references(loop.dt)
+        x0 = np.r_[traj.start_joints, np.zeros(loop.nx - loop.nq)]
+        args = (x0, refs, traj.reference_orientation, *planner._law_inputs())
+        loop.simulate(*args)  # warm (load the compiled step)
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            loop.simulate(*args)
+            times.append(time.perf_counter() - start)
+        out[name] = {"steps": len(refs), "dt": loop.dt, "median_s": statistics.median(times)}
+    return out
+
+
+def plan(planner: Planner, target, solver: str | None = None) -> dict:
+    start_pos, _ = planner.start_pose(READY_JOINTS)
+    spec = TrajectorySpec(start_pos, np.asarray(target))
+    t0 = time.perf_counter()
+    init = planner.init(spec, READY_JOINTS)
+    ev_init = planner.evaluate(init)
+    t1 = time.perf_counter()
+    opt = planner.optimize(init, solver=solver)
+    t2 = time.perf_counter()
+    ev = planner.evaluate(opt)
+    return {
+        "target": list(map(float, target)),
+        "solver": solver or planner.config.solver,
+        "norm_init": ev_init.norm,
+        "norm_opt": ev.norm,
+        "ratio": ev.norm / ev_init.norm,
+        "tube_init_mm": (1e3 * ev_init.tube_at_tbar[:3]).tolist(),
+        "tube_opt_mm": (1e3 * ev.tube_at_tbar[:3]).tolist(),
+        "init_seconds": t1 - t0,
+        "opt_seconds": t2 - t1,
+        "iterations": opt.info.get("iterations"),
+        "constraints_ok": ev.torque_margin >= 0 and ev.joint_margin >= 0,
+    }
+
+
+def random_targets(planner: Planner, n: int, seed: int) -> list[np.ndarray]:
+    """n targets in front of the robot whose INIT exists (torque and joint limits)."""
+    rng = np.random.default_rng(seed)
+    start_pos, _ = planner.start_pose(READY_JOINTS)
+    targets = []
+    while len(targets) < n:
+        target = rng.uniform([0.30, -0.35, 0.20], [0.60, 0.35, 0.55])
+        try:
+            ev = planner.evaluate(planner.init(TrajectorySpec(start_pos, target), READY_JOINTS))
+        except PlanningError:
+            continue
+        if ev.joint_margin > 0 and ev.torque_margin > 0:
+            targets.append(target)
+    return targets
+
+
+def peak_memory_of_one_plan() -> float:
+    """Peak resident memory (MB) of a fresh process that plans Traj1 with OPT."""
+    code = (
+        "import resource, sys;"
+        "from sens_planner.cli import main;"
+        "main(['--preset', 'traj1', '--quiet', '--out', '/dev/null']);"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return int(out.stdout.strip().splitlines()[-1]) / 1024
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--targets", type=int, default=10, help="random targets (default 10)")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--cobyla-factor",
+        type=float,
+        default=10.0,
+        help="COBYLA gets this many times the gradient solver's time on Traj1",
+    )
+    args = parser.parse_args()
+
+    planner = Planner(PlannerConfig())
+    start_pos, _ = planner.start_pose(READY_JOINTS)
+    traj1 = planner.init(TrajectorySpec(start_pos, PRESETS["traj1"]["target"]), READY_JOINTS)
+    print("sensitivity rollout (2.2 s, 20 states x 10 parameters) ...", flush=True)
+    rollout = rollout_time(planner, traj1)
+    for name, r in rollout.items():
+        print(f"  {name:8} {r['steps']:5d} steps  median {1e3 * r['median_s']:7.1f} ms")
+
+    print("Traj1, gradient solver ...", flush=True)
+    t1_grad = plan(planner, PRESETS["traj1"]["target"])
+    budget = args.cobyla_factor * t1_grad["opt_seconds"]
+    print(f"Traj1, COBYLA with {budget:.0f} s ...", flush=True)
+    cobyla = Planner(PlannerConfig(time_budget=budget, max_iterations=100000))
+    t1_cobyla = plan(cobyla, PRESETS["traj1"]["target"], solver="cobyla")
+
+    print(f"{args.targets} random targets ...", flush=True)
+    runs = []
+    for i, target in enumerate(random_targets(planner, args.targets, args.seed)):
+        runs.append(plan(planner, target))
+        r = runs[-1]
+        print(
+            f"  {i + 1:2d} target {np.round(target, 3)}  OPT/INIT {r['ratio']:.3f}  "
+            f"{r['opt_seconds']:5.1f} s",
+            flush=True,
+        )
+
+    memory_mb = peak_memory_of_one_plan()
+    ratios = [r["ratio"] for r in runs]
+    seconds = [r["opt_seconds"] for r in runs]
+    summary = {
+        "machine": {"cpu_count": __import__("os").cpu_count(), "python": platform.python_version()},
+        "rollout": rollout,
+        "traj1_gradient": t1_grad,
+        "traj1_cobyla": t1_cobyla,
+        "random": runs,
+        "random_ratio_median": statistics.median(ratios),
+        "random_opt_seconds_median": statistics.median(seconds),
+        "peak_memory_mb": memory_mb,
+    }
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "plan.json").write_text(json.dumps(summary, indent=1) + "\n")
+
+    print()
+    print("| case | norm OPT/INIT | tube OPT/INIT x, y, z | OPT time [s] | iterations |")
+    print("|---|---|---|---|---|")
+    for name, r in [("Traj1 gradient", t1_grad), ("Traj1 COBYLA", t1_cobyla)]:
+        tube = ", ".join(
+            f"{o / i:.2f}" for o, i in zip(r["tube_opt_mm"], r["tube_init_mm"], strict=True)
+        )
+        print(
+            f"| {name} | {r['ratio']:.3f} | {tube} | {r['opt_seconds']:.1f} | {r['iterations']} |"
+        )
+    print(
+        f"| {len(runs)} random, median | {statistics.median(ratios):.3f} | | "
+        f"{statistics.median(seconds):.1f} | |"
+    )
+    print(
+        f"sensitivity rollout at 1 kHz: {1e3 * rollout['1kHz']['median_s']:.0f} ms (target 20 ms); "
+        f"peak memory of one plan: {memory_mb:.0f} MB (target 2048)"
+    )
+    print(f"wrote {RESULTS / 'plan.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+    sys.exit(main())
