@@ -8,14 +8,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from .control_law import Gains
 from .payload import InvalidPayload, UncertainPayload
-from .planner import SOLVERS, Evaluation, Planner, PlannerConfig, PlanningError, Progress
+from .planner import SOLVERS, Planner, PlannerConfig, PlanningError, Progress
 from .robot import READY_JOINTS
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
@@ -112,16 +111,6 @@ def spec_from_args(args, start_position: np.ndarray) -> TrajectorySpec:
     )
 
 
-def summary(ev: Evaluation) -> dict:
-    return {
-        "norm": ev.norm,
-        "tube_radius": ev.tube_at_tbar[:3].tolist(),
-        "tube_radius_velocity": ev.tube_at_tbar[3:].tolist(),
-        "torque_margin": ev.torque_margin,
-        "joint_margin": ev.joint_margin,
-    }
-
-
 def run(args) -> dict:
     if not (np.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
@@ -137,53 +126,37 @@ def run(args) -> dict:
     start_position, _ = planner.start_pose(q0)
     spec = spec_from_args(args, start_position)
     log = (lambda *a: None) if (args.quiet or args.json) else _stderr
-    start = time.perf_counter()
-    log("planning INIT (minimum snap) ...")
-    init = planner.init(spec, q0)
-    ev_init = planner.evaluate(init)
-    if ev_init.joint_margin < 0:
-        raise PlanningError("INIT leaves the joint limits: choose another target or start")
-    result = {"init": summary(ev_init)}
-    traj, ev = init, ev_init
-    if args.method == "opt":
+    log(
+        f"planning {args.method.upper()} ({args.solver}, at most {args.max_iterations} "
+        f"iterations, {args.time_budget:g} s) ..."
+        if args.method == "opt"
+        else "planning INIT ..."
+    )
+
+    def progress(p: Progress):
         log(
-            f"optimizing ({args.solver}, at most {args.max_iterations} iterations, "
-            f"{args.time_budget:g} s) ..."
+            f"  iteration {p.iteration:3d}  norm/INIT {p.cost:.4f}  "
+            f"worst constraint {p.worst_constraint:+.3f}  {p.elapsed:6.1f} s"
         )
 
-        def progress(p: Progress):
-            log(
-                f"  iteration {p.iteration:3d}  norm/INIT {p.cost:.4f}  "
-                f"worst constraint {p.worst_constraint:+.3f}  {p.elapsed:6.1f} s"
-            )
-
-        traj = planner.optimize(init, progress=progress)
-        ev = planner.evaluate(traj)
-        result["opt"] = summary(ev)
-    solve_seconds = time.perf_counter() - start
-    constraints_ok = ev.torque_margin >= 0 and ev.joint_margin >= 0
-    traj.info.update(
-        norm_init=ev_init.norm,
-        norm=ev.norm,
-        tube_radius=ev.tube_at_tbar[:3].tolist(),
-        solve_seconds=solve_seconds,
-        constraints_ok=constraints_ok,
-    )
-    path = traj.save(args.out)
+    result = planner.plan(spec, q0, args.method, args.solver, progress)
+    init_ev, ev = result.init_evaluation, result.evaluation
+    path = result.trajectory.save(args.out)
+    opt = args.method == "opt"
     return {
         "method": args.method,
         "tbar": spec.tbar_kind,
         "t_bar": spec.tbar,
         "target": spec.target.tolist(),
-        "norm_init": ev_init.norm,
-        "norm_opt": ev.norm if args.method == "opt" else None,
-        "tube_radius_init": ev_init.tube_at_tbar[:3].tolist(),
-        "tube_radius_opt": ev.tube_at_tbar[:3].tolist() if args.method == "opt" else None,
+        "norm_init": init_ev.norm,
+        "norm_opt": ev.norm if opt else None,
+        "tube_radius_init": init_ev.tube_at_tbar[:3].tolist(),
+        "tube_radius_opt": ev.tube_at_tbar[:3].tolist() if opt else None,
         "torque_margin": ev.torque_margin,
         "joint_margin": ev.joint_margin,
-        "constraints_ok": constraints_ok,
-        "solve_seconds": solve_seconds,
-        "iterations": traj.info.get("iterations", 0),
+        "constraints_ok": ev.constraints_ok,
+        "solve_seconds": result.solve_seconds,
+        "iterations": result.trajectory.info.get("iterations", 0),
         "trajectory_file": str(path),
     }
 

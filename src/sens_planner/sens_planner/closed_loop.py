@@ -73,6 +73,7 @@ class ClosedLoop:
         self.dt = dt
         self.nq = self.dynamics.nq
         self.nx = 2 * self.nq + TASK_DIM
+        self._rollouts: dict[tuple[int, bool], cs.Function] = {}
 
     def _symbols(self):
         return (
@@ -160,6 +161,12 @@ class ClosedLoop:
         return compiled(self.step)
 
     def rollout_function(self, n_steps: int, sensitivity: bool = True) -> cs.Function:
+        key = (n_steps, sensitivity)
+        if key not in self._rollouts:  # building a long mapaccum takes ~0.1 s: keep it
+            self._rollouts[key] = self._build_rollout(n_steps, sensitivity)
+        return self._rollouts[key]
+
+    def _build_rollout(self, n_steps: int, sensitivity: bool) -> cs.Function:
         """N steps of the compiled step (mapaccum); refs is an (18, N) input, the rest fixed.
 
         Inputs: x0[, Pi0], refs, R_ref[, p], p_c, gains. Outputs: the step's outputs over
@@ -197,7 +204,7 @@ class ClosedLoop:
         f = self.rollout_function(N, sensitivity=p is None)
         fixed = [R_ref, p_c, gains, self.dt] if p is None else [R_ref, p, p_c, gains, self.dt]
         first = [x0, np.zeros((self.nx, N_PARAMS))] if p is None else [x0]
-        out = [np.asarray(o) for o in f(*first, refs.T, *fixed)]
+        out = [o.full() for o in f(*first, refs.T, *fixed)]
         t = self.dt * np.arange(N + 1)
         if p is not None:
             xs, us, Xs = out

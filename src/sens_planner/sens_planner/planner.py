@@ -81,6 +81,21 @@ class Evaluation:
     def tube_at_tbar(self) -> np.ndarray:
         return self.ee_tube[self.tbar_index]
 
+    @property
+    def constraints_ok(self) -> bool:
+        return self.torque_margin >= 0 and self.joint_margin >= 0
+
+
+@dataclass
+class PlanResult:
+    """INIT, the returned trajectory (INIT or OPT) and both evaluated on the 1 kHz loop."""
+
+    init: Trajectory
+    trajectory: Trajectory
+    init_evaluation: Evaluation
+    evaluation: Evaluation
+    solve_seconds: float
+
 
 class Planner:
     """Frozen models + configuration; `init`, `evaluate` and `optimize` are the operations."""
@@ -151,6 +166,37 @@ class Planner:
             torque_margin=float(torque_margin),
             joint_margin=float(joint_margin),
         )
+
+    def plan(
+        self,
+        spec: TrajectorySpec,
+        start_joints: np.ndarray,
+        method: str = "opt",
+        solver: str | None = None,
+        progress: Callable[[Progress], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> PlanResult:
+        """INIT, then OPT when method is "opt"; both evaluated, the result's info filled in."""
+        if method not in ("init", "opt"):
+            raise PlanningError(f"unknown method {method!r}; choose init or opt")
+        start = time.perf_counter()
+        init = self.init(spec, start_joints)
+        init_ev = self.evaluate(init)
+        if init_ev.joint_margin < 0:
+            raise PlanningError("INIT leaves the joint limits: choose another target or start")
+        traj, ev = init, init_ev
+        if method == "opt":
+            traj = self.optimize(init, solver, progress, should_stop)
+            ev = self.evaluate(traj)
+        solve_seconds = time.perf_counter() - start
+        traj.info.update(
+            norm_init=init_ev.norm,
+            norm=ev.norm,
+            tube_radius=ev.tube_at_tbar[:3].tolist(),
+            solve_seconds=solve_seconds,
+            constraints_ok=ev.constraints_ok,
+        )
+        return PlanResult(init, traj, init_ev, ev, solve_seconds)
 
     # ---- OPT -----------------------------------------------------------------------------
     def optimize(
