@@ -78,11 +78,14 @@ def test_sensitivity_equals_finite_differences(dynamics, uncertain_payload, inte
             assert np.linalg.norm(exact - fd) <= 1e-5 * np.linalg.norm(fd), j
 
 
-def test_mujoco_runs_the_planners_closed_loop(dynamics, loop, uncertain_payload, robot, rng):
+@pytest.mark.parametrize("integral", [False, True])
+def test_mujoco_runs_the_planners_closed_loop(
+    dynamics, loop, uncertain_payload, robot, rng, integral
+):
     """Nominal: MuJoCo = planner to round-off. Perturbed by 10 % of δp: ΔX = XΠp Δp within 5 %."""
     traj = make_trajectory(dynamics)
     refs = traj.references(DT)
-    gains = Gains.paper().vector()
+    gains = Gains.paper(integral).vector()
     p_c, R = uncertain_payload.nominal, traj.reference_orientation
     nominal = loop.simulate(x0_of(loop, READY_JOINTS), refs, R, p_c, gains)
     sim = PandaSim(robot)

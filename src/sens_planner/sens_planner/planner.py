@@ -175,6 +175,7 @@ class Planner:
         solver: str | None = None,
         progress: Callable[[Progress], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
+        time_budget: float | None = None,
     ) -> PlanResult:
         """INIT, then OPT when method is "opt"; both evaluated, the result's info filled in."""
         if method not in ("init", "opt"):
@@ -186,7 +187,7 @@ class Planner:
             raise PlanningError("INIT leaves the joint limits: choose another target or start")
         traj, ev = init, init_ev
         if method == "opt":
-            traj = self.optimize(init, solver, progress, should_stop)
+            traj = self.optimize(init, solver, progress, should_stop, time_budget)
             ev = self.evaluate(traj)
         solve_seconds = time.perf_counter() - start
         traj.info.update(
@@ -205,10 +206,14 @@ class Planner:
         solver: str | None = None,
         progress: Callable[[Progress], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
+        time_budget: float | None = None,
     ) -> Trajectory:
         """OPT (16) from INIT; returns the best feasible trajectory found (INIT if none better)."""
         cfg = self.config
         solver = solver or cfg.solver
+        time_budget = cfg.time_budget if time_budget is None else time_budget
+        if not (np.isfinite(time_budget) and time_budget > 0):
+            raise PlanningError(f"time budget must be a positive number of s, got {time_budget}")
         if solver not in SOLVERS:
             raise PlanningError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
         problem = _OptProblem(self, init)
@@ -244,7 +249,7 @@ class Planner:
         opt.set_lower_bounds(-problem.z_bound)
         opt.set_upper_bounds(problem.z_bound)
         opt.set_maxeval(cfg.max_iterations)
-        opt.set_maxtime(cfg.time_budget)
+        opt.set_maxtime(time_budget)
         opt.set_ftol_rel(1e-4)
         if solver == "cobyla":
             opt.set_initial_step(0.2 * problem.z_bound)
