@@ -18,6 +18,7 @@ setup(
     entry_points={
         "console_scripts": [
             "sens-check = panda_sim.check:main",
+            "sim_node = panda_sim.sim_node:main",
         ],
     },
 )

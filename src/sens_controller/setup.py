@@ -9,6 +9,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", ["config/controller.yaml"]),
     ],
     zip_safe=True,
     maintainer="sensplan maintainers",
@@ -16,6 +17,8 @@ setup(
     description="1 kHz task-space torque controller node for a simulated or real Panda.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "controller_node = sens_controller.controller_node:main",
+        ],
     },
 )

@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Tube.msg"
   "msg/PlanProgress.msg"
   "srv/PlanTrajectory.srv"
+  "srv/SetPayload.srv"
   "action/ExecuteTrajectory.action"
   DEPENDENCIES std_msgs geometry_msgs
 )

@@ -18,6 +18,9 @@ setup(
     description="Sensitivity-aware trajectory planning for a Panda with an uncertain payload.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": ["sens-plan = sens_planner.cli:main"],
+        "console_scripts": [
+            "sens-plan = sens_planner.cli:main",
+            "planner_node = sens_planner.planner_node:main",
+        ],
     },
 )

@@ -30,8 +30,6 @@ PRESETS = {
         "velocity": [0.3, 0.0, 0.0],
     },
 }
-REACH_M = 0.855  # Panda reach from the shoulder (joint 2 axis)
-SHOULDER_M = np.array([0.0, 0.0, 0.333])
 
 
 class UsageError(Exception):
@@ -72,8 +70,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--integral", action="store_true", help="plan for K_I = 60 (integral action)")
     p.add_argument("--method", choices=["init", "opt"], default="opt")
     p.add_argument("--solver", choices=sorted(SOLVERS), default="gradient")
-    p.add_argument("--time-budget", type=float, default=60.0, help="OPT wall time limit (s)")
-    p.add_argument("--max-iterations", type=int, default=60)
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=PlannerConfig.time_budget,
+        help=f"OPT wall time limit (s, default {PlannerConfig.time_budget:g})",
+    )
+    p.add_argument(
+        "--max-iterations",
+        type=int,
+        default=PlannerConfig.max_iterations,
+        help=f"OPT cost evaluations (default {PlannerConfig.max_iterations})",
+    )
     p.add_argument(
         "--out",
         type=Path,
@@ -90,8 +98,6 @@ def spec_from_args(args, start_position: np.ndarray) -> TrajectorySpec:
     target = np.asarray(args.target if args.target is not None else preset["target"], float)
     if not np.all(np.isfinite(target)):
         raise UsageError("--target must be finite")
-    if np.linalg.norm(target - SHOULDER_M) > REACH_M:
-        raise UsageError(f"target {target.tolist()} is out of the Panda's reach ({REACH_M} m)")
     t_w = args.tw if args.tw is not None else preset.get("t_w")
     if args.tbar is not None and args.tw is not None:
         raise UsageError("give --tbar tf or --tw T, not both")

@@ -25,6 +25,7 @@ from .closed_loop import ClosedLoop, Rollout
 from .control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
 from .dynamics import Dynamics
 from .payload import N_PARAMS, UncertainPayload
+from .robot import REACH_M, SHOULDER_M
 from .trajectory import Trajectory, TrajectorySpec
 from .tubes import sensitivity_norm, tube_radii
 
@@ -116,6 +117,8 @@ class Planner:
     def init(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
         """INIT (17): minimum snap subject to M a = b, nominal torques checked on the 1 kHz loop."""
         q0 = self.robot.check_joints(start_joints)
+        if np.linalg.norm(spec.target - SHOULDER_M) > REACH_M:
+            raise PlanningError(f"target {spec.target.tolist()} is out of reach ({REACH_M} m)")
         pos, R_ref = self.start_pose(q0)
         if np.linalg.norm(spec.start_position - pos) > 1e-9:
             raise PlanningError("spec start position is not the EE position at the start joints")

@@ -26,6 +26,10 @@ READY_JOINTS = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, n
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
+# Panda reach (m) of the EE frame from the shoulder (joint 2 axis), base frame.
+REACH_M = 0.855
+SHOULDER_M = np.array([0.0, 0.0, 0.333])
+
 
 @dataclass(frozen=True)
 class Robot:

@@ -1,0 +1,168 @@
+"""`sim_node`: the MuJoCo Panda + payload as a ROS 2 node (ros2_control-like topics).
+
+Publishes `joint_states` (sensor_msgs/JointState, stamp = sim time, effort = last applied
+torque) and `/clock`; subscribes `effort_commands` (std_msgs/Float64MultiArray, 7 torques,
+N·m: the forward effort controller convention). `mode` "lockstep" (default) steps once per
+command; "realtime" steps at 1 kHz of wall time with the latest command held (zero torque
+until the first one: the arm falls). Services `~/set_payload` (sens_msgs/SetPayload) and
+`~/reset` (std_srvs/Trigger). The stepping logic is `stepping.py`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from sens_msgs.srv import SetPayload
+from sens_planner.payload import NOMINAL
+from sens_planner.robot import READY_JOINTS
+
+from .mujoco_model import TIMESTEP, PandaSim
+from .stepping import (
+    DEFAULT_CAMPAIGN_SIZE,
+    Lockstep,
+    Realtime,
+    SimRun,
+    parse_command,
+    select_payload,
+)
+
+QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+# Joint states keep 100 samples for late acknowledgements, so a recorder that falls behind
+# for a moment loses none (the controller's own subscription keeps only the newest).
+STATE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# mode: (stepper, timer period in s, timer callback): lockstep checks for unanswered states,
+# realtime steps on the wall clock.
+MODES = {"lockstep": (Lockstep, 0.02, "reoffer"), "realtime": (Realtime, TIMESTEP, "tick")}
+
+
+class SimNode(Node):
+    def __init__(self):
+        super().__init__("panda_sim")
+        p = self._declare
+        mode = p("mode", "lockstep", '"lockstep" (one 1 ms step per command) or "realtime" (1 kHz)')
+        payload = p("payload", NOMINAL.tolist(), "payload [m, rc(3), Ixx Ixy Ixz Iyy Iyz Izz]")
+        sample = p("sample", -1, ">= 0: use this draw of the campaign instead of `payload`")
+        seed = p("seed", 0, "seed of the campaign's draws")
+        self.n_samples = p("n_samples", DEFAULT_CAMPAIGN_SIZE, "campaign size the draws are of")
+        joints = p("initial_joints", READY_JOINTS.tolist(), "start and reset joints, rad")
+        publish_clock = p("publish_clock", True, "publish sim time on /clock")
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
+
+        self.sim = PandaSim()
+        applied = select_payload(payload, sample, seed, self.n_samples)
+        self.sim.set_payload(applied)
+        self.run = SimRun(self.sim, joints)
+        self.names = list(self.sim.robot.joint_names)
+        self.state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
+        self.clock_pub = self.create_publisher(Clock, "/clock", QOS) if publish_clock else None
+        self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, QOS)
+        self.create_service(SetPayload, "~/set_payload", self.on_set_payload)
+        self.create_service(Trigger, "~/reset", self.on_reset)
+        stepper, period, callback = MODES[mode]
+        self.stepper = stepper(self.run)
+        self.create_timer(period, getattr(self, callback))
+        self.get_logger().info(f"{mode} sim, payload {np.array2string(applied, precision=5)}")
+        self.offer()
+
+    def _declare(self, name, default, description):
+        return self.declare_parameter(
+            name, default, ParameterDescriptor(description=description)
+        ).value
+
+    # ---- publishing ------------------------------------------------------------------------
+    def publish(self, state) -> None:
+        msg = JointState(name=self.names)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(state.stamp_ns, 1_000_000_000)
+        msg.position, msg.velocity = state.q.tolist(), state.v.tolist()
+        msg.effort = state.effort.tolist()
+        self.state_pub.publish(msg)
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=msg.header.stamp))
+
+    def offer(self) -> None:
+        """Publish the current state (lockstep: it now waits for its command)."""
+        self.publish(self.stepper.offered(time.monotonic()))
+
+    # ---- callbacks -------------------------------------------------------------------------
+    def on_command(self, msg: Float64MultiArray) -> None:
+        tau, reason = parse_command(msg.data, len(self.names))
+        if tau is None:
+            self.get_logger().warning(reason, throttle_duration_sec=1.0)
+            return
+        if self.stepper.command(tau):
+            self.offer()
+
+    def reoffer(self) -> None:
+        if self.stepper.reoffer_due(time.monotonic()):
+            self.offer()
+
+    def tick(self) -> None:
+        stepped, dropped = self.stepper.advance(time.monotonic())
+        if dropped:
+            self.get_logger().warning(
+                f"realtime overrun: {dropped} steps dropped", throttle_duration_sec=1.0
+            )
+        if stepped:
+            self.offer()
+
+    def on_set_payload(self, request, response):
+        try:
+            joints = self.sim.robot.check_joints(
+                request.reset_joints if len(request.reset_joints) else READY_JOINTS
+            )
+            payload = select_payload(
+                request.values, request.sample, request.seed, request.n_samples or self.n_samples
+            )
+            self.sim.set_payload(payload)
+            if request.reset:
+                self._reset(joints)
+        except ValueError as err:
+            response.success, response.message = False, str(err)
+            return response
+        response.success, response.applied = True, payload.tolist()
+        response.message = f"payload m = {payload[0]:.4f} kg" + (", reset" if request.reset else "")
+        return response
+
+    def on_reset(self, request, response):
+        self._reset(None)
+        response.success, response.message = True, "reset to initial_joints, time 0"
+        return response
+
+    def _reset(self, joints) -> None:
+        self.run.reset(joints)
+        self.stepper.restart()
+        self.offer()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # else: a callback raced the shutdown by SIGINT/SIGTERM (publish on a dead context)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

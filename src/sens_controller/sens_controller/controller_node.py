@@ -1,0 +1,218 @@
+"""`controller_node`: the 1 kHz task-space torque controller (6)-(7) as a ROS 2 node.
+
+One command on `effort_commands` (std_msgs/Float64MultiArray, 7 torques, N·m) for every
+`joint_states` message; action server `~/execute` (sens_msgs/action/ExecuteTrajectory).
+While a trajectory is tracked it also publishes, per state, `~/reference`
+(Float64MultiArray [t, s_d(6), ṡ_d(6), s̈_d(6)]) and `~/ee_state` (Float64MultiArray
+[t, r_e(3), v_e(3)]), t = reference time (s since the first state of the run), base frame,
+m, rad, m/s. The work is done by `execution.TorqueController`.
+
+Executor: single-threaded, with the goal execution a coroutine that wakes at 20 Hz (feedback,
+cancel, outcome), so the action server never blocks the joint-state callback and no lock is
+needed. Measured on 2 cores, a MultiThreadedExecutor with separate callback groups ran the
+lockstep loop at ~340 Hz, the single-threaded one at ~840 Hz (GIL and wait-set overhead).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from sens_msgs.action import ExecuteTrajectory
+from sens_planner.control_law import Gains
+from sens_planner.messages import trajectory_from_msg
+from sens_planner.payload import NOMINAL
+from sens_planner.trajectory import Trajectory
+
+from .execution import ControllerConfig, TorqueController
+
+QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+FEEDBACK_PERIOD_S = 0.05  # ~20 Hz
+NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running goal
+
+PARAMETERS = {  # name: (default, description)
+    "K_s": (480.0, "task stiffness, diagonal of K_s, 1/s^2"),
+    "D_s": (60.0, "task damping, diagonal of D_s, 1/s"),
+    "K_I": (60.0, "integral gain, diagonal of K_I, 1/s^3 (used when integral_action)"),
+    "integral_action": (False, "use the integral action (7)"),
+    "k_d": (10.0, "null-space damping gain k_d, 1/s"),
+    "payload_nominal": (NOMINAL.tolist(), "nominal payload p_c the law uses (payload.py layout)"),
+    "control_period": (0.001, "control period of the law's integral, s"),
+    "stale_timeout": (0.005, "largest stamp gap between joint states before aborting, s"),
+    "hold_damping": (5.0, "damping of the idle hold u = g(q) - hold_damping*v, N*m*s/rad"),
+    "extra_time": (0.0, "time tracked after t_f before the goal reports, s"),
+    "start_tolerance": (0.02, "largest |start joints - current joints| accepted, rad"),
+}
+
+
+def config_from(values: dict) -> ControllerConfig:
+    gains = Gains(
+        K_s=values["K_s"],
+        D_s=values["D_s"],
+        K_I=values["K_I"] if values["integral_action"] else 0.0,
+        k_d=values["k_d"],
+    )
+    rest = ("control_period", "stale_timeout", "hold_damping", "extra_time", "start_tolerance")
+    return ControllerConfig(
+        gains, np.asarray(values["payload_nominal"]), **{k: values[k] for k in rest}
+    )
+
+
+class ControllerNode(Node):
+    def __init__(self):
+        super().__init__("sens_controller")
+        values = {
+            name: self.declare_parameter(name, default, ParameterDescriptor(description=d)).value
+            for name, (default, d) in PARAMETERS.items()
+        }
+        self.core = TorqueController(config_from(values))
+        self.names = list(self.core.dynamics.robot.joint_names)
+        self.last_state_wall = time.monotonic()
+        self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", QOS)
+        self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", 10)
+        self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", 10)
+        self.create_subscription(JointState, "joint_states", self.on_joint_state, QOS)
+        self.action = ActionServer(
+            self,
+            ExecuteTrajectory,
+            "~/execute",
+            self.execute,
+            goal_callback=self.on_goal,
+            cancel_callback=lambda _: CancelResponse.ACCEPT,
+        )
+        self.tick = Future()  # completed (and renewed) at 20 Hz: wakes running goals
+        self.create_timer(FEEDBACK_PERIOD_S, self.on_tick)
+
+    # ---- 1 kHz path ------------------------------------------------------------------------
+    def on_joint_state(self, msg: JointState) -> None:
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        q, v = self._ordered(msg)
+        out = self.core.update(stamp_ns, q, v)
+        self.last_state_wall = time.monotonic()
+        if out is None:
+            return
+        tau, ref, ee = out
+        self.cmd_pub.publish(Float64MultiArray(data=tau.tolist()))
+        if ref is not None:
+            self.ref_pub.publish(Float64MultiArray(data=ref.tolist()))
+            self.ee_pub.publish(Float64MultiArray(data=ee.tolist()))
+
+    def _ordered(self, msg: JointState) -> tuple[np.ndarray, np.ndarray]:
+        """q, v in the robot's joint order (NaN when a joint is missing: the core refuses it)."""
+        if list(msg.name) == self.names or not msg.name:
+            return np.asarray(msg.position, float), np.asarray(msg.velocity, float)
+        index = {n: i for i, n in enumerate(msg.name)}
+        nan = float("nan")
+
+        def pick(values):
+            return np.array(
+                [
+                    values[index[n]] if n in index and index[n] < len(values) else nan
+                    for n in self.names
+                ]
+            )
+
+        return pick(msg.position), pick(msg.velocity)
+
+    # ---- action ----------------------------------------------------------------------------
+    def _trajectory(self, goal) -> Trajectory:
+        if len(goal.trajectory.segment_durations) == 0 and goal.trajectory_file:
+            return Trajectory.load(goal.trajectory_file)
+        return trajectory_from_msg(goal.trajectory, self.names)
+
+    def on_goal(self, goal) -> GoalResponse:
+        try:
+            traj = self._trajectory(goal)
+            reason = self.core.check(traj)
+        except ValueError as err:
+            reason = f"invalid trajectory: {err}"
+        if reason is not None:
+            self.get_logger().warning(f"goal rejected: {reason}")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def on_tick(self) -> None:
+        tick, self.tick = self.tick, Future()
+        tick.set_result(None)
+
+    async def execute(self, goal_handle):
+        result = ExecuteTrajectory.Result()
+        try:
+            traj = self._trajectory(goal_handle.request)
+            run = self.core.start(traj)
+        except ValueError as err:
+            goal_handle.abort()
+            result.message = str(err)
+            return result
+        if traj.integral != self.core.config.gains.integral:
+            self.get_logger().warning(
+                "trajectory was planned for the other integral_action setting"
+            )
+        feedback = ExecuteTrajectory.Feedback()
+        while True:
+            await self.tick
+            if run.outcome is not None:
+                break
+            if goal_handle.is_cancel_requested:
+                self.core.cancel(run)
+                break
+            if time.monotonic() - self.last_state_wall > NO_STATE_TIMEOUT_S:
+                self.core.abort(f"no joint state for {NO_STATE_TIMEOUT_S} s")
+                break
+            feedback.progress, feedback.time_from_start = run.progress, run.t
+            feedback.tracking_error = run.tracking_error
+            goal_handle.publish_feedback(feedback)
+        outcome = run.outcome
+        result.success, result.message = outcome.success, outcome.message
+        dr, dv = outcome.position_error, outcome.velocity_error
+        (
+            result.final_position_error.x,
+            result.final_position_error.y,
+            result.final_position_error.z,
+        ) = dr.tolist()
+        result.velocity_error.x, result.velocity_error.y, result.velocity_error.z = dv.tolist()
+        result.position_error_norm = float(np.linalg.norm(dr))
+        result.velocity_error_norm = float(np.linalg.norm(dv))
+        if outcome.success:
+            goal_handle.succeed()
+        elif goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        else:
+            goal_handle.abort()
+        self.get_logger().info(f"goal {'done' if outcome.success else 'ended'}: {outcome.message}")
+        return result
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    executor = SingleThreadedExecutor()
+    try:
+        node = ControllerNode()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # else: a callback raced the shutdown by SIGINT/SIGTERM (publish on a dead context)
+    finally:
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,186 @@
+"""Conversions between the planner's types and the sens_msgs interfaces (no node, no rclpy).
+
+`BezierTrajectory` carries the curve itself: degree, segment durations and the control points
+row-major (segment, point, dim), i.e. `traj.spline.control_points(traj.coeffs)`, plus the
+start joints, the reference orientation R_ref (quaternion) and t̄. `trajectory_from_msg`
+rebuilds a `TrajectorySpec` from the curve: start = r_d(0), target = r_d(t̄), velocity =
+ṙ_d(t_w) (waypoint kind), duration, segments, degree. A final orientation fixed by the
+original spec is not in the message: the rebuilt spec leaves it free. The planning method is
+not in the message either: the rebuilt trajectory's `method` is "message".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import lru_cache
+
+import numpy as np
+import pinocchio as pin
+
+from sens_msgs.msg import BezierTrajectory, PayloadParameters, Tube
+
+from .bezier import PiecewiseBezier
+from .control_law import TASK_DIM
+from .payload import N_PARAMS, default_delta
+from .robot import BASE_FRAME, EE_FRAME, Robot
+from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, Trajectory, TrajectorySpec
+
+_TBAR_TO_MSG = {
+    TBAR_FINAL: BezierTrajectory.TBAR_FINAL,
+    TBAR_WAYPOINT: BezierTrajectory.TBAR_WAYPOINT,
+}
+_TBAR_FROM_MSG = {v: k for k, v in _TBAR_TO_MSG.items()}
+_TIME_TOL_S = 1e-6  # t̄ of a TBAR_FINAL message must equal t_f to this
+
+
+@lru_cache(maxsize=1)
+def _joint_names() -> tuple[str, ...]:
+    return Robot().joint_names
+
+
+def _finite(name: str, values, size: int | None = None) -> np.ndarray:
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if size is not None and arr.size != size:
+        raise ValueError(f"{name}: expected {size} values, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: values must be finite (NaN or inf found)")
+    return arr
+
+
+def trajectory_to_msg(traj: Trajectory, stamp=None) -> BezierTrajectory:
+    """The trajectory as a BezierTrajectory (frame panda_link0, EE frame panda_hand_tcp)."""
+    msg = BezierTrajectory()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = BASE_FRAME
+    msg.ee_frame = EE_FRAME
+    msg.joint_names = list(_joint_names())
+    msg.start_positions = [float(x) for x in np.asarray(traj.start_joints).reshape(-1)]
+    x, y, z, w = pin.Quaternion(np.asarray(traj.reference_orientation, float)).coeffs()
+    msg.reference_orientation.x, msg.reference_orientation.y = float(x), float(y)
+    msg.reference_orientation.z, msg.reference_orientation.w = float(z), float(w)
+    msg.dimension = traj.spline.dim
+    msg.degree = traj.spline.degree
+    msg.segment_durations = [float(T) for T in traj.spline.durations]
+    msg.control_points = traj.spline.control_points(traj.coeffs).reshape(-1).tolist()
+    msg.tbar_kind = _TBAR_TO_MSG[traj.spec.tbar_kind]
+    msg.tbar = float(traj.spec.tbar)
+    msg.integral_action = bool(traj.integral)
+    return msg
+
+
+def trajectory_from_msg(
+    msg: BezierTrajectory, joint_names: Sequence[str] | None = None
+) -> Trajectory:
+    """The Trajectory a BezierTrajectory describes; ValueError saying what is wrong otherwise.
+
+    Start joints are returned in the order of `joint_names` (default the robot's); an empty
+    `joint_names` in the message means that order already.
+    """
+    names = tuple(joint_names) if joint_names is not None else _joint_names()
+    if msg.header.frame_id not in ("", BASE_FRAME):
+        raise ValueError(f"trajectory frame must be {BASE_FRAME!r}, got {msg.header.frame_id!r}")
+    if msg.ee_frame not in ("", EE_FRAME):
+        raise ValueError(f"trajectory EE frame must be {EE_FRAME!r}, got {msg.ee_frame!r}")
+    if len(msg.segment_durations) == 0 or len(msg.control_points) == 0:
+        raise ValueError("trajectory is empty (no segments or no control points)")
+    if msg.dimension != TASK_DIM:
+        raise ValueError(f"dimension must be {TASK_DIM} (position + rotation vector)")
+    durations = _finite("segment_durations", msg.segment_durations)
+    if np.any(durations <= 0):
+        raise ValueError("segment_durations must be > 0")
+    if msg.degree < 5:
+        raise ValueError(f"degree must be >= 5 (continuity up to snap), got {msg.degree}")
+    spline = PiecewiseBezier(int(msg.degree), tuple(durations), TASK_DIM)
+    coeffs = _finite("control_points", msg.control_points, spline.n_coeffs)
+
+    start = _finite("start_positions", msg.start_positions, len(names))
+    if len(msg.joint_names):
+        if sorted(msg.joint_names) != sorted(names):
+            raise ValueError(f"joint_names must be {list(names)}, got {list(msg.joint_names)}")
+        order = [list(msg.joint_names).index(n) for n in names]
+        start = start[order]
+
+    o = msg.reference_orientation
+    quat = _finite("reference_orientation", [o.x, o.y, o.z, o.w], 4)
+    if abs(np.linalg.norm(quat) - 1.0) > 1e-3:
+        raise ValueError(
+            f"reference_orientation must be a unit quaternion (|q| = {np.linalg.norm(quat):.4g})"
+        )
+    R_ref = pin.Quaternion(quat / np.linalg.norm(quat)).toRotationMatrix()
+
+    if msg.tbar_kind not in _TBAR_FROM_MSG:
+        raise ValueError(
+            f"tbar_kind must be TBAR_FINAL (0) or TBAR_WAYPOINT (1), got {msg.tbar_kind}"
+        )
+    kind, tf = _TBAR_FROM_MSG[msg.tbar_kind], spline.t_final
+    tbar = _finite("tbar", [msg.tbar], 1)[0]
+    if kind == TBAR_FINAL and abs(tbar - tf) > _TIME_TOL_S:
+        raise ValueError(f"tbar ({tbar} s) of a TBAR_FINAL trajectory must be its duration {tf} s")
+    tbar = tf if kind == TBAR_FINAL else tbar
+    if kind == TBAR_WAYPOINT and not 0.0 < tbar < tf:
+        raise ValueError(f"tbar ({tbar} s) of a TBAR_WAYPOINT trajectory must lie in (0, {tf}) s")
+
+    sample = np.hstack([spline.evaluate(coeffs, [0.0, tbar], k) for k in range(2)])
+    spec = TrajectorySpec(
+        start_position=sample[0, :3],
+        target=sample[1, :3],
+        duration=tf,
+        tbar_kind=kind,
+        t_w=None if kind == TBAR_FINAL else float(tbar),
+        velocity=None if kind == TBAR_FINAL else sample[1, TASK_DIM : TASK_DIM + 3],
+        segments=spline.n_segments,
+        degree=spline.degree,
+    )
+    return Trajectory(
+        spline, coeffs, start, R_ref, spec, bool(msg.integral_action), method="message"
+    )
+
+
+def payload_to_msg(
+    values: np.ndarray, delta: np.ndarray | None = None, frame_id: str = EE_FRAME
+) -> PayloadParameters:
+    """PayloadParameters of p (layout of payload.py); delta defaults to (10)'s half-widths."""
+    values = _finite("payload values", values, N_PARAMS)
+    delta = default_delta(values) if delta is None else _finite("payload delta", delta, N_PARAMS)
+    return PayloadParameters(frame_id=frame_id, values=values.tolist(), delta=delta.tolist())
+
+
+def payload_from_msg(msg: PayloadParameters) -> tuple[np.ndarray, np.ndarray]:
+    """(values, delta) of a PayloadParameters; ValueError if not finite or delta < 0."""
+    if msg.frame_id not in ("", EE_FRAME):
+        raise ValueError(f"payload frame must be {EE_FRAME!r}, got {msg.frame_id!r}")
+    values = _finite("payload values", msg.values, N_PARAMS)
+    delta = _finite("payload delta", msg.delta, N_PARAMS)
+    if np.any(delta < 0):
+        raise ValueError("payload delta must be >= 0")
+    return values, delta
+
+
+def tube_to_msg(names, times, nominal, radius) -> Tube:
+    """Tube of len(times) samples of the named components, row-major (time, component)."""
+    nominal, radius = np.asarray(nominal, float), np.asarray(radius, float)
+    shape = (len(times), len(names))
+    if nominal.shape != shape or radius.shape != shape:
+        raise ValueError(f"tube arrays must be {shape}, got {nominal.shape} and {radius.shape}")
+    return Tube(
+        names=list(names),
+        times=np.asarray(times, float).tolist(),
+        nominal=nominal.reshape(-1).tolist(),
+        radius=radius.reshape(-1).tolist(),
+    )
+
+
+def tube_from_msg(msg: Tube) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """(names, times, nominal, radius) of a Tube, arrays shaped (time, component)."""
+    n_t, n_c = len(msg.times), len(msg.names)
+    nominal = np.asarray(msg.nominal, float)
+    radius = np.asarray(msg.radius, float)
+    if nominal.size != n_t * n_c or radius.size != n_t * n_c:
+        raise ValueError("tube nominal/radius do not match names x times")
+    return (
+        list(msg.names),
+        np.asarray(msg.times),
+        nominal.reshape(n_t, n_c),
+        radius.reshape(n_t, n_c),
+    )

@@ -1,0 +1,149 @@
+"""`planner_node`: serves `/sens_planner/plan` (sens_msgs/srv/PlanTrajectory).
+
+Solves run in the service callback on a multi-threaded executor, one at a time (a second
+request waits for the first); the node keeps serving its other callbacks meanwhile, and a
+shutdown stops a running solve at its next iteration. Progress goes to
+`/sens_planner/progress` (sens_msgs/msg/PlanProgress). A bad request gets success = false
+and a message; the node stays up.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import rclpy
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+from sens_msgs.msg import PlanProgress
+from sens_msgs.srv import PlanTrajectory
+
+from .control_law import Gains
+from .messages import payload_from_msg, trajectory_to_msg, tube_to_msg
+from .payload import InvalidPayload, UncertainPayload
+from .planner import Planner, PlannerConfig, PlanningError, Progress
+from .robot import READY_JOINTS
+from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
+
+EE_COMPONENTS = ("x", "y", "z", "vx", "vy", "vz")
+
+
+class PlannerNode(Node):
+    def __init__(self):
+        super().__init__("sens_planner")
+        self.declare_parameter("duration", 2.2)
+        self.declare_parameter("segments", 4)
+        self.declare_parameter("degree", 7)
+        self.declare_parameter("solver", "gradient")
+        self.declare_parameter("time_budget", PlannerConfig.time_budget)
+        self.declare_parameter("max_iterations", PlannerConfig.max_iterations)
+        self.declare_parameter("plan_dt", PlannerConfig.plan_dt)
+        self.declare_parameter("k_d", 10.0)
+        self._planners: dict[tuple, Planner] = {}
+        self._solve_lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._progress = self.create_publisher(PlanProgress, "~/progress", 10)
+        self.create_service(
+            PlanTrajectory, "~/plan", self._on_plan, callback_group=ReentrantCallbackGroup()
+        )
+        self.get_logger().info("ready: /sens_planner/plan")
+
+    def stop_solves(self):
+        self._stopping.set()
+
+    def _param(self, name):
+        return self.get_parameter(name).value
+
+    def _planner(self, integral: bool, payload: UncertainPayload) -> Planner:
+        """One Planner per (integral, payload) configuration, built on first use."""
+        key = (integral, payload.nominal.tobytes(), payload.delta.tobytes())
+        if key not in self._planners:
+            config = PlannerConfig(
+                gains=Gains.paper(integral, k_d=self._param("k_d")),
+                payload=payload,
+                plan_dt=self._param("plan_dt"),
+                max_iterations=self._param("max_iterations"),
+            )
+            self._planners[key] = Planner(config)
+        return self._planners[key]
+
+    def _on_plan(self, request, response):
+        try:
+            self._solve(request, response)
+        except (PlanningError, InvalidPayload, ValueError) as err:
+            response.success, response.message = False, str(err)
+            self.get_logger().warning(f"plan refused: {err}")
+        return response
+
+    def _solve(self, request, response):
+        if np.any(np.asarray(request.payload.values)):
+            nominal, delta = payload_from_msg(request.payload)
+            payload = UncertainPayload(nominal=nominal, delta=delta)
+        else:
+            payload = UncertainPayload()
+        planner = self._planner(request.integral, payload)
+        q0 = np.asarray(request.start_joints if len(request.start_joints) else READY_JOINTS)
+        start, _ = planner.start_pose(q0)
+        waypoint = request.tbar_kind == PlanTrajectory.Request.TBAR_WAYPOINT
+        velocity = request.velocity
+        spec = TrajectorySpec(
+            start_position=start,
+            target=[request.target.x, request.target.y, request.target.z],
+            duration=request.duration or self._param("duration"),
+            tbar_kind=TBAR_WAYPOINT if waypoint else TBAR_FINAL,
+            t_w=request.t_w if waypoint else None,
+            velocity=[velocity.x, velocity.y, velocity.z] if waypoint else None,
+            segments=self._param("segments"),
+            degree=self._param("degree"),
+        )
+        method = request.method or "opt"
+        solver = request.solver or self._param("solver")
+        budget = request.time_budget or self._param("time_budget")
+        with self._solve_lock:
+            self.get_logger().info(f"planning {method} to {spec.target.tolist()} ({solver})")
+            result = planner.plan(
+                spec, q0, method, solver, self._publish_progress, self._stopping.is_set, budget
+            )
+        ev = result.evaluation
+        response.success = True
+        response.message = "constraints met" if ev.constraints_ok else "constraints violated"
+        response.trajectory = trajectory_to_msg(result.trajectory, self.get_clock().now().to_msg())
+        response.norm_init = result.init_evaluation.norm
+        response.norm_opt = ev.norm
+        t = ev.rollout.t[: ev.ee_tube.shape[0]]
+        response.ee_tube = tube_to_msg(EE_COMPONENTS, t, ev.rollout.X, ev.ee_tube)
+        names = planner.robot.joint_names
+        response.torque_tube = tube_to_msg(names, t, ev.rollout.u, ev.torque_tube)
+        response.solve_seconds = result.solve_seconds
+
+    def _publish_progress(self, p: Progress):
+        msg = PlanProgress(
+            iteration=p.iteration,
+            cost=p.cost,
+            worst_constraint=p.worst_constraint,
+            elapsed=p.elapsed,
+            stage="opt",
+        )
+        self._progress.publish(msg)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = PlannerNode()
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.stop_solves()
+        executor.shutdown(timeout_sec=5.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

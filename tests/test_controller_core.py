@@ -1,0 +1,170 @@
+"""sens_controller.execution without ROS: the controller core driving MuJoCo in process.
+
+The core, fed the simulator's states with 1 ms stamps, must reproduce the planner's
+in-process `ClosedLoop` (same law, same discretisation), with and without integral action
+and with a perturbed payload; and it must refuse, hold and abort as documented.
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from panda_sim.mujoco_model import PandaSim
+from sens_controller.execution import (
+    ABORTED,
+    CANCELED,
+    RUNNING,
+    SUCCEEDED,
+    ControllerConfig,
+    TorqueController,
+)
+from sens_planner.closed_loop import ClosedLoop
+from sens_planner.control_law import Gains
+from sens_planner.payload import NOMINAL
+from sens_planner.robot import READY_JOINTS
+from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
+
+DT = 1e-3
+STEP_NS = 1_000_000
+
+
+def _trajectory(dynamics, duration=2.2, **kwargs) -> Trajectory:
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(READY_JOINTS))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + [0.1, 0.25, -0.15], duration, **kwargs)
+    spline = spec.spline()
+    return Trajectory(spline, spline.min_cost(*spec.constraints(spline)), READY_JOINTS, R, spec)
+
+
+@pytest.fixture(scope="module")
+def sim(robot):
+    return PandaSim(robot)
+
+
+def _drive(core, sim, steps, stamp0=0):
+    """Run `steps` states of the sim through the core; the stamp after the last."""
+    for k in range(steps):
+        tau, _, _ = core.update(stamp0 + k * STEP_NS, sim.q, sim.v)
+        sim.step(tau)
+    return stamp0 + steps * STEP_NS
+
+
+@pytest.mark.parametrize(
+    "integral, payload",
+    [(False, None), (True, None), (True, NOMINAL * np.r_[1.15, 1, 1, 1.04, [1.1] * 6])],
+)
+def test_core_reproduces_the_closed_loop(dynamics, sim, integral, payload):
+    gains = Gains.paper(integral)
+    core = TorqueController(ControllerConfig(gains=gains), dynamics)
+    traj = _trajectory(dynamics, duration=1.0)
+    N = round(traj.duration / DT)
+    p = NOMINAL if payload is None else payload
+    sim.set_payload(p)
+    sim.reset(READY_JOINTS)
+    stamp = _drive(core, sim, 3)  # idle hold first: the run starts at the next state
+    x0 = np.r_[sim.q, sim.v, np.zeros(6)]
+    run = core.start(traj)
+    stamp = _drive(core, sim, N, stamp)
+    assert run.status == RUNNING  # t_f is the state after the N-th
+    z_N = run.z.copy()
+    core.update(stamp, sim.q, sim.v)
+    assert run.status == SUCCEEDED and run.outcome.success
+    loop = ClosedLoop(dynamics, DT)
+    ro = loop.simulate(
+        x0, traj.references(DT)[:N], traj.reference_orientation, NOMINAL, gains.vector(), p=p
+    )
+    assert np.abs(sim.q - ro.q[-1]).max() <= 1e-9
+    assert np.abs(z_N - ro.x[-1, 14:]).max() <= 1e-12
+    # The outcome is the EE error at t̄ = t_f, from this very state.
+    pos = np.asarray(dynamics.ee_pose(sim.q)[0]).ravel()
+    assert np.allclose(run.outcome.position_error, pos - traj.spec.target, atol=1e-12)
+    if payload is None:
+        assert np.linalg.norm(run.outcome.position_error) < 1e-4
+    else:
+        assert 1e-4 < np.linalg.norm(run.outcome.position_error) < 2e-2
+    # After t_f the final reference is held: the arm stays on the target.
+    _drive(core, sim, 200, stamp + STEP_NS)
+    pos = np.asarray(dynamics.ee_pose(sim.q)[0]).ravel()
+    assert core.run is run and np.linalg.norm(pos - traj.spec.target) < 2e-2
+    sim.set_payload(NOMINAL)
+
+
+def test_waypoint_outcome_uses_tbar(dynamics, sim):
+    traj = _trajectory(dynamics, tbar_kind=TBAR_WAYPOINT, t_w=1.4, velocity=[0.2, 0.0, 0.1])
+    core = TorqueController(dynamics=dynamics)
+    sim.reset(READY_JOINTS)
+    _drive(core, sim, 1)
+    run = core.start(traj)
+    _drive(core, sim, round(traj.duration / DT) + 1, STEP_NS)
+    assert run.status == SUCCEEDED
+    assert "t̄ = 1.400 s (sample 1.400 s)" in run.outcome.message
+    assert np.linalg.norm(run.outcome.velocity_error) < 1e-3
+
+
+def test_refusals_and_aborts(dynamics):
+    core = TorqueController(dynamics=dynamics)
+    traj = _trajectory(dynamics)
+    assert "no joint state" in core.check(traj)
+    q, v = READY_JOINTS.copy(), np.zeros(7)
+    g = np.asarray(dynamics.gravity(q, NOMINAL)).ravel()
+    tau, ref, ee = core.update(0, q, v + 0.1)
+    assert np.allclose(tau, g - 5.0 * 0.1) and ref is None and ee is None  # idle hold
+    assert core.update(0, q, v) is None  # the same stamp again: no second command
+    far = _trajectory(dynamics)
+    far.start_joints = READY_JOINTS + 0.03
+    assert "0.0300 rad" in core.check(far)
+    with pytest.raises(ValueError, match="tolerance"):
+        core.start(far)
+
+    # NaN state: hold from the last valid joints, abort.
+    run = core.start(traj)
+    assert "running" in core.check(traj)
+    core.update(1 * STEP_NS, q, v)
+    tau, _, _ = core.update(2 * STEP_NS, np.r_[math.nan, q[1:]], v)
+    assert np.allclose(tau, g) and run.status == ABORTED and "NaN" in run.outcome.message
+    assert core.run is None
+
+    # A stamp gap larger than stale_timeout: damping hold, abort.
+    run = core.start(traj)
+    core.update(3 * STEP_NS, q, v)
+    tau, ref, _ = core.update(9 * STEP_NS, q, v + 0.2)
+    assert np.allclose(tau, g - 5.0 * 0.2) and ref is None
+    assert (
+        run.status == ABORTED and "stale" in run.outcome.message and "6.0 ms" in run.outcome.message
+    )
+
+    # Time running backwards (a simulator reset) aborts too; cancel ends a run.
+    run = core.start(traj)
+    core.update(10 * STEP_NS, q, v)
+    core.update(0, q, v)
+    assert run.status == ABORTED and "backwards" in run.outcome.message
+    run = core.start(traj)
+    core.update(STEP_NS, q, v)
+    core.cancel(run)
+    assert run.status == CANCELED and core.run is None
+
+    # Torques are clamped to the limits.
+    run = core.start(traj)
+    core.update(2 * STEP_NS, q, v)
+    tau, _, _ = core.update(3 * STEP_NS, q + 0.01, v + 50.0)
+    assert np.all(np.abs(tau) <= dynamics.robot.tau_max) and np.any(
+        np.abs(tau) == dynamics.robot.tau_max
+    )
+
+
+def test_config_is_checked():
+    with pytest.raises(ValueError, match="stale_timeout"):
+        ControllerConfig(stale_timeout=0.0)
+    with pytest.raises(ValueError, match="mass"):
+        ControllerConfig(payload_nominal=np.r_[-2.0, NOMINAL[1:]])
+
+
+def test_parameter_file_matches_the_declared_defaults():
+    import yaml
+
+    from sens_controller.controller_node import PARAMETERS
+
+    path = Path(__file__).resolve().parents[1] / "src/sens_controller/config/controller.yaml"
+    values = yaml.safe_load(path.read_text())["sens_controller"]["ros__parameters"]
+    assert values == {name: default for name, (default, _) in PARAMETERS.items()}

@@ -1,0 +1,288 @@
+"""sim_node and controller_node as real processes, real DDS on loopback, own ROS domain.
+
+* lockstep sim + controller: a Traj1-like INIT trajectory executed through the action server
+  reaches its target and reproduces the in-process `ClosedLoop` run step for step;
+* the sim alone, driven by this test: one 1 ms step per command, bad commands ignored,
+  payload and reset services;
+* the controller alone against a fake sim played by this test: refusals and aborts.
+
+Every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMAIN_ID in
+100..200 (one per fixture), and is always stopped: SIGINT, then SIGKILL after 5 s.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
+
+from action_msgs.msg import GoalStatus  # noqa: E402
+from ros_harness import DISCOVERY_S, Client, claim_domains, processes  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from panda_sim.mujoco_model import PandaSim  # noqa: E402
+from sens_msgs.action import ExecuteTrajectory  # noqa: E402
+from sens_msgs.srv import SetPayload  # noqa: E402
+from sens_planner.closed_loop import ClosedLoop  # noqa: E402
+from sens_planner.control_law import Gains  # noqa: E402
+from sens_planner.messages import trajectory_to_msg  # noqa: E402
+from sens_planner.payload import NOMINAL, UncertainPayload  # noqa: E402
+from sens_planner.robot import READY_JOINTS  # noqa: E402
+from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
+
+DT = 1e-3
+STEP_NS = 1_000_000
+
+
+_DOMAINS = claim_domains(3)
+CONTROLLER_YAML = Path(__file__).resolve().parents[1] / "src/sens_controller/config/controller.yaml"
+
+
+def _traj1(dynamics, offset=(0.1, 0.25, -0.15), start=READY_JOINTS, duration=2.2) -> Trajectory:
+    """Traj1-like INIT: minimum snap from the EE pose at `start`, t̄ = t_f = 2.2 s."""
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(start))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + np.asarray(offset), duration)
+    spline = spec.spline()
+    coeffs = spline.min_cost(*spec.constraints(spline))
+    return Trajectory(spline, coeffs, np.asarray(start, float), R, spec)
+
+
+@pytest.fixture
+def log_dir(tmp_path):
+    yield tmp_path
+    for log in sorted(tmp_path.glob("*.log")):  # shown by pytest when a test fails
+        print(f"---- {log.name}\n{log.read_text()[-4000:]}")
+
+
+# ---- (a) lockstep sim + controller -----------------------------------------------------------
+@pytest.mark.timeout(60)
+def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir):
+    traj = _traj1(dynamics)
+    sim = ("panda_sim.sim_node", ["-p", "mode:=lockstep"])
+    ctl = ("sens_controller.controller_node", [])
+    with processes(_DOMAINS[0], log_dir, sim, ctl):
+        client = Client(_DOMAINS[0], record_commands=False)  # a lighter load on the loop
+        try:
+            client.wait_for_action()
+            loop_runs = lambda: len(client.states) > 0 and client.states[-1][0] > 0  # noqa: E731
+            client.spin_until(loop_runs, DISCOVERY_S, "the sim stepping on commands")
+            feedback = []
+            handle = client.send(trajectory_to_msg(traj), lambda f: feedback.append(f.feedback))
+            assert handle.accepted
+            wall = time.monotonic()
+            n_before = len(client.states)
+            status, result = client.result(handle, 30.0)
+            wall = time.monotonic() - wall
+            n_during = len(client.states) - n_before
+        finally:
+            client.close()
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    rate = n_during / wall
+    print(f"lockstep rate while executing: {rate:.0f} Hz ({n_during} steps in {wall:.2f} s)")
+    print(f"result: {result.message}")
+    assert result.position_error_norm <= 1e-3
+    assert len(feedback) >= 10 and feedback[-1].progress > 0.9
+
+    # Stamps: one state per 1 ms step, none skipped or duplicated while the goal ran.
+    stamps = np.array([s[0] for s in client.states])
+    moving = np.unique(stamps)
+    assert np.all(np.diff(moving) == STEP_NS)
+
+    # The in-process closed loop of the same trajectory, from the recorded start state.
+    by_stamp = {s[0]: s for s in client.states}
+    q_rec = np.array([by_stamp[s][1] for s in moving])
+    N = round(traj.duration / DT)
+    loop = ClosedLoop(dynamics, DT)
+    gains = Gains.paper().vector()
+    refs = traj.sample(DT * np.arange(N))
+    x0 = np.r_[q_rec[0], by_stamp[moving[0]][2], np.zeros(6)]  # at rest, held before the goal
+    nominal = loop.simulate(x0, refs, traj.reference_orientation, NOMINAL, gains, p=NOMINAL)
+    # The run starts at the first state after acceptance, which this test does not see: try
+    # every state up to where the arm starts to move. One step off already misses by ~1e-4.
+    first = np.flatnonzero(np.abs(q_rec - q_rec[0]).max(axis=1) > 1e-7)[0]
+    starts = range(max(first - 400, 0), min(first + 1, len(q_rec) - N))
+    errs = np.array([np.abs(q_rec[k : k + N + 1] - nominal.q).max() for k in starts])
+    k0, err = starts[int(errs.argmin())], errs.min()
+    assert np.sort(errs)[1] > 1e-5  # the alignment is unambiguous
+    q_final = q_rec[k0 + N]
+    pos_rec = np.asarray(dynamics.ee_pose(q_final)[0]).ravel()
+    pos_cl = np.asarray(dynamics.ee_pose(nominal.q[-1])[0]).ravel()
+    print(
+        f"reproduction: max |q - q_closed_loop| = {err:.2e} rad over {N} steps, "
+        f"final EE {np.linalg.norm(pos_rec - pos_cl):.2e} m"
+    )
+    assert err <= 1e-6
+    assert np.abs(q_final - nominal.q[-1]).max() <= 1e-6
+    assert np.linalg.norm(pos_rec - pos_cl) <= 1e-6
+    assert np.linalg.norm(pos_rec - traj.spec.target) <= 1e-3
+
+
+# ---- (c) the sim alone, driven by this test --------------------------------------------------
+@pytest.mark.timeout(40)
+def test_sim_lockstep_one_step_per_command(robot, log_dir):
+    reference = PandaSim(robot)  # the same model in process: states must match bit for bit
+    rng = np.random.default_rng(3)
+    sim = ("panda_sim.sim_node", ["-p", "mode:=lockstep", "-p", "publish_clock:=false"])
+    with processes(_DOMAINS[1], log_dir, sim):
+        client = Client(_DOMAINS[1])
+        try:
+            client.spin_until(lambda: len(client.states) > 0, DISCOVERY_S, "the first state")
+            client.spin_until(
+                lambda: client.cmd_pub.get_subscription_count() > 0, DISCOVERY_S, "the sim"
+            )
+            stamp0, q0, v0, _ = client.states[-1]
+            assert np.array_equal(q0, READY_JOINTS) and not np.any(v0)
+            reference.set_payload(NOMINAL)  # as sim_node does at start-up
+            reference.reset(READY_JOINTS)
+            for k in range(1, 41):
+                n = len(client.states)
+                tau = rng.uniform(-0.5, 0.5, 7) + reference.bias_forces()
+                client.cmd_pub.publish(Float64MultiArray(data=tau.tolist()))
+                client.spin_until(lambda n=n: len(client.states) > n, 2.0, f"state {k}")
+                reference.step(tau)
+                stamp, q, v, effort = client.states[n]
+                assert stamp == stamp0 + k * STEP_NS
+                assert np.array_equal(effort, tau)
+                assert np.array_equal(q, reference.q) and np.array_equal(v, reference.v)
+            # Bad commands step nothing: only re-offers (same stamp, ~every 100 ms) follow.
+            n = len(client.states)
+            for bad in ([0.0] * 6, [math.nan] + [0.0] * 6):
+                client.cmd_pub.publish(Float64MultiArray(data=bad))
+            t_end = time.monotonic() + 0.35
+            client.spin_until(lambda: time.monotonic() > t_end, 1.0, "re-offers")
+            reoffers = client.states[n:]
+            assert 2 <= len(reoffers) <= 5
+            assert {s[0] for s in reoffers} == {stamp0 + 40 * STEP_NS}
+
+            # Payload service: a draw of the campaign, then reset; a non-physical payload.
+            request = SetPayload.Request(sample=3, seed=7, reset=True)
+            response = client.call(SetPayload, "/panda_sim/set_payload", request)
+            assert response.success, response.message
+            expected = UncertainPayload().sample(30, np.random.default_rng(7))[3]
+            assert np.array_equal(response.applied, expected)
+            client.spin_until(lambda: client.states[-1][0] == 0, 2.0, "the reset state")
+            bad = SetPayload.Request(values=[-1.0] + [0.0] * 9)
+            response = client.call(SetPayload, "/panda_sim/set_payload", bad)
+            assert not response.success and "mass" in response.message
+            # Trigger reset after a step: back to time 0 and the initial joints.
+            client.cmd_pub.publish(Float64MultiArray(data=[0.0] * 7))
+            client.spin_until(lambda: client.states[-1][0] == STEP_NS, 2.0, "one step")
+            response = client.call(Trigger, "/panda_sim/reset", Trigger.Request())
+            assert response.success
+            client.spin_until(lambda: client.states[-1][0] == 0, 2.0, "the reset state")
+            assert np.array_equal(client.states[-1][1], READY_JOINTS)
+        finally:
+            client.close()
+
+
+# ---- (b) the controller alone, against a fake sim played by this test ------------------------
+class FakeSim:
+    """Joint states at READY_JOINTS, stamps 1 ms apart unless told; one command back each."""
+
+    def __init__(self, client: Client):
+        self.client, self.stamp = client, 0
+
+    def offer(self, q=READY_JOINTS, gap_ns: int = STEP_NS, v=None):
+        self.stamp += gap_ns
+        return self.client.offer(self.stamp, q, v)
+
+
+@pytest.fixture(scope="module")
+def controller(tmp_path_factory):
+    log_dir = tmp_path_factory.mktemp("controller")
+    params = ["--params-file", str(CONTROLLER_YAML)]  # the shipped parameter file
+    with processes(_DOMAINS[2], log_dir, ("sens_controller.controller_node", params)):
+        client = Client(_DOMAINS[2])
+        try:
+            client.wait_for_action()
+            client.spin_until(
+                lambda: client.state_pub.get_subscription_count() > 0, DISCOVERY_S, "controller"
+            )
+            fake = FakeSim(client)
+            assert fake.offer() is not None  # the controller now knows the current joints
+            yield client, fake
+        finally:
+            client.close()
+            print((log_dir / "controller_node.log").read_text()[-4000:])
+
+
+def _hold_torque(dynamics, q, v=None, damping=5.0):
+    v = np.zeros(7) if v is None else np.asarray(v)
+    return np.asarray(dynamics.gravity(q, NOMINAL)).ravel() - damping * v
+
+
+@pytest.mark.timeout(30)
+def test_idle_holds_with_gravity_and_damping(controller, dynamics):
+    client, fake = controller
+    v = np.linspace(-0.1, 0.1, 7)
+    tau = fake.offer(v=v)
+    assert np.allclose(tau, _hold_torque(dynamics, READY_JOINTS, v), atol=1e-9)
+
+
+@pytest.mark.timeout(30)
+def test_invalid_goals_are_rejected(controller, dynamics, tmp_path):
+    client, fake = controller
+    good = trajectory_to_msg(_traj1(dynamics))
+    nan = trajectory_to_msg(_traj1(dynamics))
+    nan.control_points[5] = math.nan
+    short = trajectory_to_msg(_traj1(dynamics))
+    short.control_points = short.control_points[:-1]
+    no_joints = trajectory_to_msg(_traj1(dynamics))
+    no_joints.start_positions = no_joints.start_positions[:6]
+    far = READY_JOINTS + np.r_[0, 0, 0.05, 0, 0, 0, 0]
+    far_msg = trajectory_to_msg(_traj1(dynamics, start=far))
+    for name, msg in [("NaN", nan), ("sizes", short), ("joints", no_joints), ("far", far_msg)]:
+        assert not client.send(msg).accepted, name
+        fake.offer()
+    empty = ExecuteTrajectory.Goal(trajectory_file=str(tmp_path / "missing.json"))
+    future = client.action.send_goal_async(empty)
+    assert not client.future(future, 5.0, "goal response").accepted
+    # A valid goal from a file is accepted (then canceled).
+    path = _traj1(dynamics).save(tmp_path / "traj1.json")
+    future = client.action.send_goal_async(ExecuteTrajectory.Goal(trajectory_file=str(path)))
+    handle = client.future(future, 5.0, "goal response")
+    assert handle.accepted
+    for _ in range(5):
+        assert fake.offer() is not None
+    assert not client.send(good).accepted  # busy: one trajectory at a time
+    client.future(handle.cancel_goal_async(), 5.0, "cancel response")
+    status, result = client.result(handle, 5.0, drive=fake.offer)
+    assert status == GoalStatus.STATUS_CANCELED and "canceled" in result.message
+
+
+@pytest.mark.timeout(30)
+def test_nan_state_holds_and_aborts(controller, dynamics):
+    client, fake = controller
+    handle = client.send(trajectory_to_msg(_traj1(dynamics)))
+    assert handle.accepted
+    for _ in range(10):
+        tau = fake.offer()
+        assert tau is not None and np.all(np.abs(tau) <= dynamics.robot.tau_max)
+    bad = READY_JOINTS.copy()
+    bad[2] = math.nan
+    tau = fake.offer(q=bad)
+    assert np.allclose(tau, _hold_torque(dynamics, READY_JOINTS), atol=1e-9)  # last valid q
+    status, result = client.result(handle, 5.0, drive=fake.offer)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert "NaN" in result.message and not result.success
+
+
+@pytest.mark.timeout(30)
+def test_stale_state_aborts(controller, dynamics):
+    client, fake = controller
+    handle = client.send(trajectory_to_msg(_traj1(dynamics)))
+    assert handle.accepted
+    for _ in range(10):
+        assert fake.offer() is not None
+    tau = fake.offer(gap_ns=6 * STEP_NS)  # 6 ms since the previous state > stale_timeout
+    assert np.allclose(tau, _hold_torque(dynamics, READY_JOINTS), atol=1e-9)
+    status, result = client.result(handle, 5.0, drive=fake.offer)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert "stale" in result.message

@@ -1,0 +1,72 @@
+"""The whole stack as real processes: planner_node, sim_node (lockstep), controller_node.
+
+An independent client asks /sens_planner/plan for a trajectory, executes it through
+/sens_controller/execute, and checks where the arm lands; bad requests get success = false.
+"""
+
+import numpy as np
+import pytest
+from action_msgs.msg import GoalStatus
+from geometry_msgs.msg import Point
+from ros_harness import Client, claim_domains, processes
+
+from sens_msgs.srv import PlanTrajectory
+from sens_planner.cli import PRESETS
+from sens_planner.messages import trajectory_from_msg, tube_from_msg
+
+(DOMAIN,) = claim_domains(1)
+TARGET = PRESETS["traj1"]["target"]
+
+
+@pytest.fixture
+def log_dir(tmp_path):
+    yield tmp_path
+    for log in sorted(tmp_path.glob("*.log")):
+        print(f"---- {log.name}\n{log.read_text()[-4000:]}")
+
+
+def plan_request(target, method="init", **fields):
+    req = PlanTrajectory.Request(method=method, target=Point(x=target[0], y=target[1], z=target[2]))
+    for key, value in fields.items():
+        setattr(req, key, value)
+    return req
+
+
+@pytest.mark.timeout(180)
+def test_plan_then_execute_lands_on_target(log_dir):
+    stack = [
+        ("sens_planner.planner_node", []),
+        ("panda_sim.sim_node", ["-p", "mode:=lockstep"]),
+        ("sens_controller.controller_node", []),
+    ]
+    with processes(DOMAIN, log_dir, *stack):
+        client = Client(DOMAIN, record_commands=False)
+        try:
+            # A bad request is answered, and the node keeps serving.
+            bad = client.call(PlanTrajectory, "/sens_planner/plan", plan_request([2.0, 2.0, 2.0]))
+            assert not bad.success and "reach" in bad.message
+            nan = client.call(
+                PlanTrajectory, "/sens_planner/plan", plan_request([0.4, float("nan"), 0.3])
+            )
+            assert not nan.success and nan.message
+            resp = client.call(
+                PlanTrajectory,
+                "/sens_planner/plan",
+                plan_request(TARGET, "opt", time_budget=5.0),
+                answer_s=120.0,
+            )
+            assert resp.success, resp.message
+            assert resp.norm_opt <= resp.norm_init
+            names, times, nominal, radius = tube_from_msg(resp.ee_tube)
+            assert names[:3] == ["x", "y", "z"] and radius.shape == (len(times), 6)
+            assert np.allclose(nominal[-1, :3], TARGET, atol=1e-3)
+            traj = trajectory_from_msg(resp.trajectory)
+            client.wait_for_action()
+            handle = client.send(resp.trajectory)
+            assert handle.accepted
+            status, result = client.result(handle, 60.0)
+        finally:
+            client.close()
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    assert result.position_error_norm <= 1e-3
+    assert np.allclose(traj.sample(np.array([traj.duration]))[0, :3], TARGET, atol=1e-9)

@@ -1,0 +1,73 @@
+"""panda_sim.stepping without ROS: payload selection, command parsing, lockstep and realtime."""
+
+import math
+
+import numpy as np
+import pytest
+
+from panda_sim.mujoco_model import PandaSim
+from panda_sim.stepping import (
+    STEP_NS,
+    Lockstep,
+    Realtime,
+    SimRun,
+    parse_command,
+    select_payload,
+)
+from sens_planner.payload import NOMINAL, InvalidPayload, UncertainPayload
+from sens_planner.robot import READY_JOINTS
+
+
+@pytest.fixture(scope="module")
+def run(robot):
+    return SimRun(PandaSim(robot), READY_JOINTS)
+
+
+def test_select_payload():
+    assert np.array_equal(select_payload(NOMINAL), NOMINAL)
+    draws = UncertainPayload().sample(30, np.random.default_rng(11))
+    assert np.array_equal(select_payload(NOMINAL, 4, 11), draws[4])
+    draws10 = UncertainPayload().sample(10, np.random.default_rng(11))
+    assert np.array_equal(select_payload(NOMINAL, 4, 11, n_samples=10), draws10[4])
+    with pytest.raises(ValueError, match="outside"):
+        select_payload(NOMINAL, 30, 11)
+    with pytest.raises(InvalidPayload, match="mass"):
+        select_payload(np.r_[-1.0, NOMINAL[1:]])
+
+
+def test_parse_command():
+    tau, reason = parse_command([1.0] * 7, 7)
+    assert reason is None and np.array_equal(tau, np.ones(7))
+    assert parse_command([1.0] * 6, 7)[0] is None
+    assert "NaN" in parse_command([math.nan] + [0.0] * 6, 7)[1]
+
+
+def test_lockstep_one_step_per_command(run):
+    run.reset()
+    lock = Lockstep(run, republish_s=0.1)
+    first = lock.offered(now_s=0.0)
+    assert first.stamp_ns == 0 and np.array_equal(first.q, READY_JOINTS)
+    assert not lock.reoffer_due(0.05) and lock.reoffer_due(0.1)
+    tau = np.arange(7.0)
+    lock.command(tau)
+    state = lock.offered(now_s=0.2)
+    assert state.stamp_ns == STEP_NS and np.array_equal(state.effort, tau)
+    assert not np.array_equal(state.q, READY_JOINTS) or np.any(state.v)
+    big = np.full(7, 1e3)
+    lock.command(big)
+    assert np.array_equal(lock.offered(0.3).effort, run.sim.robot.tau_max)  # saturated
+    run.reset()
+    assert run.state().stamp_ns == 0 and np.array_equal(run.state().effort, np.zeros(7))
+
+
+def test_realtime_follows_the_wall_clock(run):
+    run.reset()
+    rt = Realtime(run, max_catch_up=10)
+    assert rt.advance(100.0) == (0, 0)  # anchors the schedule
+    assert rt.advance(100.0035) == (3, 0)
+    assert rt.advance(100.0036) == (0, 0)
+    assert run.steps == 3 and np.array_equal(run.effort, np.zeros(7))  # zero until a command
+    rt.command(np.ones(7))
+    assert rt.advance(100.0051) == (2, 0) and np.array_equal(run.effort, np.ones(7))
+    assert rt.advance(100.1) == (10, 84)  # 94 due: 10 taken, the rest dropped, re-anchored
+    assert rt.advance(100.1011) == (1, 0)
