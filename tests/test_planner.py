@@ -16,7 +16,7 @@ from sens_planner.tubes import sensitivity_norm, tube_radii
 
 @pytest.fixture(scope="module")
 def planner():
-    return Planner(PlannerConfig(max_iterations=8, time_budget=60))
+    return Planner(PlannerConfig(max_iterations=20, time_budget=60))
 
 
 @pytest.fixture(scope="module")

@@ -63,6 +63,10 @@ class PlannerConfig:
     time_budget: float = 60.0  # s
     ks_rho: float = 200.0
     joint_margin: float = 0.05  # rad kept from each joint limit
+    # OPT's snap cost (17) may grow to this many times INIT's: without a bound the optimizer
+    # buys sensitivity with high-frequency references (snap x1000) that the 5 ms planning
+    # loop does not resolve and a real arm would not follow.
+    max_snap_ratio: float = 25.0
 
 
 @dataclass
@@ -234,7 +238,7 @@ class Planner:
             if grad.size:
                 grad[:] = g
             iteration += 1
-            worst = problem.constraint(z, False)[0]
+            worst = max(problem.constraint(z, False)[0], problem.smoothness(z, False)[0])
             if worst <= 0 and cost < best["cost"]:
                 best.update(z=z.copy(), cost=cost)
             if progress is not None:
@@ -247,8 +251,15 @@ class Planner:
                 grad[:] = g
             return value
 
+        def smoothness(z, grad):
+            value, g = problem.smoothness(z, grad.size > 0)
+            if grad.size:
+                grad[:] = g
+            return value
+
         opt.set_min_objective(objective)
         opt.add_inequality_constraint(constraint, 1e-6)
+        opt.add_inequality_constraint(smoothness, 1e-6)
         opt.set_lower_bounds(-problem.z_bound)
         opt.set_upper_bounds(problem.z_bound)
         opt.set_maxeval(cfg.max_iterations)
@@ -282,11 +293,21 @@ class _OptProblem:
         self.planner = planner
         spline, spec = init.spline, init.spec
         M, b = spec.constraints(spline)
-        a0, N = affine_parametrization(M, b)
-        self.a_init, self.N = init.coeffs, N
-        self.n_z = N.shape[1]
-        # z moves control points by metres / radians; bound the search to a workspace scale.
-        self.z_bound = np.full(self.n_z, 0.05)
+        _, N = affine_parametrization(M, b)
+        # Decision variables w, whitened by the snap cost (17): with S = NᵀHN = V Λ Vᵀ and
+        # a = a_INIT + N V Λ^(-1/2) w, the snap cost is J_INIT + |w|² (INIT is its minimum),
+        # so a unit step in w is the same snap increase in every direction, and the bound
+        # J ≤ max_snap_ratio · J_INIT is the ball |w|² ≤ (max_snap_ratio - 1) J_INIT.
+        H = spline.cost_matrix(4)
+        lam, V = np.linalg.eigh(N.T @ H @ N)
+        if lam[0] <= 1e-12 * lam[-1]:
+            raise PlanningError("the boundary conditions leave a snap-free direction: no OPT")
+        self.a_init = init.coeffs
+        self.N = N @ (V / np.sqrt(lam))
+        self.n_z = self.N.shape[1]
+        self._snap_init = float(init.coeffs @ H @ init.coeffs)
+        self._w_radius_sq = (cfg.max_snap_ratio - 1.0) * self._snap_init
+        self.z_bound = np.full(self.n_z, np.sqrt(self._w_radius_sq))
         dt = loop.dt
         times = dt * np.arange(int(round(spec.duration / dt)) + 1)
         n_steps = times.size
@@ -294,7 +315,7 @@ class _OptProblem:
         basis = [cs.DM(spline.basis(times, k).T) for k in range(3)]  # (n_points, N)
 
         z = cs.MX.sym("z", self.n_z)
-        a = cs.DM(self.a_init) + cs.DM(N) @ z
+        a = cs.DM(self.a_init) + cs.DM(self.N) @ z
         Ct = cs.reshape(a, TASK_DIM, spline.n_points)  # Cᵀ: column-major view of row-major C
         refs = cs.vertcat(*[Ct @ B for B in basis])
         assert refs.shape == (REF_DIM, n_steps)
@@ -357,6 +378,11 @@ class _OptProblem:
         seed_XPi = 2.0 * (v @ v.T) @ XPi @ self.W / self.norm_init  # ∂(vᵀ XΠ W XΠᵀ v)/∂XΠ
         grad = self._reverse(z, XPi, ks, seed_XPi, 0.0)
         return cost, np.asarray(grad).ravel()
+
+    def smoothness(self, z: np.ndarray, with_grad: bool):
+        """|w|² / radius² - 1 (<= 0: snap cost within max_snap_ratio of INIT's), gradient."""
+        value = z @ z / self._w_radius_sq - 1.0
+        return value, (2 * z / self._w_radius_sq if with_grad else None)
 
     def constraint(self, z: np.ndarray, with_grad: bool):
         """Smooth max of the normalized torque and joint constraints (<= 0 feasible), gradient.
