@@ -3,7 +3,7 @@ SHELL := /bin/bash
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
-PKGS := sens_planner sens_controller panda_sim
+PKGS := sens_planner sens_controller panda_sim sens_experiments
 
 # DDS discovery and data stay on loopback, for every process started from here.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
@@ -40,8 +40,11 @@ lint: setup
 test: lint
 	$(BIN)/python -m pytest
 
+# The main job on the embedded simulation: model consistency, then the paper's Traj1
+# campaign (INIT / OPT, with and without integral action, 30 perturbed payloads each).
 demo: setup
 	$(BIN)/sens-check
+	$(BIN)/sens-campaign --preset traj1 --runs 30 --out bags/demo
 
 bench: setup
 	@ls bench/*.py >/dev/null 2>&1 || { echo "no benchmarks yet"; exit 0; }

@@ -54,10 +54,11 @@ def test_evaluation_is_tubes_of_the_rollout(planner, init_traj1):
     W = planner.config.payload.W
     k = ev.tbar_index
     assert ev.rollout.t[k] == pytest.approx(init_traj1.duration)
-    assert ev.norm == pytest.approx(sensitivity_norm(ev.rollout.XPi[k], W))
+    # t̄ = t_f: the norm (14) of the EE position sensitivity (the paper's Traj1/Traj2).
+    assert ev.norm == pytest.approx(sensitivity_norm(ev.rollout.XPi[k, :3], W))
     assert np.allclose(ev.ee_tube, tube_radii(ev.rollout.XPi, W))
     # λmax bounds every component's squared radius from above (Rayleigh quotient).
-    assert np.all(ev.tube_at_tbar**2 <= ev.norm * (1 + 1e-12))
+    assert np.all(ev.tube_at_tbar[:3] ** 2 <= ev.norm * (1 + 1e-12))
     assert ev.torque_margin > 0 and ev.joint_margin > 0
 
 

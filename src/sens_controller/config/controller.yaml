@@ -6,7 +6,7 @@ sens_controller:
     D_s: 60.0             # task damping, diagonal of D_s, 1/s
     K_I: 60.0             # integral gain, diagonal of K_I, 1/s^3 (only with integral_action)
     integral_action: false
-    k_d: 10.0             # null-space damping, 1/s (not given in the paper)
+    k_d: 30.0             # null-space damping, 1/s (not given in the paper)
     # nominal payload p_c [m, rcx, rcy, rcz, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] (kg, m, kg*m^2)
     payload_nominal: [2.0, 0.0, 0.0, 0.025, 0.0074, -1.0e-07, 0.0001, 0.0114, -5.0e-06, 0.0075]
     control_period: 0.001 # s, step of the law's integral state

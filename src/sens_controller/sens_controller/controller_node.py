@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sens_msgs.action import ExecuteTrajectory
-from sens_planner.control_law import Gains
+from sens_planner.control_law import NULL_SPACE_DAMPING, Gains
 from sens_planner.messages import trajectory_from_msg
 from sens_planner.payload import NOMINAL
 from sens_planner.trajectory import Trajectory
@@ -45,7 +45,7 @@ PARAMETERS = {  # name: (default, description)
     "D_s": (60.0, "task damping, diagonal of D_s, 1/s"),
     "K_I": (60.0, "integral gain, diagonal of K_I, 1/s^3 (used when integral_action)"),
     "integral_action": (False, "use the integral action (7)"),
-    "k_d": (10.0, "null-space damping gain k_d, 1/s"),
+    "k_d": (NULL_SPACE_DAMPING, "null-space damping gain k_d, 1/s"),
     "payload_nominal": (NOMINAL.tolist(), "nominal payload p_c the law uses (payload.py layout)"),
     "control_period": (0.001, "control period of the law's integral, s"),
     "stale_timeout": (0.005, "largest stamp gap between joint states before aborting, s"),

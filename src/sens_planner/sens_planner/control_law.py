@@ -24,6 +24,10 @@ from .payload import N_PARAMS
 TASK_DIM = 6
 REF_DIM = 3 * TASK_DIM  # s_d, ṡ_d, s̈_d
 CONTROL_PERIOD_S = 1e-3
+# Null-space damping k_d (1/s), not given in the paper. At 10 the Panda's self-motion drifts
+# up to 0.9 rad over Traj1 even at the nominal payload and, for some payloads of the
+# ellipsoid, grows until joint 3 hits its limit; at 30 the worst of 30 draws stays at 0.7 rad.
+NULL_SPACE_DAMPING = 30.0
 
 
 def _diag6(value) -> np.ndarray:
@@ -43,7 +47,7 @@ class Gains:
     K_s: np.ndarray = field(default_factory=lambda: np.full(TASK_DIM, 480.0))
     D_s: np.ndarray = field(default_factory=lambda: np.full(TASK_DIM, 60.0))
     K_I: np.ndarray = field(default_factory=lambda: np.zeros(TASK_DIM))
-    k_d: float = 10.0
+    k_d: float = NULL_SPACE_DAMPING
 
     def __post_init__(self):
         for name in ("K_s", "D_s", "K_I"):
@@ -52,7 +56,7 @@ class Gains:
             raise ValueError(f"k_d must be finite and >= 0, got {self.k_d!r}")
 
     @classmethod
-    def paper(cls, integral: bool = False, k_d: float = 10.0) -> Gains:
+    def paper(cls, integral: bool = False, k_d: float = NULL_SPACE_DAMPING) -> Gains:
         """K_s = 480 I6, D_s = 60 I6, and K_I = 60 I6 when `integral`."""
         return cls(K_I=np.full(TASK_DIM, 60.0 if integral else 0.0), k_d=k_d)
 

@@ -26,7 +26,7 @@ from .control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
 from .dynamics import Dynamics
 from .payload import N_PARAMS, UncertainPayload
 from .robot import REACH_M, SHOULDER_M
-from .trajectory import Trajectory, TrajectorySpec
+from .trajectory import TBAR_FINAL, Trajectory, TrajectorySpec
 from .tubes import sensitivity_norm, tube_radii
 
 SOLVERS = {
@@ -38,6 +38,15 @@ SOLVERS = {
 
 
 ACTIVE_MARGIN = 0.05  # constraints this far (fraction of the limit) from active are screened
+
+
+def norm_rows(spec: TrajectorySpec) -> slice:
+    """Rows of X = [r_e, v_e] whose sensitivity the norm (14) measures at t̄.
+
+    As in the paper's Sect. IV: the EE position for t̄ = t_f (Traj1, Traj2: at rest on the
+    target), position and linear velocity for t̄ = t_w (Traj3: passing with a velocity).
+    """
+    return slice(0, 3) if spec.tbar_kind == TBAR_FINAL else slice(0, 6)
 
 
 class PlanningError(ValueError):
@@ -148,12 +157,12 @@ class Planner:
         refs = traj.references(loop.dt)
         x0 = np.r_[traj.start_joints, np.zeros(loop.nx - self.robot.nq)]
         ro = loop.simulate(x0, refs, traj.reference_orientation, *self._law_inputs())
-        return self._evaluation(ro, int(round(traj.spec.tbar / loop.dt)))
+        return self._evaluation(ro, int(round(traj.spec.tbar / loop.dt)), norm_rows(traj.spec))
 
     def _law_inputs(self):
         return self.config.payload.nominal, self.config.gains.vector()
 
-    def _evaluation(self, ro: Rollout, k_bar: int) -> Evaluation:
+    def _evaluation(self, ro: Rollout, k_bar: int, rows: slice) -> Evaluation:
         W = self.config.payload.W
         robot = self.robot
         torque_tube = tube_radii(ro.Theta, W)
@@ -166,7 +175,7 @@ class Planner:
         return Evaluation(
             rollout=ro,
             tbar_index=k_bar,
-            norm=float(sensitivity_norm(ro.XPi[k_bar], W)),
+            norm=float(sensitivity_norm(ro.XPi[k_bar, rows], W)),
             ee_tube=tube_radii(ro.XPi, W),
             torque_tube=torque_tube,
             joint_tube=joint_tube,
@@ -325,7 +334,7 @@ class _OptProblem:
         xs, Pis, us, Thetas, _, XPis = rollout(
             x0, np.zeros((loop.nx, N_PARAMS)), refs, init.reference_orientation, p_c, gains, dt
         )
-        XPi_bar = XPis[:, k_bar * N_PARAMS : (k_bar + 1) * N_PARAMS]
+        XPi_bar = XPis[norm_rows(spec), k_bar * N_PARAMS : (k_bar + 1) * N_PARAMS]
         delta_sq = cfg.payload.delta[None, :] ** 2
 
         def radii(stacked, rows):

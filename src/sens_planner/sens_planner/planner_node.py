@@ -20,7 +20,7 @@ from rclpy.node import Node
 from sens_msgs.msg import PlanProgress
 from sens_msgs.srv import PlanTrajectory
 
-from .control_law import Gains
+from .control_law import NULL_SPACE_DAMPING, Gains
 from .messages import payload_from_msg, trajectory_to_msg, tube_to_msg
 from .payload import InvalidPayload, UncertainPayload
 from .planner import Planner, PlannerConfig, PlanningError, Progress
@@ -40,7 +40,7 @@ class PlannerNode(Node):
         self.declare_parameter("time_budget", PlannerConfig.time_budget)
         self.declare_parameter("max_iterations", PlannerConfig.max_iterations)
         self.declare_parameter("plan_dt", PlannerConfig.plan_dt)
-        self.declare_parameter("k_d", 10.0)
+        self.declare_parameter("k_d", NULL_SPACE_DAMPING)
         self._planners: dict[tuple, Planner] = {}
         self._solve_lock = threading.Lock()
         self._stopping = threading.Event()

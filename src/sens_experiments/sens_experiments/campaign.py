@@ -1,0 +1,285 @@
+"""`sens-campaign`: the paper's Monte Carlo experiments, in process (MuJoCo + the controller core).
+
+Per case (INIT / OPT, with and without integral action, optionally with 5 s of extra time
+after t_f), N payloads drawn uniformly inside the ellipsoid (11) with a seed, the same draws
+for every case. Each run is MuJoCo with the true payload, driven by the controller node's
+own core (`sens_controller.execution.TorqueController`, the one control law at p_c) on the
+planned trajectory; the errors are measured at t̄ like the controller reports them. Runs are
+spread over local worker processes; Ctrl-C keeps the runs done so far.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from panda_sim.mujoco_model import PandaSim
+from sens_controller.execution import RUNNING, ControllerConfig, TorqueController
+from sens_planner.cli import PRESETS
+from sens_planner.control_law import Gains
+from sens_planner.payload import UncertainPayload
+from sens_planner.planner import Planner, PlannerConfig, PlanningError
+from sens_planner.robot import READY_JOINTS
+from sens_planner.trajectory import Trajectory, TrajectorySpec
+
+from .report import write_report
+
+STEP_NS = 1_000_000
+SAVE_EVERY = 5  # keep every 5th step (5 ms) of each run for the figures and the tube check
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    method: str  # "init" | "opt"
+    integral: bool
+    extra_time: float = 0.0  # s tracked after t_f
+
+
+CASES = {
+    c.name: c
+    for c in [
+        Case("init", "init", False),
+        Case("opt", "opt", False),
+        Case("init_i", "init", True),
+        Case("opt_i", "opt", True),
+        Case("init_i_5s", "init", True, 5.0),
+        Case("opt_i_5s", "opt", True, 5.0),
+    ]
+}
+DEFAULT_CASES = ("init", "opt", "init_i", "opt_i")
+
+
+@dataclass
+class RunResult:
+    case: str
+    sample: int
+    payload: list
+    position_error: list  # r_e - r_d at t̄, m, base frame
+    velocity_error: list  # v_e - v_d at t̄, m/s
+    t: np.ndarray  # saved times, s
+    ee: np.ndarray  # (n, 6) r_e, v_e
+    tau: np.ndarray  # (n, 7)
+
+
+def plan_case(case: Case, spec: TrajectorySpec, q0, solver: str, log) -> tuple[Trajectory, dict]:
+    """The case's trajectory, planned for its gains, and its predicted tubes (1 kHz)."""
+    planner = Planner(PlannerConfig(gains=Gains.paper(case.integral)))
+    result = planner.plan(spec, q0, case.method, solver)
+    ev = result.evaluation
+    log(
+        f"  {case.name}: norm {ev.norm:.3e} (INIT {result.init_evaluation.norm:.3e}), "
+        f"{result.solve_seconds:.1f} s"
+    )
+    tubes = {
+        "t": ev.rollout.t[: ev.ee_tube.shape[0]],
+        "ee_nominal": ev.rollout.X,
+        "ee_radius": ev.ee_tube,
+        "tau_nominal": ev.rollout.u,
+        "tau_radius": ev.torque_tube,
+        "norm": ev.norm,
+        "tube_at_tbar": ev.tube_at_tbar,
+        "tbar": spec.tbar,
+    }
+    return result.trajectory, tubes
+
+
+@cache
+def _worker_models():
+    return PandaSim()
+
+
+def simulate_run(case: Case, traj: Trajectory, sample: int, payload: np.ndarray) -> RunResult:
+    """One run: MuJoCo with `payload`, the controller core with the nominal model."""
+    sim = _worker_models()
+    gains = Gains.paper(case.integral)
+    controller = TorqueController(ControllerConfig(gains=gains, extra_time=case.extra_time))
+    sim.set_payload(payload)
+    sim.reset(traj.start_joints)
+    controller.update(-STEP_NS, sim.q, sim.v)  # the state at rest before the start
+    run = controller.start(traj)
+    saved_t, saved_ee, saved_tau = [], [], []
+    k = 0
+    while run.status == RUNNING:
+        tau, _, ee = controller.update(k * STEP_NS, sim.q, sim.v)
+        if k % SAVE_EVERY == 0:
+            saved_t.append(ee[0])
+            saved_ee.append(ee[1:])
+            saved_tau.append(tau)
+        sim.step(tau)
+        k += 1
+    outcome = run.outcome
+    if not outcome.success:
+        raise RuntimeError(f"{case.name} sample {sample}: {outcome.message}")
+    return RunResult(
+        case.name,
+        sample,
+        payload.tolist(),
+        outcome.position_error.tolist(),
+        outcome.velocity_error.tolist(),
+        np.array(saved_t),
+        np.array(saved_ee),
+        np.array(saved_tau),
+    )
+
+
+def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
+    pos = np.linalg.norm([r.position_error for r in runs], axis=1)
+    vel = np.linalg.norm([r.velocity_error for r in runs], axis=1)
+    coverage, worst = _tube_coverage(runs, tubes)
+    return {
+        "case": case.name,
+        "method": case.method,
+        "integral": case.integral,
+        "extra_time": case.extra_time,
+        "runs": len(runs),
+        "position_error_mean": float(pos.mean()),
+        "position_error_std": float(pos.std()),
+        "position_error_max": float(pos.max()),
+        "velocity_error_mean": float(vel.mean()),
+        "velocity_error_max": float(vel.max()),
+        "norm": tubes["norm"],
+        "tube_radius_tbar": tubes["tube_at_tbar"][:3].tolist(),
+        "tube_coverage_xyz": coverage,
+        "tube_worst_violation_m": worst,
+    }
+
+
+def _tube_coverage(runs: list[RunResult], tubes: dict) -> tuple[list[float], float]:
+    """Fraction of saved EE positions inside the predicted tube (per axis), worst excess (m)."""
+    t_pred = tubes["t"]
+    inside, total, worst = np.zeros(3), 0, 0.0
+    for r in runs:
+        mask = r.t <= t_pred[-1] + 1e-9
+        idx = np.clip(np.round(r.t[mask] / (t_pred[1] - t_pred[0])).astype(int), 0, len(t_pred) - 1)
+        dev = np.abs(r.ee[mask, :3] - tubes["ee_nominal"][idx, :3])
+        radius = tubes["ee_radius"][idx, :3]
+        inside += (dev <= radius + 1e-12).sum(axis=0)
+        total += mask.sum()
+        worst = max(worst, float(np.max(dev - radius)))
+    return (inside / max(total, 1)).tolist(), max(worst, 0.0)
+
+
+def run_campaign(args, log=print) -> dict:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    q0 = np.asarray(READY_JOINTS)
+    cases = [CASES[name] for name in args.cases]
+    if args.trajectory:
+        base = Trajectory.load(args.trajectory)
+        spec, q0 = base.spec, base.start_joints
+    else:
+        start, _ = Planner().start_pose(q0)
+        preset = PRESETS.get(args.preset, {})
+        target = args.target if args.target is not None else preset["target"]
+        spec = TrajectorySpec(
+            start,
+            target,
+            tbar_kind=preset.get("tbar", "tf"),
+            t_w=preset.get("t_w"),
+            velocity=preset.get("velocity"),
+        )
+    samples = UncertainPayload().sample(args.runs, np.random.default_rng(args.seed))
+    log(f"planning {len(cases)} cases ...")
+    plans = {c.name: plan_case(c, spec, q0, args.solver, log) for c in cases}
+    for c in cases:
+        plans[c.name][0].save(out / f"{c.name}.traj.json")
+    jobs = [(c, i) for c in cases for i in range(args.runs)]
+    results: dict[str, list[RunResult]] = {c.name: [] for c in cases}
+    log(f"running {len(jobs)} simulations on {args.workers} workers ...")
+    start = time.perf_counter()
+    done = 0
+    interrupted = False
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        futures = [pool.submit(simulate_run, c, plans[c.name][0], i, samples[i]) for c, i in jobs]
+        try:
+            for future in as_completed(futures):
+                r = future.result()
+                results[r.case].append(r)
+                done += 1
+                _progress(done, len(jobs), start)
+        except KeyboardInterrupt:
+            interrupted = True
+            for f in futures:
+                f.cancel()
+            log("\ninterrupted: keeping the runs done so far")
+    sys.stderr.write("\n")
+    summary = {
+        "spec": {
+            k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(spec).items()
+        },
+        "runs_per_case": args.runs,
+        "seed": args.seed,
+        "interrupted": interrupted,
+        "cases": [
+            _case_summary(c, sorted(results[c.name], key=lambda r: r.sample), plans[c.name][1])
+            for c in cases
+            if results[c.name]
+        ],
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_report(out, summary, results, {name: p[1] for name, p in plans.items()})
+    return summary
+
+
+def _progress(done: int, total: int, start: float) -> None:
+    width = 30
+    filled = int(width * done / total)
+    rate = done / max(time.perf_counter() - start, 1e-9)
+    eta = (total - done) / rate if rate > 0 else 0
+    sys.stderr.write(
+        f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
+        f"runs, {rate:.1f}/s, {eta:.0f} s left "
+    )
+    sys.stderr.flush()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sens-campaign", description=__doc__.splitlines()[0])
+    what = p.add_mutually_exclusive_group()
+    what.add_argument(
+        "--trajectory", type=Path, help="a sens-plan file: its spec is re-planned per case"
+    )
+    what.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"))
+    what.add_argument("--preset", choices=sorted(PRESETS), default="traj1")
+    p.add_argument(
+        "--cases",
+        type=lambda s: s.split(","),
+        default=list(DEFAULT_CASES),
+        help=f"comma-separated, of {', '.join(CASES)} (default {','.join(DEFAULT_CASES)})",
+    )
+    p.add_argument("--runs", type=int, default=30, help="perturbed runs per case (default 30)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--solver", default="gradient")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes")
+    p.add_argument("--out", type=Path, default=Path("bags/campaign"))
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    unknown = [c for c in args.cases if c not in CASES]
+    if unknown:
+        parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
+    if args.runs < 1 or args.workers < 1:
+        parser.error("--runs and --workers must be at least 1")
+    try:
+        summary = run_campaign(args, log=lambda *a: print(*a, file=sys.stderr, flush=True))
+    except (PlanningError, ValueError) as err:
+        print(f"sens-campaign: error: {err}", file=sys.stderr)
+        return 2
+    print((Path(args.out) / "report.md").read_text())
+    return 1 if summary["interrupted"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

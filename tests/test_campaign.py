@@ -1,0 +1,51 @@
+"""The in-process campaign: runs equal the planner's closed loop, and the report is written."""
+
+import json
+
+import numpy as np
+
+from sens_experiments.campaign import CASES, build_parser, run_campaign, simulate_run
+from sens_planner.closed_loop import ClosedLoop
+from sens_planner.control_law import Gains
+from sens_planner.payload import UncertainPayload
+from sens_planner.trajectory import Trajectory
+
+
+def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(dynamics, tmp_path):
+    args = build_parser().parse_args(
+        ["--cases", "init", "--runs", "3", "--workers", "1", "--out", str(tmp_path)]
+    )
+    summary = run_campaign(args, log=lambda *a: None)
+    (case,) = summary["cases"]
+    traj = Trajectory.load(tmp_path / "init.traj.json")
+    samples = UncertainPayload().sample(3, np.random.default_rng(0))
+    loop = ClosedLoop(dynamics)
+    refs = traj.references(loop.dt)
+    x0 = np.r_[traj.start_joints, np.zeros(loop.nx - loop.nq)]
+    errors = []
+    for i, p in enumerate(samples):
+        run = simulate_run(CASES["init"], traj, i, p)  # MuJoCo + the controller node's core
+        ro = loop.simulate(
+            x0,
+            refs,
+            traj.reference_orientation,
+            UncertainPayload().nominal,
+            Gains.paper().vector(),
+            p=p,
+        )
+        k = round(traj.duration / loop.dt)
+        expected = ro.X[k, :3] - traj.spec.target
+        assert np.abs(np.array(run.position_error) - expected).max() <= 1e-9
+        errors.append(np.linalg.norm(expected))
+    assert np.isclose(case["position_error_mean"], np.mean(errors), rtol=1e-9)
+    # Every run stays inside the predicted tube at t̄ for these small perturbations.
+    assert all(e <= np.linalg.norm(case["tube_radius_tbar"]) for e in errors)
+    assert json.loads((tmp_path / "summary.json").read_text())["runs_per_case"] == 3
+    for name in [
+        "report.md",
+        "paths_3d.png",
+        "errors_histogram.png",
+        "tubes_ee.png",
+        "tubes_torque.png",
+    ]:
+        assert (tmp_path / name).stat().st_size > 0
