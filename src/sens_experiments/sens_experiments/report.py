@@ -62,11 +62,16 @@ def markdown(summary: dict) -> str:
             )
             tube = ", ".join(f"{100 * (1 - y / x):+.0f} %" for x, y in zip(ta, tb, strict=True))
             rows.append(
-                f"- {b} vs {a}: mean final position error {100 * (1 - pb / pa):+.0f} % "
-                f"(lower is better: + means {b} is better), velocity error "
-                f"{100 * (1 - vb / va):+.0f} %, tube radius at t̄ x, y, z {tube}"
+                f"- {b} vs {a}: mean final position error {1e3 * pa:.3f} -> {1e3 * pb:.3f} mm "
+                f"({_change(pa, pb)}), velocity error {1e3 * va:.3f} -> {1e3 * vb:.3f} mm/s "
+                f"({_change(va, vb)}), tube radius at t̄ x, y, z "
+                + ", ".join(_change(x, y) for x, y in zip(ta, tb, strict=True))
             )
     return "\n".join(rows) + "\n"
+
+
+def _change(before: float, after: float) -> str:
+    return f"{100 * (after / before - 1):+.0f} %"
 
 
 def write_report(out: Path, summary: dict, results: dict, tubes: dict) -> None:
