@@ -25,6 +25,7 @@ import casadi as cs
 import numpy as np
 
 from sens_planner.closed_loop import ClosedLoop
+from sens_planner.compiled import compiled
 from sens_planner.control_law import CONTROL_PERIOD_S, TASK_DIM, Gains
 from sens_planner.dynamics import Dynamics
 from sens_planner.payload import NOMINAL, check_physical
@@ -98,16 +99,19 @@ class TorqueController:
         self.dynamics = dynamics or Dynamics()
         loop = ClosedLoop(self.dynamics, self.config.control_period)
         self.law = loop.law.function  # the one control law, built once
-        # One call per state: the law's Function applied symbolically (same expression graph,
-        # bit-identical outputs) and the closed loop's EE state X = [r_e, v_e].
+        # One call per state: the law's Function applied symbolically (same expression graph)
+        # and the closed loop's EE state X = [r_e, v_e], compiled to C (cached on disk): at
+        # 1 kHz the interpreted graph would take most of the period.
         ins = [cs.SX.sym(self.law.name_in(i), self.law.sparsity_in(i)) for i in range(8)]
         X = loop.ee_state_sx(cs.vertcat(ins[0], ins[1]))
-        self.step = cs.Function(
-            "controller_step",
-            ins,
-            [*self.law(*ins), X],
-            self.law.name_in(),
-            [*self.law.name_out(), "X"],
+        self.step = compiled(
+            cs.Function(
+                "controller_step",
+                ins,
+                [*self.law(*ins), X],
+                self.law.name_in(),
+                [*self.law.name_out(), "X"],
+            )
         )
         self.nq = loop.nq
         self.tau_max = self.dynamics.robot.tau_max
