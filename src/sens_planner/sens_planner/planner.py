@@ -70,6 +70,7 @@ class PlannerConfig:
     solver: str = "gradient"
     max_iterations: int = 200
     time_budget: float = 60.0  # s
+    ftol_rel: float = 1e-5  # stop when an iteration improves the norm by less than this
     ks_rho: float = 200.0
     joint_margin: float = 0.05  # rad kept from each joint limit
     # OPT's snap cost (17) may grow to this many times INIT's: without a bound the optimizer
@@ -273,7 +274,7 @@ class Planner:
         opt.set_upper_bounds(problem.z_bound)
         opt.set_maxeval(cfg.max_iterations)
         opt.set_maxtime(time_budget)
-        opt.set_ftol_rel(1e-4)
+        opt.set_ftol_rel(cfg.ftol_rel)
         if solver == "cobyla":
             opt.set_initial_step(0.2 * problem.z_bound)
         try:
