@@ -8,6 +8,7 @@ from sens_experiments.campaign import CASES, build_parser, run_campaign, simulat
 from sens_planner.closed_loop import ClosedLoop
 from sens_planner.control_law import Gains
 from sens_planner.payload import UncertainPayload
+from sens_planner.recording import read_run
 from sens_planner.trajectory import Trajectory
 
 
@@ -49,3 +50,11 @@ def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(dynamic
         "tubes_torque.png",
     ]:
         assert (tmp_path / name).stat().st_size > 0
+    # One bag per run, with the live topics and the run's metadata.
+    bag = read_run(tmp_path / "init" / "run_001.mcap")
+    meta = bag["metadata"]
+    assert meta["case"] == "init" and meta["sample"] == "1" and meta["seed"] == "0"
+    assert np.allclose([float(x) for x in meta["payload"].split()], samples[1])
+    states = bag["topics"]["/joint_states"]
+    assert len(states["stamp_ns"]) == len(bag["topics"]["/effort_commands"]["data"]) + 1
+    assert np.allclose(states["position"][0], traj.start_joints)

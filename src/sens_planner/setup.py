@@ -21,6 +21,7 @@ setup(
         "console_scripts": [
             "sens-plan = sens_planner.cli:main",
             "planner_node = sens_planner.planner_node:main",
+            "sens-replay = sens_planner.replay:main",
         ],
     },
 )

@@ -27,13 +27,14 @@ from sens_planner.cli import PRESETS
 from sens_planner.control_law import Gains
 from sens_planner.payload import UncertainPayload
 from sens_planner.planner import Planner, PlannerConfig, PlanningError
+from sens_planner.recording import run_metadata, write_run
 from sens_planner.robot import READY_JOINTS
 from sens_planner.trajectory import Trajectory, TrajectorySpec
 
 from .report import write_report
 
 STEP_NS = 1_000_000
-SAVE_EVERY = 5  # keep every 5th step (5 ms) of each run for the figures and the tube check
+SAVE_EVERY = 5  # every 5th step (5 ms) of a run is kept for the figures and the tube check
 
 
 @dataclass(frozen=True)
@@ -97,8 +98,18 @@ def _worker_models():
     return PandaSim()
 
 
-def simulate_run(case: Case, traj: Trajectory, sample: int, payload: np.ndarray) -> RunResult:
-    """One run: MuJoCo with `payload`, the controller core with the nominal model."""
+def simulate_run(
+    case: Case,
+    traj: Trajectory,
+    sample: int,
+    payload: np.ndarray,
+    bag: Path | None = None,
+    seed: int = 0,
+) -> RunResult:
+    """One run: MuJoCo with `payload`, the controller core with the nominal model.
+
+    With `bag`, the whole 1 kHz run is recorded there as the live nodes publish it.
+    """
     sim = _worker_models()
     gains = Gains.paper(case.integral)
     controller = TorqueController(ControllerConfig(gains=gains, extra_time=case.extra_time))
@@ -106,28 +117,44 @@ def simulate_run(case: Case, traj: Trajectory, sample: int, payload: np.ndarray)
     sim.reset(traj.start_joints)
     controller.update(-STEP_NS, sim.q, sim.v)  # the state at rest before the start
     run = controller.start(traj)
-    saved_t, saved_ee, saved_tau = [], [], []
+    qs, vs, taus, refs, ees = [], [], [], [], []
     k = 0
     while run.status == RUNNING:
-        tau, _, ee = controller.update(k * STEP_NS, sim.q, sim.v)
-        if k % SAVE_EVERY == 0:
-            saved_t.append(ee[0])
-            saved_ee.append(ee[1:])
-            saved_tau.append(tau)
+        q, v = sim.q, sim.v
+        tau, ref, ee = controller.update(k * STEP_NS, q, v)
+        for rows, row in ((qs, q), (vs, v), (taus, tau), (refs, ref), (ees, ee)):
+            rows.append(row)
         sim.step(tau)
         k += 1
     outcome = run.outcome
     if not outcome.success:
         raise RuntimeError(f"{case.name} sample {sample}: {outcome.message}")
+    ees, taus = np.array(ees), np.array(taus)
+    if bag is not None:
+        qs.append(sim.q)
+        vs.append(sim.v)
+        meta = run_metadata(
+            case.name,
+            traj.spec.target,
+            traj.spec.tbar,
+            payload,
+            sample,
+            seed,
+            method=case.method,
+            integral=case.integral,
+            extra_time=case.extra_time,
+        )
+        t = np.arange(len(qs)) * STEP_NS * 1e-9
+        write_run(bag, t, np.array(qs), np.array(vs), taus, np.array(refs), ees, meta)
     return RunResult(
         case.name,
         sample,
         payload.tolist(),
         outcome.position_error.tolist(),
         outcome.velocity_error.tolist(),
-        np.array(saved_t),
-        np.array(saved_ee),
-        np.array(saved_tau),
+        ees[::SAVE_EVERY, 0],
+        ees[::SAVE_EVERY, 1:],
+        taus[::SAVE_EVERY],
     )
 
 
@@ -192,6 +219,7 @@ def run_campaign(args, log=print) -> dict:
     plans = {c.name: plan_case(c, spec, q0, args.solver, log) for c in cases}
     for c in cases:
         plans[c.name][0].save(out / f"{c.name}.traj.json")
+        (out / c.name).mkdir(exist_ok=True)
     jobs = [(c, i) for c in cases for i in range(args.runs)]
     results: dict[str, list[RunResult]] = {c.name: [] for c in cases}
     log(f"running {len(jobs)} simulations on {args.workers} workers ...")
@@ -199,7 +227,18 @@ def run_campaign(args, log=print) -> dict:
     done = 0
     interrupted = False
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(simulate_run, c, plans[c.name][0], i, samples[i]) for c, i in jobs]
+        futures = [
+            pool.submit(
+                simulate_run,
+                c,
+                plans[c.name][0],
+                i,
+                samples[i],
+                out / c.name / f"run_{i:03d}.mcap" if args.record else None,
+                args.seed,
+            )
+            for c, i in jobs
+        ]
         try:
             for future in as_completed(futures):
                 r = future.result()
@@ -261,6 +300,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", default="gradient")
     p.add_argument("--workers", type=int, default=2, help="local worker processes")
     p.add_argument("--out", type=Path, default=Path("bags/campaign"))
+    p.add_argument(
+        "--no-record",
+        dest="record",
+        action="store_false",
+        help="do not write one MCAP bag per run under OUT/<case>/",
+    )
     return p
 
 

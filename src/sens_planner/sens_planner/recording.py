@@ -1,0 +1,532 @@
+"""Runs as ROS 2 MCAP files: `BagWriter`, `write_run`, `TopicRecorder` write them, `read_run` reads.
+
+The files are what rosbag2's MCAP storage writes, so `ros2 bag info/play`, Foxglove and
+`rosbags` read them: profile `ros2`; one schema per message type, named `pkg/msg/Type`,
+encoding `ros2msg`, text = the installed `.msg` file followed by every nested type once as a
+`MSG: pkg/Type` block (rosbag2's message definition cache, same order); one channel per topic,
+message encoding `cdr` (the bytes of `rclpy.serialization.serialize_message`), channel
+metadata `offered_qos_profiles` (rosbag2's YAML, bag metadata version 9) and `topic_type_hash`
+(RIHS01); zstd chunks of `CHUNK_SIZE` bytes, so a file cut short by a crash still reads up to
+its last whole chunk. The metadata record `sensplan` (written first) describes the run; at
+close come the record `rosbag2` (`serialized_metadata`: what rosbag2 writes as metadata.yaml)
+and the summary (Statistics, indexes).
+
+ROS-free except for rclpy's serialization, QoS and message classes, and `TopicRecorder`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import struct
+import sys
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache, partial
+from pathlib import Path
+
+import mcap
+import numpy as np
+import yaml
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
+from mcap.records import Channel, Footer, McapRecord, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.duration import Infinite
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from .robot import EE_FRAME, URDF_REPO_PATH, Robot
+
+CHUNK_SIZE = 128 * 1024  # bytes, about 0.3 s of a 1 kHz run: what a crash can lose
+LIBRARY = f"sensplan (mcap-python {mcap.__version__})"
+ROS_DISTRO = "jazzy"
+ROSBAG2_VERSION = 9  # bag metadata version of Jazzy's rosbag2
+SENSPLAN_RECORD = "sensplan"
+SENSPLAN_KEYS = ("case", "target", "tbar", "payload", "sample", "seed", "urdf", "ee_frame")
+MAGIC = b"\x89MCAP0\r\n"
+
+# The topics the live nodes publish (sim_node, controller_node), as write_run writes them.
+RUN_TOPICS = {
+    "/joint_states": JointState,
+    "/effort_commands": Float64MultiArray,
+    "/sens_controller/reference": Float64MultiArray,
+    "/sens_controller/ee_state": Float64MultiArray,
+}
+# What a Fast DDS endpoint reports for the live nodes' publishers (DDS does not tell history
+# and depth), so in-process and live recordings carry the same offered QoS.
+LIVE_OFFER = QoSProfile(
+    history=HistoryPolicy.UNKNOWN,
+    depth=0,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+    deadline=Infinite,
+    lifespan=Infinite,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+    liveliness_lease_duration=Infinite,
+)
+RECORDER_DEPTH = 10_000  # messages queued per subscription: 10 s of 1 kHz states
+
+
+class BagError(ValueError):
+    """A file that is not a readable MCAP recording."""
+
+
+# ---- metadata ------------------------------------------------------------------------------
+def _floats(values, n: int) -> str:
+    values = np.asarray(values, dtype=float).ravel()
+    if values.size != n:
+        raise ValueError(f"expected {n} values, got {values.size}")
+    return " ".join(repr(float(x)) for x in values)
+
+
+def run_metadata(case, target_m, tbar_s, payload, sample=-1, seed=0, **extra) -> dict[str, str]:
+    """The `sensplan` metadata of one run as strings (target "x y z" in m, base frame)."""
+    values = {
+        "case": str(case),
+        "target": _floats(target_m, 3),
+        "tbar": repr(float(tbar_s)),
+        "payload": _floats(payload, 10),
+        "sample": str(int(sample)),
+        "seed": str(int(seed)),
+        "urdf": URDF_REPO_PATH,
+        "ee_frame": EE_FRAME,
+    }
+    values.update((key, str(value)) for key, value in extra.items())
+    return values
+
+
+def _checked_metadata(metadata: Mapping[str, str]) -> dict[str, str]:
+    full = dict(metadata)
+    full.setdefault("urdf", URDF_REPO_PATH)
+    full.setdefault("ee_frame", EE_FRAME)
+    missing = [key for key in SENSPLAN_KEYS if key not in full]
+    if missing:
+        raise ValueError(f"sensplan metadata lacks {missing} (see run_metadata)")
+    wrong = [key for key, value in full.items() if not isinstance(value, str)]
+    if wrong:
+        raise ValueError(f"sensplan metadata values must be strings: {wrong}")
+    return full
+
+
+# ---- message definitions -------------------------------------------------------------------
+_TYPE_NAME = re.compile(r"^([a-zA-Z]\w*)/(?:msg/)?([a-zA-Z]\w*)$")
+_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")  # rosbag2's
+PRIMITIVES = frozenset(
+    "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 "
+    "string wstring".split()
+)
+
+
+def type_name(msg_type: type) -> str:
+    """`pkg/msg/Type` of a generated rclpy message class."""
+    package, kind = msg_type.__module__.split(".")[:2]
+    return f"{package}/{kind}/{msg_type.__name__}"
+
+
+def _interface_file(name: str, suffix: str) -> Path:
+    """share/<pkg>/msg/<Type><suffix> of `pkg/Type` or `pkg/msg/Type`."""
+    match = _TYPE_NAME.match(name)
+    if match is None:
+        raise ValueError(f"not a message type name: {name!r}")
+    package, type_ = match.groups()
+    try:
+        share = Path(get_package_share_directory(package))
+    except (PackageNotFoundError, OSError):  # AMENT_PREFIX_PATH unset: this venv's share/
+        share = Path(sys.prefix) / "share" / package
+    path = share / "msg" / f"{type_}{suffix}"
+    if not path.is_file():
+        raise ValueError(f"no {suffix} file for {name} (looked for {path})")
+    return path
+
+
+def _dependencies(text: str, package: str) -> set[str]:
+    """The nested message types a .msg text names, as `pkg/Type`."""
+    found = (t for t in _FIELD_TYPE.findall(text) if t not in PRIMITIVES)
+    return {t if "/" in t else f"{package}/{t}" for t in found}
+
+
+@lru_cache
+def message_definition(name: str) -> str:
+    """Schema text of `name`: its .msg, then each nested type once as a `MSG: pkg/Type` block."""
+    seen: set[str] = set()
+
+    def with_dependencies(type_: str) -> str:
+        text = _interface_file(type_, ".msg").read_text()
+        for dep in sorted(_dependencies(text, type_.split("/")[0])):
+            if dep not in seen:
+                seen.add(dep)
+                text += f"\n{'=' * 80}\nMSG: {dep}\n" + with_dependencies(dep)
+        return text
+
+    return with_dependencies(name)
+
+
+@lru_cache
+def type_hash(name: str) -> str:
+    """RIHS01 hash of `name` from the interface's generated .json ('' when none is installed)."""
+    try:
+        hashes = json.loads(_interface_file(name, ".json").read_text()).get("type_hashes", [])
+    except ValueError:
+        return ""
+    return next((h["hash_string"] for h in hashes if h["type_name"] == name), "")
+
+
+def _qos_dict(profile: QoSProfile) -> dict:
+    """One offered QoS profile as rosbag2 (metadata version 9) writes it."""
+
+    def duration(d) -> dict:
+        sec, nsec = divmod(d.nanoseconds, 1_000_000_000)
+        return {"sec": sec, "nsec": nsec}
+
+    return {
+        "history": profile.history.name.lower(),
+        "depth": profile.depth,
+        "reliability": profile.reliability.name.lower(),
+        "durability": profile.durability.name.lower(),
+        "deadline": duration(profile.deadline),
+        "lifespan": duration(profile.lifespan),
+        "liveliness": profile.liveliness.name.lower(),
+        "liveliness_lease_duration": duration(profile.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": profile.avoid_ros_namespace_conventions,
+    }
+
+
+class _Dumper(yaml.SafeDumper):
+    def ignore_aliases(self, data) -> bool:
+        return True  # no &anchors: plain YAML as yaml-cpp writes it
+
+
+def _yaml(data) -> str:
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=False)
+
+
+# ---- writing -------------------------------------------------------------------------------
+@dataclass
+class _Topic:
+    channel_id: int
+    type_name: str
+    offered_qos: list[dict]
+    count: int = 0
+
+
+class BagWriter:
+    """One ROS 2 MCAP file being written; a context manager (the file is complete after close)."""
+
+    def __init__(self, path, metadata: Mapping[str, str], *, chunk_size: int = CHUNK_SIZE):
+        self.path = Path(path)
+        self.metadata = _checked_metadata(metadata)
+        self._mcap = Writer(str(self.path), chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._mcap.start(profile="ros2", library=LIBRARY)
+        self._mcap.add_metadata(SENSPLAN_RECORD, self.metadata)
+        self._schemas: dict[str, int] = {}
+        self._topics: dict[str, _Topic] = {}
+        self._start_ns: int | None = None  # first and last log time
+        self._end_ns: int | None = None
+        self._closed = False
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()  # also after an exception: the file stays complete
+
+    def add_topic(
+        self, topic: str, type_name: str, offered_qos: Sequence[QoSProfile] = (LIVE_OFFER,)
+    ) -> None:
+        """Register `topic` (the first write does it otherwise) with its publishers' QoS."""
+        if topic in self._topics:
+            raise ValueError(f"topic {topic} is already registered")
+        schema_id = self._schemas.get(type_name)
+        if schema_id is None:
+            text = message_definition(type_name).encode()
+            schema_id = self._mcap.register_schema(type_name, "ros2msg", text)
+            self._schemas[type_name] = schema_id
+        qos = [_qos_dict(p) for p in offered_qos]
+        channel_meta = {"offered_qos_profiles": _yaml(qos), "topic_type_hash": type_hash(type_name)}
+        channel_id = self._mcap.register_channel(topic, "cdr", schema_id, channel_meta)
+        self._topics[topic] = _Topic(channel_id, type_name, qos)
+
+    def write(self, topic: str, msg, stamp_ns: int, publish_time_ns: int | None = None) -> None:
+        """Write rclpy message `msg` on `topic` at log time `stamp_ns` (publish time: the same)."""
+        data = serialize_message(msg)
+        self.write_serialized(topic, type_name(type(msg)), data, stamp_ns, publish_time_ns)
+
+    def write_serialized(
+        self, topic: str, type_: str, data: bytes, stamp_ns: int, publish_time_ns=None
+    ) -> None:
+        """Write CDR bytes of message type `type_` (`pkg/msg/Type`) on `topic`."""
+        if self._closed:
+            raise ValueError(f"{self.path} is closed")
+        entry = self._topics.get(topic)
+        if entry is None:
+            self.add_topic(topic, type_)
+            entry = self._topics[topic]
+        elif entry.type_name != type_:
+            raise ValueError(f"topic {topic} carries {entry.type_name}, not {type_}")
+        entry.count += 1
+        stamp_ns = int(stamp_ns)
+        publish_ns = stamp_ns if publish_time_ns is None else int(publish_time_ns)
+        self._mcap.add_message(entry.channel_id, stamp_ns, data, publish_ns, entry.count)
+        if self._start_ns is None:
+            self._start_ns = self._end_ns = stamp_ns
+        self._start_ns, self._end_ns = min(self._start_ns, stamp_ns), max(self._end_ns, stamp_ns)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": self._rosbag2_metadata()})
+        self._mcap.finish()
+
+    def _rosbag2_metadata(self) -> str:
+        """What rosbag2 writes as metadata.yaml (without its top-level key)."""
+        start, end = (self._start_ns, self._end_ns) if self._start_ns is not None else (0, 0)
+        count = sum(t.count for t in self._topics.values())
+        span = {
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "duration": {"nanoseconds": end - start},
+        }
+        topics = [
+            {
+                "topic_metadata": {
+                    "name": name,
+                    "type": t.type_name,
+                    "serialization_format": "cdr",
+                    "offered_qos_profiles": t.offered_qos,
+                    "type_description_hash": type_hash(t.type_name),
+                },
+                "message_count": t.count,
+            }
+            for name, t in self._topics.items()
+        ]
+        return _yaml(
+            {
+                "version": ROSBAG2_VERSION,
+                "storage_identifier": "mcap",
+                "duration": span["duration"],
+                "starting_time": span["starting_time"],
+                "message_count": count,
+                "topics_with_message_count": topics,
+                "compression_format": "",  # chunk compression is the storage's own
+                "compression_mode": "",
+                "relative_file_paths": [self.path.name],
+                "files": [{"path": self.path.name, **span, "message_count": count}],
+                "custom_data": dict(self.metadata),
+                "ros_distro": ROS_DISTRO,
+            }
+        )
+
+
+def _rows(values, n_max: int, width: int, what: str) -> np.ndarray:
+    rows = np.zeros((0, width)) if values is None else np.atleast_2d(np.asarray(values, float))
+    if rows.shape[0] > n_max or rows.shape[1] != width:
+        raise ValueError(f"{what}: shape {rows.shape}, expected at most {n_max} rows of {width}")
+    return rows
+
+
+def write_run(
+    path, t, q, v, tau, reference, ee_state, metadata, *, stamps_ns=None, joint_names=None
+) -> Path:
+    """Write an in-process closed-loop run as the live nodes publish it; returns the path.
+
+    State k (time t[k] s, q[k] rad, v[k] rad/s) goes on /joint_states with effort = tau[k-1],
+    the last applied torque (zeros at k = 0), like sim_node; tau[k] (N·m) on /effort_commands,
+    reference[k] = [t, s_d, ṡ_d, s̈_d] and ee_state[k] = [t, r_e, v_e] on the controller's
+    topics. tau, reference, ee_state have one row per answered state, from state 0 (so one
+    fewer than q for a Rollout; reference/ee_state may be None). Every message has the log time
+    of its state, stamps_ns (default round(t·1e9)): sim time, as `ros2 bag record
+    --use-sim-time` records.
+    """
+    stamps = np.round(np.asarray(t, float) * 1e9) if stamps_ns is None else stamps_ns
+    stamps = np.asarray(stamps, dtype=np.int64).ravel()
+    n = stamps.size
+    names = list(joint_names or Robot().joint_names)
+    q, v = (_rows(x, n, len(names), w) for x, w in ((q, "q"), (v, "v")))
+    if q.shape[0] != n or v.shape[0] != n:
+        raise ValueError(f"q and v need one row per stamp ({n})")
+    tau = _rows(tau, n, len(names), "tau")
+    reference = _rows(reference, n, 19, "reference")
+    ee_state = _rows(ee_state, n, 7, "ee_state")
+    effort = np.vstack([np.zeros(len(names)), tau])  # effort of state k: tau[k - 1]
+    with BagWriter(path, metadata) as bag:
+        for k, stamp in enumerate(stamps.tolist()):
+            state = JointState(name=names, position=q[k].tolist(), velocity=v[k].tolist())
+            state.effort = effort[min(k, len(effort) - 1)].tolist()
+            state.header.stamp.sec, state.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+            bag.write("/joint_states", state, stamp)
+            for topic, rows in (
+                ("/effort_commands", tau),
+                ("/sens_controller/reference", reference),
+                ("/sens_controller/ee_state", ee_state),
+            ):
+                if k < len(rows):
+                    bag.write(topic, Float64MultiArray(data=rows[k].tolist()), stamp)
+    return Path(path)
+
+
+class TopicRecorder(Node):
+    """A node that writes every message of `topics` [(name, message class)] to `bag`.
+
+    `TopicRecorder(bag, RUN_TOPICS.items())` records what write_run writes for a live run.
+
+    Reliable subscriptions with a deep queue, raw bytes (nothing is deserialised); log time =
+    the node's clock at reception (sim time with use_sim_time, like `ros2 bag record
+    --use-sim-time`), publish time = the publisher's source timestamp; each channel carries the
+    QoS its publishers offered. The caller spins it, and closes the bag after destroying it.
+    """
+
+    def __init__(self, bag: BagWriter, topics, node_name: str = "sens_recorder", **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        self.bag = bag
+        self.counts: dict[str, int] = {}
+        qos = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, msg_type in topics:
+            name = self.resolve_topic_name(topic)
+            callback = partial(self._on_message, name, type_name(msg_type))
+            self.create_subscription(msg_type, name, callback, qos, raw=True)
+            self.counts[name] = 0
+
+    def _on_message(self, topic: str, type_: str, data: bytes, info: dict) -> None:
+        if self.counts[topic] == 0:
+            offers = [e.qos_profile for e in self.get_publishers_info_by_topic(topic)]
+            self.bag.add_topic(topic, type_, offers or [LIVE_OFFER])
+        now_ns = self.get_clock().now().nanoseconds
+        self.bag.write_serialized(topic, type_, data, now_ns, info["source_timestamp"])
+        self.counts[topic] += 1
+
+
+# ---- reading -------------------------------------------------------------------------------
+def _whole_size(f) -> int:
+    """Bytes of the file made of whole records: all of it, or up to where a crash cut it."""
+    size = f.seek(0, io.SEEK_END)
+    offset = len(MAGIC)
+    while offset + 9 <= size:
+        f.seek(offset)
+        opcode, length = struct.unpack("<BQ", f.read(9))
+        if offset + 9 + length > size:
+            break
+        offset += 9 + length
+        if opcode == Opcode.FOOTER:
+            return min(size, offset + len(MAGIC))
+    return offset
+
+
+def iter_records(path) -> Iterator[McapRecord]:
+    """The records of an MCAP file in file order, chunks opened (CRCs checked).
+
+    A file cut short (crash, Ctrl-C during the write) has no summary: its records are read
+    with mcap's StreamReader up to the last whole record, i.e. all messages of whole chunks.
+    The file is read into memory (a 2.2 s run at 1 kHz is about 0.6 MB).
+    """
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise BagError(f"{path} is not an MCAP file")
+        size = _whole_size(f)
+        f.seek(0)
+        data = f.read(size)
+    try:
+        yield from StreamReader(io.BytesIO(data), validate_crcs=True).records
+    except EndOfFile:
+        return  # cut short: no footer
+    except (McapError, ValueError, struct.error) as err:
+        raise BagError(f"{path}: {err}") from err
+
+
+@dataclass
+class Bag:
+    """A recording in memory: schemas and channels by id, messages in log-time order."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[Message] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # record name -> values
+    complete: bool = False  # the footer was reached (False: cut short)
+
+    def type_of(self, channel_id: int) -> str:
+        return self.schemas[self.channels[channel_id].schema_id].name
+
+
+def load_bag(path) -> Bag:
+    """Read a recording (or what a crash left of it) into memory."""
+    bag = Bag()
+    for record in iter_records(path):
+        if isinstance(record, Message):
+            bag.messages.append(record)
+        elif isinstance(record, Schema):
+            bag.schemas[record.id] = record
+        elif isinstance(record, Channel):
+            bag.channels[record.id] = record
+        elif isinstance(record, Metadata):
+            bag.metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Footer):
+            bag.complete = True
+    bag.messages.sort(key=lambda m: m.log_time)  # stable: file order at equal times
+    return bag
+
+
+def _stack(rows) -> np.ndarray | list[np.ndarray]:
+    arrays = [np.asarray(row, dtype=float) for row in rows]
+    return np.vstack(arrays) if len({a.shape for a in arrays}) == 1 else arrays
+
+
+def _joint_state_columns(msgs) -> dict:
+    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs]
+    columns = {"stamp_ns": np.array(stamps, np.int64), "names": list(msgs[0].name)}
+    for key in ("position", "velocity", "effort"):
+        columns[key] = _stack([getattr(m, key) for m in msgs])
+    return columns
+
+
+COLUMNS = {  # schema name -> decoded messages -> arrays (other types: the decoded messages)
+    "sensor_msgs/msg/JointState": _joint_state_columns,
+    "std_msgs/msg/Float64MultiArray": lambda msgs: {"data": _stack([m.data for m in msgs])},
+}
+
+
+def read_run(path) -> dict:
+    """A recording as arrays: {"metadata": sensplan values, "complete": bool, "topics": {...}}.
+
+    topics[name]: "type", "log_time_ns", "publish_time_ns" (n,), and for JointState
+    "stamp_ns", "names", "position", "velocity", "effort" (n, nq); for Float64MultiArray
+    "data" (n, k); other types "messages" (decoded). Decoded with mcap-ros2-support from the
+    schema texts; a file cut short reads up to its last whole chunk (complete False).
+    """
+    bag = load_bag(path)
+    by_channel: dict[int, list[Message]] = {}
+    for m in bag.messages:
+        by_channel.setdefault(m.channel_id, []).append(m)
+    factory = DecoderFactory()
+    topics = {}
+    for channel_id, msgs in by_channel.items():
+        channel = bag.channels[channel_id]
+        schema = bag.schemas[channel.schema_id]
+        decode = factory.decoder_for(channel.message_encoding, schema)
+        if decode is None:
+            raise BagError(f"{path}: no ROS 2 decoder for {channel.topic} ({schema.name})")
+        decoded = [decode(m.data) for m in msgs]
+        columns = COLUMNS.get(schema.name, lambda d: {"messages": d})(decoded)
+        topics[channel.topic] = {
+            "type": schema.name,
+            "log_time_ns": np.array([m.log_time for m in msgs], np.int64),
+            "publish_time_ns": np.array([m.publish_time for m in msgs], np.int64),
+            **columns,
+        }
+    return {
+        "metadata": bag.metadata.get(SENSPLAN_RECORD, {}),
+        "complete": bag.complete,
+        "topics": topics,
+    }
