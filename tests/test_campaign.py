@@ -5,6 +5,8 @@ import json
 import numpy as np
 
 from sens_experiments.campaign import CASES, build_parser, run_campaign, simulate_run
+from sens_experiments.tubes import compare
+from sens_experiments.tubes import main as tubes_main
 from sens_planner.closed_loop import ClosedLoop
 from sens_planner.control_law import Gains
 from sens_planner.payload import UncertainPayload
@@ -58,3 +60,25 @@ def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(dynamic
     states = bag["topics"]["/joint_states"]
     assert len(states["stamp_ns"]) == len(bag["topics"]["/effort_commands"]["data"]) + 1
     assert np.allclose(states["position"][0], traj.start_joints)
+
+    # sens-tubes, from the bags alone, agrees with the campaign's own tube check.
+    table, _, runs = compare(sorted((tmp_path / "init").glob("*.mcap")), traj)
+    assert len(runs) == 3
+    for axis, fraction in zip("xyz", case["tube_coverage_xyz"], strict=True):
+        assert abs(table[axis]["inside"] - fraction) < 0.01
+    assert (
+        tubes_main(
+            [
+                str(tmp_path / "init"),
+                "--trajectory",
+                str(tmp_path / "init.traj.json"),
+                "--out",
+                str(tmp_path / "tubes"),
+            ]
+        )
+        == 0
+    )
+    assert (
+        json.loads((tmp_path / "tubes" / "tubes.json").read_text())["panda_joint4"]["inside"] > 0.99
+    )
+    assert tubes_main([str(tmp_path / "nothing.mcap"), "--trajectory", "x.json"]) == 2

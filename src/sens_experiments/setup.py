@@ -16,6 +16,9 @@ setup(
     description="Monte Carlo campaigns, reports and figures of sensplan.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": ["sens-campaign = sens_experiments.campaign:main"],
+        "console_scripts": [
+            "sens-campaign = sens_experiments.campaign:main",
+            "sens-tubes = sens_experiments.tubes:main",
+        ],
     },
 )

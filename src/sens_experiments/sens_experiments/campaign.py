@@ -32,6 +32,7 @@ from sens_planner.robot import READY_JOINTS
 from sens_planner.trajectory import Trajectory, TrajectorySpec
 
 from .report import write_report
+from .tubes import coverage, predicted_tubes
 
 STEP_NS = 1_000_000
 SAVE_EVERY = 5  # every 5th step (5 ms) of a run is kept for the figures and the tube check
@@ -80,16 +81,7 @@ def plan_case(case: Case, spec: TrajectorySpec, q0, solver: str, log) -> tuple[T
         f"  {case.name}: norm {ev.norm:.3e} (INIT {result.init_evaluation.norm:.3e}), "
         f"{result.solve_seconds:.1f} s"
     )
-    tubes = {
-        "t": ev.rollout.t[: ev.ee_tube.shape[0]],
-        "ee_nominal": ev.rollout.X,
-        "ee_radius": ev.ee_tube,
-        "tau_nominal": ev.rollout.u,
-        "tau_radius": ev.torque_tube,
-        "norm": ev.norm,
-        "tube_at_tbar": ev.tube_at_tbar,
-        "tbar": spec.tbar,
-    }
+    tubes = predicted_tubes(ev, spec)
     return result.trajectory, tubes
 
 
@@ -161,7 +153,7 @@ def simulate_run(
 def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
     pos = np.linalg.norm([r.position_error for r in runs], axis=1)
     vel = np.linalg.norm([r.velocity_error for r in runs], axis=1)
-    coverage, worst = _tube_coverage(runs, tubes)
+    fraction, excess = coverage(runs, tubes, slice(0, 3))
     return {
         "case": case.name,
         "method": case.method,
@@ -175,24 +167,9 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
         "velocity_error_max": float(vel.max()),
         "norm": tubes["norm"],
         "tube_radius_tbar": tubes["tube_at_tbar"][:3].tolist(),
-        "tube_coverage_xyz": coverage,
-        "tube_worst_violation_m": worst,
+        "tube_coverage_xyz": fraction.tolist(),
+        "tube_worst_violation_m": float(excess.max()),
     }
-
-
-def _tube_coverage(runs: list[RunResult], tubes: dict) -> tuple[list[float], float]:
-    """Fraction of saved EE positions inside the predicted tube (per axis), worst excess (m)."""
-    t_pred = tubes["t"]
-    inside, total, worst = np.zeros(3), 0, 0.0
-    for r in runs:
-        mask = r.t <= t_pred[-1] + 1e-9
-        idx = np.clip(np.round(r.t[mask] / (t_pred[1] - t_pred[0])).astype(int), 0, len(t_pred) - 1)
-        dev = np.abs(r.ee[mask, :3] - tubes["ee_nominal"][idx, :3])
-        radius = tubes["ee_radius"][idx, :3]
-        inside += (dev <= radius + 1e-12).sum(axis=0)
-        total += mask.sum()
-        worst = max(worst, float(np.max(dev - radius)))
-    return (inside / max(total, 1)).tolist(), max(worst, 0.0)
 
 
 def run_campaign(args, log=print) -> dict:

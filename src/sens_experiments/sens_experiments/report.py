@@ -81,8 +81,8 @@ def write_report(out: Path, summary: dict, results: dict, tubes: dict) -> None:
         return
     _paths_3d(out / "paths_3d.png", cases, results, summary)
     _histograms(out / "errors_histogram.png", cases, results)
-    _ee_tubes(out / "tubes_ee.png", cases, results, tubes)
-    _torque_tubes(out / "tubes_torque.png", cases, results, tubes, joint=3)
+    plot_ee_tubes(out / "tubes_ee.png", cases, results, tubes)
+    plot_torque_tubes(out / "tubes_torque.png", cases, results, tubes, joint=3)
 
 
 def _paths_3d(path, cases, results, summary):  # Fig. 3
@@ -122,7 +122,7 @@ def _histograms(path, cases, results):  # Fig. 4 / 7 / 8 / 9
     plt.close(fig)
 
 
-def _ee_tubes(path, cases, results, tubes):  # Fig. 5
+def plot_ee_tubes(path, cases, results, tubes):  # Fig. 5
     fig, axes = plt.subplots(3, len(cases), figsize=(4 * len(cases), 7), sharex=True, squeeze=False)
     for j, name in enumerate(cases):
         tb = tubes[name]
@@ -149,7 +149,7 @@ def _ee_tubes(path, cases, results, tubes):  # Fig. 5
     plt.close(fig)
 
 
-def _torque_tubes(path, cases, results, tubes, joint):  # Fig. 10
+def plot_torque_tubes(path, cases, results, tubes, joint):  # Fig. 10
     fig, axes = plt.subplots(1, len(cases), figsize=(4 * len(cases), 3), squeeze=False)
     for j, name in enumerate(cases):
         tb, ax = tubes[name], axes[0, j]
