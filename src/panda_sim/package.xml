@@ -14,6 +14,8 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <!-- franka_bridge_node, backend panda_py: the PyPI package panda-python (libfranka 0.9
+       for the Panda / FER) is optional and has no rosdep key: pip install panda-python. -->
 
   <test_depend>python3-pytest</test_depend>
 

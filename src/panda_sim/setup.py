@@ -19,6 +19,7 @@ setup(
         "console_scripts": [
             "sens-check = panda_sim.check:main",
             "sim_node = panda_sim.sim_node:main",
+            "franka_bridge_node = panda_sim.franka_bridge_node:main",
         ],
     },
 )

@@ -11,6 +11,11 @@
   <exec_depend>sens_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- sens-bringup and launch/sensplan.launch.py also start panda_sim and sens_controller
+       executables; those packages depend on this one, so they are not listed here (a cycle). -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

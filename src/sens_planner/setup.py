@@ -11,6 +11,8 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/description", ["sens_planner/description/panda.urdf"]),
+        (f"share/{PACKAGE}/config", ["config/sensplan.yaml"]),
+        (f"share/{PACKAGE}/launch", ["launch/sensplan.launch.py"]),
     ],
     zip_safe=True,
     maintainer="sensplan maintainers",
@@ -21,6 +23,7 @@ setup(
         "console_scripts": [
             "sens-plan = sens_planner.cli:main",
             "planner_node = sens_planner.planner_node:main",
+            "sens-bringup = sens_planner.bringup:main",
             "sens-replay = sens_planner.replay:main",
         ],
     },

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -203,7 +204,10 @@ def run_campaign(args, log=print) -> dict:
     start = time.perf_counter()
     done = 0
     interrupted = False
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+    # Fresh worker interpreters ("spawn"): a fork of a process that has used rclpy or
+    # CasADi threads can crash in the child.
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=args.workers, mp_context=spawn) as pool:
         futures = [
             pool.submit(
                 simulate_run,

@@ -1,0 +1,418 @@
+"""The bridge between sensplan's torque topics and a real Franka Panda (ROS-free, testable).
+
+sensplan's controller sends FULL joint torques u (gravity included), as the sim takes them.
+libfranka's torque interface takes torques EXCLUDING gravity: the robot adds g(q) itself,
+from its own model plus the load announced with `setLoad`. `TorqueBridge` therefore
+
+* announces the configured payload p at start-up (`set_load`, converted by `franka_load` to
+  libfranka's flange frame: mass, CoM `F_x_Cload`, inertia about the CoM, column-major),
+* clamps every incoming u to the Panda limits (what the joint finally applies is u) and
+  sends `u - g(q, p)` (`Dynamics().gravity`, the planner's model) to the robot,
+* refuses to run unless `enable_torque_control` is set, rejects NaN / wrong-size commands,
+  and, once torque control runs, stops the robot (zero torque, then stop) when no valid
+  command came for `command_timeout` seconds of wall time.
+
+Torque control starts with the first valid command: until then the robot stays in its own
+idle hold and the bridge only reads. The net torque on the arm is u + (g_robot - g(q, p)):
+exact when the robot's model, its Desk end-effector setting and the load agree with the URDF
+and p; any mismatch is a gravity disturbance the controller sees.
+
+Backends (`BACKENDS`): `PandaPyBackend` (a Panda / FER over libfranka 0.9 through the optional
+PyPI package panda-python), `FakeBackend` (a simulated robot that behaves like libfranka:
+it adds its own gravity from the load it was given; MuJoCo `PandaSim` underneath; used by the
+tests), and `FR3Backend`, a documented stub.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple, Protocol
+
+import numpy as np
+import pinocchio as pin
+
+from sens_planner.dynamics import Dynamics
+from sens_planner.payload import COM, MASS, NOMINAL, check_physical, inertia_matrix
+from sens_planner.robot import READY_JOINTS, Robot
+
+from .stepping import parse_command
+
+FLANGE_FRAME = "panda_link8"  # libfranka's F frame: the flange, where setLoad's CoM is given
+DEFAULT_COMMAND_TIMEOUT_S = 0.05
+REFUSAL = (
+    "torque control is not enabled (parameter enable_torque_control is false): the bridge "
+    "refuses to command the robot. Set enable_torque_control:=true once the workspace is "
+    "clear and the user stop is at hand."
+)
+
+
+class Reading(NamedTuple):
+    """One robot state: q (rad), dq (rad/s), measured joint torques (N·m), stamp (ns)."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    tau_measured: np.ndarray
+    stamp_ns: int
+
+
+class BackendUnavailable(RuntimeError):
+    """The backend cannot be used here (missing package, no robot address, a stub)."""
+
+
+class TorqueControlRefused(RuntimeError):
+    """Torque control was not enabled."""
+
+
+class RobotBackend(Protocol):
+    """What the bridge needs from a robot. Torques sent EXCLUDE gravity (libfranka's rule)."""
+
+    def connect(self) -> None: ...
+
+    def set_load(self, mass: float, com, inertia) -> None:
+        """Announce the load: kg, CoM in the flange frame (m), 9 inertia values (kg·m²)."""
+
+    def read_state(self) -> Reading: ...
+
+    def start_torque_control(self) -> None: ...
+
+    def send_torque(self, tau: np.ndarray) -> None: ...
+
+    def stop(self) -> None:
+        """End torque control (the robot goes back to its idle hold); idempotent."""
+
+
+# ---- payload in libfranka's terms ------------------------------------------------------------
+@dataclass(frozen=True)
+class FrankaLoad:
+    """A load as libfranka's `setLoad` takes it: flange frame, inertia about the CoM."""
+
+    mass: float  # kg
+    com_flange_m: np.ndarray  # F_x_Cload
+    inertia_flange: np.ndarray  # 3x3, about the CoM, flange axes, kg·m²
+
+    @property
+    def inertia_column_major(self) -> list[float]:
+        return self.inertia_flange.flatten(order="F").tolist()
+
+
+def franka_load(p, robot: Robot | None = None, placement: pin.SE3 | None = None) -> FrankaLoad:
+    """Payload p (payload.py layout; payload frame: EE frame at `placement`) at the flange."""
+    robot = Robot() if robot is None else robot
+    p = check_physical(p)
+    model = robot.model
+    flange = model.frames[model.getFrameId(FLANGE_FRAME)].placement
+    payload_in_flange = flange.inverse() * robot.ee_in_last_joint
+    if placement is not None:
+        payload_in_flange = payload_in_flange * placement
+    R = payload_in_flange.rotation
+    com = payload_in_flange.act(np.asarray(p[COM], dtype=float))
+    return FrankaLoad(float(p[MASS]), com, R @ inertia_matrix(p) @ R.T)
+
+
+# ---- the bridge ------------------------------------------------------------------------------
+IDLE, ACTIVE, STOPPED = "idle", "active", "stopped"
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    payload: np.ndarray = field(default_factory=NOMINAL.copy)
+    command_timeout: float = DEFAULT_COMMAND_TIMEOUT_S  # s of wall time without a valid command
+    enable_torque_control: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "payload", check_physical(self.payload))
+        if not self.command_timeout > 0:
+            raise ValueError("command_timeout must be > 0 s")
+
+
+class TorqueBridge:
+    """Full torques in, gravity-excluded torques out; the watchdog. One thread."""
+
+    def __init__(
+        self, backend: RobotBackend, config: BridgeConfig, dynamics: Dynamics | None = None
+    ):
+        self.backend = backend
+        self.config = config
+        self.dynamics = dynamics or Dynamics()
+        self.tau_max = self.dynamics.robot.tau_max
+        self.nq = self.dynamics.nq
+        self.status = IDLE
+        self.q: np.ndarray | None = None  # joints of the latest reading
+        self._last_command_s: float | None = None
+        self.load = franka_load(config.payload, self.dynamics.robot)
+
+    def start(self) -> FrankaLoad:
+        """Connect and announce the load; TorqueControlRefused unless torque control is enabled."""
+        if not self.config.enable_torque_control:
+            raise TorqueControlRefused(REFUSAL)
+        self.backend.connect()
+        load = self.load
+        self.backend.set_load(load.mass, load.com_flange_m.tolist(), load.inertia_column_major)
+        return load
+
+    def read(self) -> Reading:
+        reading = self.backend.read_state()
+        self.q = np.asarray(reading.q, dtype=float)
+        return reading
+
+    def gravity(self, q) -> np.ndarray:
+        """g(q, p) of the planner's model with the configured payload, N·m."""
+        return np.asarray(self.dynamics.gravity(q, self.config.payload)).ravel()
+
+    def to_robot(self, tau_full: np.ndarray, q) -> np.ndarray:
+        """The gravity-excluded torque for full torque tau_full at q, after the clamp."""
+        return np.clip(tau_full, -self.tau_max, self.tau_max) - self.gravity(q)
+
+    def command(self, data, now_s: float) -> str | None:
+        """Forward one full-torque command; the reason when it is rejected (nothing sent)."""
+        if self.status == STOPPED:
+            return "command ignored: the bridge has stopped the robot"
+        tau, reason = parse_command(data, self.nq)
+        if tau is None:
+            return reason
+        if self.q is None:
+            return "command ignored: no robot state read yet"
+        if self.status == IDLE:
+            self.backend.start_torque_control()
+            self.status, self._last_command_s = ACTIVE, now_s
+        self.backend.send_torque(self.to_robot(tau, self.q))
+        self._last_command_s = now_s
+        return None
+
+    def check(self, now_s: float) -> str | None:
+        """Stop the robot when commands are stale; the reason when this call stopped it."""
+        if self.status != ACTIVE or now_s - self._last_command_s <= self.config.command_timeout:
+            return None
+        gap = now_s - self._last_command_s
+        reason = (
+            f"no valid torque command for {gap * 1e3:.1f} ms "
+            f"(command_timeout {self.config.command_timeout * 1e3:.1f} ms): robot stopped"
+        )
+        self.stop()
+        return reason
+
+    def stop(self) -> None:
+        """Zero torque, then stop (idempotent)."""
+        if self.status == ACTIVE:
+            try:
+                self.backend.send_torque(np.zeros(self.nq))
+            finally:
+                self.backend.stop()
+        self.status = STOPPED
+
+
+# ---- backends --------------------------------------------------------------------------------
+class FakeBackend:
+    """A simulated robot that follows libfranka's rules, for tests and dry runs.
+
+    Time runs on `clock` (wall time by default) in 1 ms steps, whether anyone reads or not.
+    Idle (before `start_torque_control`, after `stop`) it holds its joints at rest; under
+    torque control it applies clamp(tau + g_load(q)) to a MuJoCo `PandaSim` carrying the
+    `true_payload`, where g_load is its own gravity model (Pinocchio, the URDF plus the load
+    from `set_load`), as the real robot adds gravity. Like a real arm (and unlike the
+    planner's model) its joints have the motors' armature, which keeps the light wrist stable
+    under the few milliseconds of command delay of a loaded machine. The last calls are kept
+    in `calls`.
+    """
+
+    STEP_S = 0.001
+    MAX_CATCH_UP = 10
+    ARMATURE = 0.1  # kg·m² per joint (MuJoCo Menagerie's Panda); the planner's model has none
+
+    def __init__(self, true_payload=None, initial_joints=READY_JOINTS, clock=time.monotonic):
+        self.true_payload = NOMINAL if true_payload is None else check_physical(true_payload)
+        self.initial_joints = np.asarray(initial_joints, dtype=float)
+        self.clock = clock
+        self.calls: collections.deque = collections.deque(maxlen=100)
+        self.sim = None
+        self.controlling = False
+        self.tau = np.zeros(7)
+        self.steps = 0
+        self.effort = np.zeros(7)
+        self._origin: tuple[float, int] | None = None
+        self._model = self._data = None
+
+    def connect(self) -> None:
+        from .mujoco_model import PandaSim  # MuJoCo only when the fake is used
+
+        self.calls.append(("connect", None))
+        self.sim = PandaSim()
+        self.sim.set_payload(self.true_payload)
+        for name in self.sim.robot.joint_names:  # the motors' reflected inertia, as on a Panda
+            self.sim.model.dof_armature[self.sim.model.joint(name).dofadr[0]] = self.ARMATURE
+        self.sim.reset(self.initial_joints)
+        self.robot = self.sim.robot
+        self._origin = (self.clock(), 0)
+        self._load_model(0.0, [0.0, 0.0, 0.0], [0.0] * 9)  # no load until one is set
+
+    def set_load(self, mass, com, inertia) -> None:
+        if self.controlling:
+            raise RuntimeError("set_load while torque control runs (libfranka refuses it too)")
+        self.calls.append(("set_load", (float(mass), list(com), list(inertia))))
+        self._load_model(mass, com, inertia)
+
+    def _load_model(self, mass, com, inertia) -> None:
+        """The robot's gravity model: the URDF with the load added at the flange."""
+        model = self.robot.model.copy()
+        flange = model.frames[model.getFrameId(FLANGE_FRAME)]
+        inertia = np.asarray(inertia, dtype=float).reshape(3, 3, order="F")
+        load = pin.Inertia(float(mass), np.asarray(com, dtype=float), inertia)
+        model.inertias[flange.parentJoint] += flange.placement.act(load)
+        self._model, self._data = model, model.createData()
+
+    def gravity(self, q) -> np.ndarray:
+        """The robot's own gravity torques (its model + the announced load), N·m."""
+        return pin.computeGeneralizedGravity(self._model, self._data, np.asarray(q, float)).copy()
+
+    def start_torque_control(self) -> None:
+        self.calls.append(("start_torque_control", None))
+        self._advance()
+        self.controlling, self.tau = True, np.zeros(7)
+
+    def send_torque(self, tau) -> None:
+        tau = np.asarray(tau, dtype=float)
+        self.calls.append(("send_torque", tau.copy()))
+        if not self.controlling:
+            raise RuntimeError("send_torque without torque control")
+        if tau.shape != (7,) or not np.all(np.isfinite(tau)):
+            raise ValueError("the robot takes 7 finite torques")
+        self.tau = tau
+
+    def stop(self) -> None:
+        self.calls.append(("stop", None))
+        self._advance()
+        if self.controlling:
+            self.controlling = False
+            self.sim.reset(self.sim.q)  # brought to rest, held where it is
+            self.effort = self.gravity(self.sim.q)
+
+    def read_state(self) -> Reading:
+        self._advance()
+        return Reading(self.sim.q, self.sim.v, self.effort.copy(), self.steps * 1_000_000)
+
+    def _advance(self) -> None:
+        """Take the 1 ms steps due by the clock (at most MAX_CATCH_UP; beyond, time re-anchors)."""
+        now = self.clock()
+        origin_s, origin_steps = self._origin
+        due = int((now - origin_s) / self.STEP_S + 1e-9) + origin_steps - self.steps
+        if due > self.MAX_CATCH_UP:
+            due = self.MAX_CATCH_UP
+            self._origin = (now, self.steps + due)
+        tau_max = self.robot.tau_max
+        for _ in range(max(due, 0)):
+            if self.controlling:
+                self.effort = np.clip(self.tau + self.gravity(self.sim.q), -tau_max, tau_max)
+                self.sim.step(self.effort)
+            else:
+                self.effort = self.gravity(self.sim.q)
+            self.steps += 1
+
+
+class PandaPyBackend:
+    """A Panda (FER) through libfranka 0.9, via panda-python (`import panda_py`), optional.
+
+    The calls below follow panda-py's published stubs and sources (`Panda(hostname)`,
+    `Panda.get_robot()` -> `libfranka.Robot` with `set_load(mass, F_x_Cload, load_inertia)`
+    and `read_once()`, `Panda.get_state()` -> `RobotState` with `q`, `dq`, `tau_J` and `time`,
+    `Panda.start_controller` / `stop_controller`, `Panda.raise_error`, and the torque
+    controller `controllers.AppliedTorque(damping, filter_coeff).set_control(tau)`, renamed
+    `controllers.JointTorque(damping).set_reference(tau)` in later releases). None of it has
+    been run against a robot here: everything version- or robot-specific is in this class.
+    """
+
+    def __init__(self, robot_ip: str):
+        self.robot_ip = robot_ip
+        self._panda = self._robot = self._set_torque = None
+
+    def connect(self) -> None:
+        if not self.robot_ip:
+            raise BackendUnavailable("backend 'panda_py' needs the parameter robot_ip")
+        try:
+            import panda_py  # optional: pip install panda-python (the libfranka 0.9 build)
+        except ImportError as err:
+            raise BackendUnavailable(
+                "backend 'panda_py' needs the optional package panda-python, built against "
+                f"libfranka 0.9 for a Panda / FER (pip install panda-python): {err}"
+            ) from err
+        self._panda_py = panda_py
+        self._panda = panda_py.Panda(self.robot_ip)  # connects; sets default collision behaviour
+        self._robot = self._panda.get_robot()
+
+    def set_load(self, mass, com, inertia) -> None:
+        # libfranka Robot::setLoad(load_mass, F_x_Cload, load_inertia): flange frame,
+        # inertia about the CoM, column-major; allowed only while no control loop runs.
+        self._robot.set_load(float(mass), [float(c) for c in com], [float(i) for i in inertia])
+
+    def start_torque_control(self) -> None:
+        from panda_py import controllers
+
+        zero_damping = np.zeros(7)  # the damping is the controller node's business
+        if hasattr(controllers, "AppliedTorque"):  # panda-py 0.x
+            controller = controllers.AppliedTorque(zero_damping, 1.0)  # filter 1.0: no smoothing
+            self._set_torque = controller.set_control
+        else:  # later releases (unverified name and signature)
+            controller = controllers.JointTorque(zero_damping)
+            self._set_torque = controller.set_reference
+        self._panda.start_controller(controller)  # its 1 kHz loop runs in panda-py's thread
+
+    def send_torque(self, tau) -> None:
+        self._set_torque(np.asarray(tau, dtype=float))
+
+    def read_state(self) -> Reading:
+        if self._set_torque is None:
+            state = self._robot.read_once()  # no loop running: read the robot itself
+        else:
+            self._panda.raise_error()  # an error of the control thread (reflex...) surfaces here
+            state = self._panda.get_state()  # the loop's latest state
+        stamp_ns = int(state.time.to_msec()) * 1_000_000  # robot time, 1 ms resolution
+        return Reading(np.array(state.q), np.array(state.dq), np.array(state.tau_J), stamp_ns)
+
+    def stop(self) -> None:
+        if self._panda is not None and self._set_torque is not None:
+            self._set_torque = None
+            self._panda.stop_controller()
+
+
+class FR3Backend:
+    """Placeholder for a Franka Research 3: it needs libfranka >= 0.10 (pylibfranka or
+    franka_ros2), which the Panda's libfranka 0.9 cannot talk to. Not implemented."""
+
+    def __init__(self, robot_ip: str = ""):
+        self.robot_ip = robot_ip
+
+    def connect(self) -> None:
+        raise BackendUnavailable(
+            "backend 'fr3' is a stub: an FR3 needs libfranka >= 0.10 (pylibfranka / "
+            "franka_ros2); this bridge drives a Panda (FER) through libfranka 0.9"
+        )
+
+    def set_load(self, mass, com, inertia) -> None:
+        self.connect()
+
+    def read_state(self) -> Reading:
+        self.connect()
+
+    def start_torque_control(self) -> None:
+        self.connect()
+
+    def send_torque(self, tau) -> None:
+        self.connect()
+
+    def stop(self) -> None:
+        """Nothing ever started."""
+
+
+# name: factory(robot_ip) -> backend
+BACKENDS = {
+    "panda_py": PandaPyBackend,
+    "fake": lambda robot_ip: FakeBackend(),
+    "fr3": FR3Backend,
+}
+
+
+def make_backend(name: str, robot_ip: str = "") -> RobotBackend:
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {sorted(BACKENDS)}, got {name!r}")
+    return BACKENDS[name](robot_ip)

@@ -1,0 +1,49 @@
+# Parameters of the sensplan stack, one section per node (ROS 2 parameter file format):
+#   sens-bringup [--robot sim|real|fake] [--mode lockstep|realtime] --params <this file>
+#   ros2 launch sens_planner sensplan.launch.py params_file:=<this file>
+# Payloads are [m, rcx, rcy, rcz, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] (kg, m, kg*m^2 about the CoM)
+# in the EE frame panda_hand_tcp; the nominal one is the paper's with Izz raised (README).
+
+panda_sim:                # sim_node (--robot sim)
+  ros__parameters:
+    mode: lockstep        # lockstep | realtime (sens-bringup --mode / launch mode:= override it)
+    payload: [2.0, 0.0, 0.0, 0.025, 0.0074, -1.0e-07, 0.0001, 0.0114, -5.0e-06, 0.0075]
+    sample: -1            # >= 0: simulate this draw of the campaign instead of `payload`
+    seed: 0
+    n_samples: 30
+    initial_joints: [0.0, -0.7853981633974483, 0.0, -2.356194490192345, 0.0, 1.5707963267948966, 0.7853981633974483]
+    publish_clock: true
+
+franka_bridge:            # franka_bridge_node (--robot real / fake)
+  ros__parameters:
+    backend: panda_py     # panda_py (a Panda / FER, libfranka 0.9) | fake | fr3 (stub)
+    robot_ip: ""          # the control unit's address (sens-bringup --robot-ip)
+    enable_torque_control: false   # the bridge refuses to command torques until this is true
+    # payload announced with setLoad and subtracted as g(q, p) from the full torques
+    payload: [2.0, 0.0, 0.0, 0.025, 0.0074, -1.0e-07, 0.0001, 0.0114, -5.0e-06, 0.0075]
+    command_timeout: 0.05 # s without a valid command before zero torque and stop (README)
+
+sens_controller:          # controller_node: law (6)-(7) with the paper's gains
+  ros__parameters:
+    K_s: 480.0            # task stiffness, 1/s^2
+    D_s: 60.0             # task damping, 1/s
+    K_I: 60.0             # integral gain, 1/s^3 (only with integral_action)
+    integral_action: false
+    k_d: 30.0             # null-space damping, 1/s (not given in the paper)
+    payload_nominal: [2.0, 0.0, 0.0, 0.025, 0.0074, -1.0e-07, 0.0001, 0.0114, -5.0e-06, 0.0075]
+    control_period: 0.001 # s
+    stale_timeout: 0.005  # s, largest gap between joint-state stamps before aborting a goal
+    hold_damping: 5.0     # N*m*s/rad, idle hold u = g(q, p_c) - hold_damping*v
+    extra_time: 0.0       # s tracked after t_f before the goal reports
+    start_tolerance: 0.02 # rad
+
+sens_planner:             # planner_node: /sens_planner/plan
+  ros__parameters:
+    duration: 2.2         # s, default t_f of a request that gives none
+    segments: 4           # Bezier segments per task coordinate
+    degree: 7
+    solver: gradient      # gradient (SLSQP) | mma | ccsaq | cobyla
+    time_budget: 60.0     # s per OPT solve, unless the request gives one
+    max_iterations: 200
+    plan_dt: 0.005        # s, step of the OPT rollouts (reports are re-evaluated at 1 kHz)
+    k_d: 30.0             # null-space damping the planner's closed loop uses (= the controller's)

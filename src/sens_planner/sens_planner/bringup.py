@@ -1,0 +1,319 @@
+"""`sens-bringup`: the whole stack as separate processes, where `ros2 launch` is not installed.
+
+    sens-bringup [--robot sim|real|fake] [--robot-ip IP] [--mode lockstep|realtime]
+                 [--params FILE] [--enable-torque-control] [--ready-timeout S]
+
+Starts the robot node (`panda_sim/sim_node`; `panda_sim/franka_bridge_node` for `--robot real`,
+backend panda_py, or `--robot fake`, its simulated backend), `sens_controller/controller_node`
+and `sens_planner/planner_node`, each as `<prefix>/lib/<package>/<executable> --ros-args
+--params-file FILE` (where `ros2 run` finds them; prefixes from AMENT_PREFIX_PATH, then this
+Python's), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced. It waits, bounded, until the
+planner service, the controller's action server and `/joint_states` are discoverable, prints
+"ready" with the processes and the ROS node list, and then waits. Ctrl-C / SIGTERM, or any
+child ending, stops all of them (SIGINT, then SIGKILL after `--stop-timeout`).
+
+Exit codes: 0 when stopped by a signal and every child stopped cleanly; 1 when a child ended
+on its own or failed to stop cleanly, or the stack was not ready in time; 2 on bad usage.
+`sensplan.launch.py` is the equivalent launch file for full ROS 2 installs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+# role: (package, executable, node name = section of the parameter file)
+NODES = {
+    "sim": ("panda_sim", "sim_node", "panda_sim"),
+    "bridge": ("panda_sim", "franka_bridge_node", "franka_bridge"),
+    "controller": ("sens_controller", "controller_node", "sens_controller"),
+    "planner": ("sens_planner", "planner_node", "sens_planner"),
+}
+ROBOT_NODE = {"sim": "sim", "real": "bridge", "fake": "bridge"}
+BRIDGE_BACKEND = {"real": "panda_py", "fake": "fake"}
+PLAN_SERVICE = "/sens_planner/plan"
+EXECUTE_ACTION = "/sens_controller/execute"
+JOINT_STATES = "/joint_states"
+PARAMS_IN_SHARE = Path("share") / "sens_planner" / "config" / "sensplan.yaml"
+PARAMS_IN_SOURCE = Path(__file__).resolve().parents[1] / "config" / "sensplan.yaml"
+
+
+# ---- ROS-free process supervision ------------------------------------------------------------
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    process: subprocess.Popen | None = field(default=None, repr=False)
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.process is None else self.process.pid
+
+
+def _child_setup(parent_pid: int, libc) -> None:
+    """In the child before exec: own process group (a terminal's Ctrl-C reaches the
+    supervisor only, which forwards it once), and SIGTERM if the supervisor dies."""
+    os.setpgid(0, 0)
+    if libc is not None:
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent_pid:  # the supervisor died before prctl
+        os._exit(1)
+
+
+class Supervisor:
+    """Start child processes, report the first that ends, stop them all (SIGINT, then SIGKILL)."""
+
+    def __init__(self, children: list[Child], env: dict | None = None, stop_timeout: float = 10.0):
+        self.children = children
+        self.env = env
+        self.stop_timeout = stop_timeout
+        try:
+            self._libc = ctypes.CDLL(None, use_errno=True) if sys.platform == "linux" else None
+        except OSError:
+            self._libc = None
+
+    def start(self) -> None:
+        parent = os.getpid()
+        try:
+            for child in self.children:
+                child.process = subprocess.Popen(
+                    child.argv, env=self.env, preexec_fn=lambda: _child_setup(parent, self._libc)
+                )
+        except BaseException:
+            self.stop()
+            raise
+
+    def exited(self) -> Child | None:
+        """The first child that has ended, or None while all run."""
+        for child in self.children:
+            if child.process is not None and child.process.poll() is not None:
+                return child
+        return None
+
+    def stop(self) -> dict[str, int]:
+        """SIGINT to every running child, SIGKILL to those still running after stop_timeout;
+        returns each child's exit code (negative: the signal that ended it)."""
+        started = [c for c in self.children if c.process is not None]
+        running = [c for c in started if c.process.poll() is None]
+        for child in running:
+            child.process.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + self.stop_timeout
+        self.killed = []
+        for child in running:
+            try:
+                child.process.wait(timeout=max(deadline - time.monotonic(), 0.0))
+            except subprocess.TimeoutExpired:
+                child.process.kill()
+                child.process.wait()
+                self.killed.append(child.name)
+        return {c.name: c.process.returncode for c in started}
+
+
+# ---- the stack -------------------------------------------------------------------------------
+def prefixes(environ=os.environ) -> list[Path]:
+    """Install prefixes to search: AMENT_PREFIX_PATH in order, then this Python's."""
+    entries = [p for p in environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    found: list[Path] = []
+    for entry in [*entries, sys.prefix]:
+        path = Path(entry)
+        if path not in found:
+            found.append(path)
+    return found
+
+
+def find_executable(package: str, executable: str, search: list[Path]) -> Path:
+    """`<prefix>/lib/<package>/<executable>`, as `ros2 run` resolves it."""
+    for prefix in search:
+        path = prefix / "lib" / package / executable
+        if path.is_file() and os.access(path, os.X_OK):
+            return path
+    where = ", ".join(str(p / "lib" / package) for p in search)
+    raise FileNotFoundError(f"executable {package}/{executable} not found in {where}")
+
+
+def default_params(search: list[Path]) -> Path:
+    """The shipped sensplan.yaml: installed share/ first, else the source tree."""
+    for prefix in search:
+        if (prefix / PARAMS_IN_SHARE).is_file():
+            return prefix / PARAMS_IN_SHARE
+    return PARAMS_IN_SOURCE
+
+
+def child_env(environ=os.environ) -> dict:
+    env = dict(environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS stays on loopback, always
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def node_overrides(role: str, args) -> list[str]:
+    """`-p name:=value` arguments of one node from the command line."""
+    if role == "sim":
+        return ["-p", f"mode:={args.mode}"]
+    if role == "bridge":
+        extra = ["-p", f"backend:={BRIDGE_BACKEND[args.robot]}"]
+        if args.robot_ip:
+            extra += ["-p", f"robot_ip:={args.robot_ip}"]
+        if args.enable_torque_control:
+            extra += ["-p", "enable_torque_control:=true"]
+        return extra
+    return []
+
+
+def stack(args, search: list[Path]) -> list[Child]:
+    """The children to start, robot node first."""
+    children = []
+    for role in (ROBOT_NODE[args.robot], "controller", "planner"):
+        package, executable, name = NODES[role]
+        exe = find_executable(package, executable, search)
+        argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
+        children.append(Child(name, argv + node_overrides(role, args)))
+    return children
+
+
+def wait_ready(
+    timeout_s: float, should_stop, nodes=(), reset_sim: bool = False
+) -> tuple[list[str], list[str]]:
+    """(what is still missing, ROS node names) once the planner service, the action server,
+    /joint_states and the `nodes` are all discoverable, or on timeout or stop."""
+    import rclpy  # here: the environment is set, and the supervision above stays ROS-free
+    from rclpy.action import ActionClient
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from std_srvs.srv import Trigger
+
+    from sens_msgs.action import ExecuteTrajectory
+    from sens_msgs.srv import PlanTrajectory
+
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("sens_bringup", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    action = ActionClient(node, ExecuteTrajectory, EXECUTE_ACTION)
+    try:
+        plan = node.create_client(PlanTrajectory, PLAN_SERVICE)
+        checks = {
+            PLAN_SERVICE: plan.service_is_ready,
+            EXECUTE_ACTION: action.server_is_ready,
+            JOINT_STATES: lambda: node.count_publishers(JOINT_STATES) > 0,
+        }
+        deadline = time.monotonic() + timeout_s
+        while True:
+            names = sorted(
+                f"{ns.rstrip('/')}/{name}"
+                for name, ns in node.get_node_names_and_namespaces()
+                if name != "sens_bringup"
+            )
+            missing = [name for name, ready in checks.items() if not ready()]
+            missing += [f"node /{n}" for n in nodes if f"/{n}" not in names]
+            if not missing or should_stop() or time.monotonic() > deadline:
+                break
+            executor.spin_once(timeout_sec=0.05)
+        if not missing and reset_sim:  # realtime sim: the arm fell before the controller ran
+            reset = node.create_client(Trigger, "/panda_sim/reset")
+            if reset.wait_for_service(timeout_sec=5.0):
+                future = reset.call_async(Trigger.Request())
+                executor.spin_until_future_complete(future, timeout_sec=5.0)
+        return missing, names
+    finally:
+        action.destroy()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(prog="sens-bringup", description=__doc__.split("\n")[0])
+    parser.add_argument("--robot", choices=sorted(ROBOT_NODE), default="sim")
+    parser.add_argument("--robot-ip", default="", help="control unit address (--robot real)")
+    parser.add_argument("--mode", choices=["lockstep", "realtime"], help="sim mode (lockstep)")
+    parser.add_argument("--params", type=Path, help="ROS 2 parameter file (shipped sensplan.yaml)")
+    parser.add_argument(
+        "--enable-torque-control", action="store_true", help="let the bridge command torques"
+    )
+    parser.add_argument("--ready-timeout", type=float, default=60.0, help="s (default 60)")
+    parser.add_argument("--stop-timeout", type=float, default=10.0, help="s before SIGKILL")
+    args = parser.parse_args(argv)
+    if args.robot == "sim":
+        args.mode = args.mode or "lockstep"
+        if args.robot_ip or args.enable_torque_control:
+            parser.error("--robot-ip and --enable-torque-control are for --robot real / fake")
+    else:
+        if args.mode == "lockstep":
+            parser.error(f"--robot {args.robot} runs in real time: --mode lockstep needs the sim")
+        args.mode = "realtime"
+        if args.robot == "real" and not args.robot_ip:
+            parser.error("--robot real needs --robot-ip")
+    args.params = (args.params or default_params(prefixes())).resolve()
+    if not args.params.is_file():
+        parser.error(f"parameter file {args.params} not found")
+    return args
+
+
+def _say(text: str) -> None:
+    print(f"sens-bringup: {text}", flush=True)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # this process's own client too
+    try:
+        children = stack(args, prefixes())
+    except FileNotFoundError as err:
+        print(f"sens-bringup: error: {err}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    supervisor = Supervisor(children, child_env(), args.stop_timeout)
+    t0 = time.monotonic()
+    supervisor.start()
+    code = 0
+    try:
+        missing, nodes = wait_ready(
+            args.ready_timeout,
+            lambda: stop.is_set() or supervisor.exited() is not None,
+            nodes=[child.name for child in children],
+            reset_sim=args.robot == "sim" and args.mode == "realtime",
+        )
+        if not stop.is_set() and supervisor.exited() is None:
+            if missing:
+                _say(f"not ready after {args.ready_timeout:.0f} s: {', '.join(missing)} missing")
+                code = 1
+            else:
+                _say(
+                    f"ready in {time.monotonic() - t0:.1f} s (robot {args.robot}, mode "
+                    f"{args.mode}, parameters {args.params})"
+                )
+                for child in children:
+                    _say(f"  {child.name:<16} pid {child.pid:<8} {child.argv[0]}")
+                _say(f"  nodes: {' '.join(nodes)}")
+                while not stop.is_set() and supervisor.exited() is None:
+                    stop.wait(0.1)
+        ended = supervisor.exited()
+        if ended is not None and not stop.is_set():
+            _say(f"{ended.name} ended with exit code {ended.process.returncode}: stopping all")
+            code = 1
+    finally:
+        codes = supervisor.stop()
+    failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+    if supervisor.killed:
+        _say(f"killed after {args.stop_timeout:.0f} s: {', '.join(supervisor.killed)}")
+    if failed or supervisor.killed:
+        code = 1
+    _say("stopped: " + ", ".join(f"{n} {c}" for n, c in codes.items()))
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,361 @@
+"""The real-Panda bridge: gravity convention, load, refusal, watchdog, NaN, clamp, backends.
+
+ROS-free tests drive `TorqueBridge` against `FakeBackend` on a hand-advanced clock; panda-py
+itself is not installed here, so `PandaPyBackend` is checked against a stand-in module that
+has the calls panda-py documents (which says how the backend calls it, not that panda-py
+behaves so). Two real-process tests run `franka_bridge_node` with the fake backend: refusal
+without `enable_torque_control`, and the controller node holding the arm through the bridge
+until it is stopped, after which the bridge's watchdog stops the robot and exits non-zero.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
+
+from ros_harness import DISCOVERY_S, Client, claim_domains, node_env, processes  # noqa: E402
+
+from panda_sim.franka_bridge import (  # noqa: E402
+    ACTIVE,
+    REFUSAL,
+    STOPPED,
+    BackendUnavailable,
+    BridgeConfig,
+    FakeBackend,
+    FR3Backend,
+    PandaPyBackend,
+    TorqueBridge,
+    TorqueControlRefused,
+    franka_load,
+    make_backend,
+)
+from sens_planner.payload import NOMINAL, UncertainPayload  # noqa: E402
+from sens_planner.robot import READY_JOINTS  # noqa: E402
+
+PARAMS = Path(__file__).resolve().parents[1] / "src/sens_planner/config/sensplan.yaml"
+_DOMAINS = claim_domains(2)
+
+
+@pytest.fixture(autouse=True)
+def _collect_ros_garbage():
+    """Free this test's rclpy objects now: a later test that forks (a process pool) must not
+    collect them in its children, where their finalizers touch DDS state the fork broke."""
+    yield
+    gc.collect()
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _bridge(dynamics, payload=NOMINAL, timeout=0.05, enable=True, true_payload=None):
+    clock = Clock()
+    fake = FakeBackend(true_payload=true_payload, clock=clock)
+    bridge = TorqueBridge(fake, BridgeConfig(payload, timeout, enable), dynamics)
+    return bridge, fake, clock
+
+
+def _gravity(dynamics, q, p=NOMINAL):
+    return np.asarray(dynamics.gravity(q, p)).ravel()
+
+
+def _sent(fake):
+    return [args for name, args in fake.calls if name == "send_torque"]
+
+
+# ---- the load in libfranka's terms -----------------------------------------------------------
+def test_flange_load_gives_the_planners_gravity(dynamics, rng):
+    """The robot's own gravity model (the URDF + the flange-frame load the bridge announces)
+    equals the planner's g(q, p) with the payload in the EE frame: frames and CoM are right."""
+    payloads = [NOMINAL, *UncertainPayload().sample(5, rng)]
+    for p in payloads:
+        fake = FakeBackend()
+        fake.connect()
+        load = franka_load(p)
+        fake.set_load(load.mass, load.com_flange_m, load.inertia_column_major)
+        for q in READY_JOINTS + rng.uniform(-0.8, 0.8, (5, 7)):
+            assert np.allclose(fake.gravity(q), _gravity(dynamics, q, p), rtol=0, atol=1e-10)
+    nominal = franka_load(NOMINAL)  # CoM 25 mm beyond the TCP, 103.4 mm beyond the flange
+    assert nominal.mass == 2.0
+    assert np.allclose(nominal.com_flange_m, [0.0, 0.0, 0.1034 + 0.025], atol=1e-12)
+    assert np.isclose(np.trace(nominal.inertia_flange), NOMINAL[[4, 7, 9]].sum())
+
+
+def test_start_sets_the_load_from_the_payload(dynamics, rng):
+    p = UncertainPayload().sample(1, rng)[0]
+    bridge, fake, _ = _bridge(dynamics, payload=p)
+    bridge.start()
+    assert [name for name, _ in fake.calls] == ["connect", "set_load"]
+    mass, com, inertia = fake.calls[-1][1]
+    load = franka_load(p)
+    assert mass == p[0]
+    assert np.array_equal(com, load.com_flange_m) and len(inertia) == 9
+    assert np.array_equal(np.reshape(inertia, (3, 3), order="F"), load.inertia_flange)
+
+
+def test_refuses_without_enable_torque_control(dynamics):
+    bridge, fake, _ = _bridge(dynamics, enable=False)
+    with pytest.raises(TorqueControlRefused, match="enable_torque_control"):
+        bridge.start()
+    assert not fake.calls  # not even connected
+
+
+# ---- commands --------------------------------------------------------------------------------
+def test_gravity_is_subtracted_and_the_robot_adds_it_back(dynamics, rng):
+    p = UncertainPayload().sample(1, rng)[0]
+    bridge, fake, clock = _bridge(dynamics, payload=p, true_payload=p)
+    bridge.start()
+    reading = bridge.read()
+    assert not fake.controlling  # no torque control before the first command
+    tau = _gravity(dynamics, reading.q, p) + rng.uniform(-1.0, 1.0, 7)
+    assert bridge.command(tau, clock()) is None
+    assert bridge.status == ACTIVE and fake.controlling
+    sent = _sent(fake)[-1]
+    assert np.allclose(sent, tau - _gravity(dynamics, reading.q, p), rtol=0, atol=1e-12)
+    clock.t += 0.001
+    bridge.read()  # one 1 ms step: what the joints applied is the full torque again
+    assert np.allclose(fake.effort, tau, rtol=0, atol=1e-10)
+
+
+def test_torques_are_clamped_to_the_panda_limits(dynamics):
+    bridge, fake, clock = _bridge(dynamics)
+    bridge.start()
+    q = bridge.read().q
+    tau = np.array([200.0, -200.0, 50.0, -100.0, 30.0, -13.0, 5.0])
+    bridge.command(tau, clock())
+    clamped = np.clip(tau, -dynamics.robot.tau_max, dynamics.robot.tau_max)
+    assert clamped.tolist() == [87.0, -87.0, 50.0, -87.0, 12.0, -12.0, 5.0]
+    assert np.allclose(_sent(fake)[-1], clamped - _gravity(dynamics, q), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "bad, reason",
+    [([math.nan] + [0.0] * 6, "NaN"), ([math.inf] + [0.0] * 6, "NaN"), ([0.0] * 6, "6 values")],
+)
+def test_bad_commands_are_rejected(dynamics, bad, reason):
+    bridge, fake, clock = _bridge(dynamics)
+    bridge.start()
+    bridge.read()
+    assert reason in bridge.command(bad, clock())
+    assert not _sent(fake) and not fake.controlling  # nothing reached the robot
+    # ... and they do not feed the watchdog: a NaN stream after good commands stops the robot
+    bridge.command(np.zeros(7), clock())
+    clock.t += 0.03
+    assert bridge.command(bad, clock()) is not None
+    clock.t += 0.03
+    assert "no valid torque command" in bridge.check(clock())
+    assert bridge.status == STOPPED
+
+
+def test_stale_commands_stop_the_robot(dynamics):
+    bridge, fake, clock = _bridge(dynamics, timeout=0.05)
+    bridge.start()
+    for _ in range(20):  # the arm held under torque control
+        clock.t += 0.001
+        reading = bridge.read()
+        assert bridge.command(_gravity(dynamics, reading.q), clock()) is None
+        assert bridge.check(clock()) is None
+    clock.t += 0.05  # exactly the timeout: still fine
+    assert bridge.check(clock()) is None
+    clock.t += 0.001
+    reason = bridge.check(clock())
+    assert "51.0 ms" in reason and "robot stopped" in reason
+    (name_zero, zero), (name_stop, _) = list(fake.calls)[-2:]
+    assert name_zero == "send_torque" and not np.any(zero)  # zero torque, then stop
+    assert name_stop == "stop" and not fake.controlling and bridge.status == STOPPED
+    assert bridge.check(clock() + 1.0) is None  # reported once
+    assert "stopped" in bridge.command(np.zeros(7), clock())  # and nothing restarts it
+    assert list(fake.calls)[-1][0] == "stop"
+
+
+def test_no_watchdog_before_the_first_command(dynamics):
+    """Idle, the robot holds itself: reading for long without commands is fine."""
+    bridge, fake, clock = _bridge(dynamics)
+    bridge.start()
+    stamps = []
+    for _ in range(5):
+        clock.t += 0.5
+        reading = bridge.read()
+        stamps.append(reading.stamp_ns)
+        assert bridge.check(clock()) is None
+        assert np.array_equal(reading.q, READY_JOINTS) and not np.any(reading.dq)
+    assert np.all(np.diff(stamps) > 0) and not fake.controlling
+
+
+def test_held_arm_stays_put_through_the_bridge(dynamics):
+    """Controller-like hold u = g(q, p) - 5 q̇ through bridge and fake robot, 1 s."""
+    bridge, fake, clock = _bridge(dynamics)
+    bridge.start()
+    reading = bridge.read()
+    for _ in range(1000):
+        bridge.command(_gravity(dynamics, reading.q) - 5.0 * reading.dq, clock())
+        clock.t += 0.001
+        reading = bridge.read()
+    assert reading.stamp_ns == 1000 * 1_000_000
+    assert np.abs(reading.q - READY_JOINTS).max() < 1e-9
+
+
+# ---- backends --------------------------------------------------------------------------------
+def _stand_in_panda_py(monkeypatch, new_api: bool):
+    """A `panda_py` module with the calls panda-py documents, recording them."""
+    log = []
+
+    class State:
+        q, dq, tau_J = [0.1] * 7, [0.0] * 7, [1.0] * 7
+        time = types.SimpleNamespace(to_msec=lambda: 1234)
+
+    class Robot:
+        def set_load(self, mass, com, inertia):
+            log.append(("set_load", mass, com, inertia))
+
+        def read_once(self):
+            log.append(("read_once",))
+            return State()
+
+    class Panda:
+        def __init__(self, hostname):
+            log.append(("Panda", hostname))
+
+        def get_robot(self):
+            return Robot()
+
+        def get_state(self):
+            log.append(("get_state",))
+            return State()
+
+        def raise_error(self):
+            pass
+
+        def start_controller(self, controller):
+            log.append(("start_controller", type(controller).__name__))
+
+        def stop_controller(self):
+            log.append(("stop_controller",))
+
+    class Controller:
+        def __init__(self, damping, *args):
+            assert not np.any(damping)
+
+        def set(self, tau):
+            log.append(("torque", list(tau)))
+
+    controllers = types.ModuleType("panda_py.controllers")
+    if new_api:
+        controllers.JointTorque = type(
+            "JointTorque", (Controller,), {"set_reference": Controller.set}
+        )
+    else:
+        controllers.AppliedTorque = type(
+            "AppliedTorque", (Controller,), {"set_control": Controller.set}
+        )
+    module = types.ModuleType("panda_py")
+    module.Panda, module.controllers = Panda, controllers
+    monkeypatch.setitem(sys.modules, "panda_py", module)
+    monkeypatch.setitem(sys.modules, "panda_py.controllers", controllers)
+    return log
+
+
+@pytest.mark.parametrize("new_api", [False, True])
+def test_panda_py_backend_calls(monkeypatch, dynamics, new_api):
+    log = _stand_in_panda_py(monkeypatch, new_api)
+    backend = PandaPyBackend("172.16.0.2")
+    bridge = TorqueBridge(backend, BridgeConfig(enable_torque_control=True), dynamics)
+    load = bridge.start()
+    reading = bridge.read()
+    assert reading.stamp_ns == 1234 * 1_000_000 and np.allclose(reading.q, 0.1)
+    bridge.command(np.ones(7), 0.0)
+    bridge.read()
+    bridge.stop()
+    expected_torque = (np.ones(7) - _gravity(dynamics, np.full(7, 0.1))).tolist()
+    controller = "JointTorque" if new_api else "AppliedTorque"
+    assert log == [
+        ("Panda", "172.16.0.2"),
+        ("set_load", 2.0, load.com_flange_m.tolist(), load.inertia_column_major),
+        ("read_once",),  # no control loop yet: the robot is read directly
+        ("start_controller", controller),
+        ("torque", pytest.approx(expected_torque, abs=1e-12)),
+        ("get_state",),  # the loop's state while it runs
+        ("torque", [0.0] * 7),
+        ("stop_controller",),
+    ]
+
+
+def test_unavailable_backends_say_why(monkeypatch):
+    monkeypatch.setitem(sys.modules, "panda_py", None)  # as when panda-python is not installed
+    with pytest.raises(BackendUnavailable, match="pip install panda-python"):
+        PandaPyBackend("172.16.0.2").connect()
+    with pytest.raises(BackendUnavailable, match="robot_ip"):
+        PandaPyBackend("").connect()
+    with pytest.raises(BackendUnavailable, match="stub"):
+        FR3Backend().connect()
+    with pytest.raises(ValueError, match="backend must be one of"):
+        make_backend("ur5")
+    assert isinstance(make_backend("fake"), FakeBackend)
+    assert REFUSAL.startswith("torque control is not enabled")
+
+
+# ---- the node, as a real process -------------------------------------------------------------
+@pytest.fixture
+def log_dir(tmp_path):
+    yield tmp_path
+    for log in sorted(tmp_path.glob("*.log")):  # shown by pytest when a test fails
+        print(f"---- {log.name}\n{log.read_text()[-4000:]}")
+
+
+@pytest.mark.timeout(60)
+def test_node_refuses_without_enable_torque_control(tmp_path):
+    cmd = [sys.executable, "-m", "panda_sim.franka_bridge_node", "--ros-args"]
+    cmd += ["--params-file", str(PARAMS), "-p", "backend:=fake"]
+    out = subprocess.run(cmd, env=node_env(_DOMAINS[0]), capture_output=True, text=True, timeout=40)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "enable_torque_control is false" in out.stdout + out.stderr
+
+
+@pytest.mark.timeout(90)
+def test_node_with_controller_holds_then_watchdog_stops(dynamics, log_dir):
+    # A generous watchdog: this machine may be busy; the default (0.05 s) is unit-tested above.
+    bridge_args = ["--params-file", str(PARAMS), "-p", "backend:=fake"]
+    bridge_args += ["-p", "enable_torque_control:=true", "-p", "command_timeout:=0.5"]
+    bridge = ("panda_sim.franka_bridge_node", bridge_args)
+    controller = ("sens_controller.controller_node", ["--params-file", str(PARAMS)])
+    with processes(_DOMAINS[1], log_dir, bridge, controller) as (bridge_proc, controller_proc):
+        client = Client(_DOMAINS[1])
+        try:
+            client.spin_until(lambda: len(client.commands) > 0, DISCOVERY_S, "the controller")
+            n0, t0 = len(client.states), time.monotonic()
+            client.spin_until(lambda: time.monotonic() - t0 > 2.0, 5.0, "2 s of holding")
+            held = client.states[n0:]
+            assert bridge_proc.poll() is None, "the bridge stopped while the controller ran"
+            controller_proc.send_signal(signal.SIGINT)
+            controller_proc.wait(timeout=10)
+            code = bridge_proc.wait(timeout=10)
+        finally:
+            client.close()
+    stamps = np.array([s[0] for s in held])
+    q = np.array([s[1] for s in held])
+    effort = np.array([s[3] for s in held])
+    rate = len(held) / ((stamps[-1] - stamps[0]) * 1e-9)
+    print(f"{len(held)} joint states in 2 s, {rate:.0f} per s of robot time")
+    assert len(held) > 200 and np.all(np.diff(stamps) > 0)
+    assert np.all(stamps % 1_000_000 == 0)  # robot time, 1 ms steps
+    assert np.abs(q - READY_JOINTS).max() < 1e-3  # held (exactly, with the nominal payload)
+    g = _gravity(dynamics, READY_JOINTS)
+    assert np.abs(effort[-1] - g).max() < 1e-2  # the joints carry the arm's weight
+    assert code == 1
+    assert "no valid torque command" in (log_dir / "franka_bridge_node.log").read_text()

@@ -1,0 +1,257 @@
+"""`sens-bringup` (real processes), its ROS-free `Supervisor`, and the launch file's agreement.
+
+* lockstep bringup comes up: a client sees the planner service and the action server, the
+  nodes carry the shipped parameter file (every key of it is a parameter they declare), and
+  SIGINT stops every child, none left behind;
+* a child that dies makes bringup stop the others and exit non-zero;
+* the launch file compiles and names the same packages, executables and node names.
+"""
+
+from __future__ import annotations
+
+import ast
+import gc
+import os
+import py_compile
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
+
+from rcl_interfaces.srv import GetParameters, ListParameters  # noqa: E402
+from ros_harness import Client, claim_domains, node_env  # noqa: E402
+
+from sens_msgs.srv import PlanTrajectory  # noqa: E402
+from sens_planner import bringup  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+PARAMS = REPO / "src/sens_planner/config/sensplan.yaml"
+LAUNCH = REPO / "src/sens_planner/launch/sensplan.launch.py"
+BRINGUP = Path(sys.prefix) / "lib/sens_planner/sens-bringup"  # where `ros2 run` finds it
+READY_S = 90.0  # imports, CasADi builds and discovery, on a busy machine
+_DOMAINS = claim_domains(2)
+
+
+@pytest.fixture(autouse=True)
+def _collect_ros_garbage():
+    """Free this test's rclpy objects now: a later test that forks (a process pool) must not
+    collect them in its children, where their finalizers touch DDS state the fork broke."""
+    yield
+    gc.collect()
+
+
+class Bringup:
+    """`sens-bringup ARGS` in the background, its output in a file; always stopped."""
+
+    def __init__(self, domain: int, log: Path, *args: str):
+        self.log = log
+        with open(log, "w") as out:
+            self.proc = subprocess.Popen(
+                [str(BRINGUP), *args], env=node_env(domain), stdout=out, stderr=subprocess.STDOUT
+            )
+
+    def output(self) -> str:
+        return self.log.read_text()
+
+    def wait_ready(self) -> dict[str, int]:
+        """{node name: pid} from the "ready" report."""
+        deadline = time.monotonic() + READY_S
+        while "nodes:" not in self.output():
+            assert self.proc.poll() is None, f"bringup ended early:\n{self.output()}"
+            assert time.monotonic() < deadline, f"bringup not ready:\n{self.output()}"
+            time.sleep(0.2)
+        assert "sens-bringup: ready in" in self.output()
+        return {
+            m[0]: int(m[1]) for m in re.findall(r"sens-bringup:\s+(\w+)\s+pid (\d+)", self.output())
+        }
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+@pytest.fixture
+def log_dir(tmp_path):
+    yield tmp_path
+    for log in sorted(tmp_path.glob("*.log")):
+        print(f"---- {log.name}\n{log.read_text()[-6000:]}")
+
+
+@pytest.mark.timeout(150)
+def test_lockstep_bringup_serves_and_stops_on_sigint(log_dir):
+    run = Bringup(_DOMAINS[0], log_dir / "bringup.log", "--mode", "lockstep")
+    try:
+        pids = run.wait_ready()
+        assert set(pids) == {"panda_sim", "sens_controller", "sens_planner"}
+        assert "nodes: /panda_sim /sens_controller /sens_planner" in run.output()
+        client = Client(_DOMAINS[0], record_commands=False)
+        try:
+            plan = client.node.create_client(PlanTrajectory, bringup.PLAN_SERVICE)
+            client.spin_until(plan.service_is_ready, 10.0, "the planner service")
+            client.wait_for_action()
+            client.spin_until(lambda: len(client.states) > 0, 10.0, "joint states")
+            # The shipped parameter file reached the nodes, and declares nothing they lack.
+            sections = yaml.safe_load(PARAMS.read_text())
+            for node in pids:
+                listed = client.call(
+                    ListParameters, f"/{node}/list_parameters", ListParameters.Request()
+                )
+                declared = set(listed.result.names)
+                assert set(sections[node]["ros__parameters"]) <= declared, node
+            mode = client.call(
+                GetParameters, "/panda_sim/get_parameters", GetParameters.Request(names=["mode"])
+            )
+            assert mode.values[0].string_value == "lockstep"
+        finally:
+            client.close()
+        run.proc.send_signal(signal.SIGINT)
+        code = run.proc.wait(timeout=30)
+    finally:
+        run.close()
+    assert code == 0, run.output()
+    assert "stopped: panda_sim 0, sens_controller 0, sens_planner 0" in run.output()
+    assert all(_gone(pid) for pid in pids.values())
+
+
+@pytest.mark.timeout(150)
+def test_a_dead_child_stops_the_rest(log_dir):
+    run = Bringup(_DOMAINS[1], log_dir / "bringup.log")
+    try:
+        pids = run.wait_ready()
+        os.kill(pids["sens_planner"], signal.SIGKILL)
+        code = run.proc.wait(timeout=30)
+    finally:
+        run.close()
+    assert code == 1, run.output()
+    assert f"sens_planner ended with exit code {-signal.SIGKILL}: stopping all" in run.output()
+    assert all(_gone(pid) for pid in pids.values())
+
+
+# ---- ROS-free parts --------------------------------------------------------------------------
+def _python(code: str) -> list[str]:
+    return [sys.executable, "-c", code]
+
+
+@pytest.mark.timeout(30)
+def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
+    children = [
+        bringup.Child("sleeper", _python("import time; time.sleep(60)")),
+        bringup.Child(
+            "stubborn",
+            _python(
+                "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); time.sleep(60)"
+            ),
+        ),
+        bringup.Child("failing", _python("import time, sys; time.sleep(0.5); sys.exit(3)")),
+    ]
+    supervisor = bringup.Supervisor(children, bringup.child_env(), stop_timeout=1.0)
+    supervisor.start()
+    try:
+        deadline = time.monotonic() + 20
+        while supervisor.exited() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert supervisor.exited().name == "failing"
+    finally:
+        codes = supervisor.stop()
+    assert codes == {"sleeper": -signal.SIGINT, "stubborn": -signal.SIGKILL, "failing": 3}
+    assert supervisor.killed == ["stubborn"]
+
+
+def test_child_environment_stays_on_loopback():
+    env = bringup.child_env({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "PATH": "/bin"})
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["OPENBLAS_NUM_THREADS"] == "1" and env["PATH"] == "/bin"
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--robot", "real"], "needs --robot-ip"),
+        (["--robot", "fake", "--mode", "lockstep"], "needs the sim"),
+        (["--robot-ip", "172.16.0.2"], "are for --robot real"),
+        (["--params", "/nonexistent.yaml"], "not found"),
+    ],
+)
+def test_bad_usage_exits_2(capsys, argv, message):
+    with pytest.raises(SystemExit) as exit_:
+        bringup.parse_args(argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_command_lines_of_the_real_robot():
+    args = bringup.parse_args(
+        ["--robot", "real", "--robot-ip", "172.16.0.2", "--enable-torque-control"]
+    )
+    children = bringup.stack(args, bringup.prefixes())
+    assert [c.name for c in children] == ["franka_bridge", "sens_controller", "sens_planner"]
+    assert children[0].argv[0].endswith("lib/panda_sim/franka_bridge_node")
+    overrides = ["backend:=panda_py", "robot_ip:=172.16.0.2", "enable_torque_control:=true"]
+    assert children[0].argv[1:4] == ["--ros-args", "--params-file", str(PARAMS)]
+    assert children[0].argv[4:] == [arg for o in overrides for arg in ("-p", o)]
+    assert args.mode == "realtime"
+
+
+# ---- the launch file -------------------------------------------------------------------------
+def _launched_nodes(path: Path) -> set[tuple[str, str, str]]:
+    """(package, executable, name) of every `Node(...)` call in the launch file."""
+    found = set()
+    for call in ast.walk(ast.parse(path.read_text())):
+        if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "Node":
+            kw = {k.arg: k.value.value for k in call.keywords if isinstance(k.value, ast.Constant)}
+            found.add((kw["package"], kw["executable"], kw["name"]))
+    return found
+
+
+def test_launch_file_compiles_and_matches_bringup(tmp_path):
+    py_compile.compile(str(LAUNCH), cfile=str(tmp_path / "launch.pyc"), doraise=True)
+    assert _launched_nodes(LAUNCH) == set(bringup.NODES.values())
+    sections = set(yaml.safe_load(PARAMS.read_text()))
+    assert sections == {name for _, _, name in bringup.NODES.values()}
+    text = LAUNCH.read_text()
+    for robot in bringup.ROBOT_NODE:  # the same robot choices and backends
+        assert f'"{robot}"' in text
+    assert 'BRIDGE_BACKEND = {"real": "panda_py", "fake": "fake"}' in text
+    assert bringup.BRIDGE_BACKEND == {"real": "panda_py", "fake": "fake"}
+
+
+def test_shipped_parameters_are_the_code_defaults():
+    """sensplan.yaml spells out the defaults; it must follow them when the code changes."""
+    from panda_sim.franka_bridge_node import PARAMETERS as BRIDGE
+    from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE
+    from sens_controller.controller_node import PARAMETERS as CONTROLLER
+    from sens_planner.control_law import NULL_SPACE_DAMPING
+    from sens_planner.payload import NOMINAL
+    from sens_planner.planner import PlannerConfig
+    from sens_planner.robot import READY_JOINTS
+
+    sections = {k: v["ros__parameters"] for k, v in yaml.safe_load(PARAMS.read_text()).items()}
+    for name, table in (("sens_controller", CONTROLLER), ("franka_bridge", BRIDGE)):
+        assert sections[name] == {key: default for key, (default, _) in table.items()}, name
+    sim = sections["panda_sim"]
+    assert sim["payload"] == NOMINAL.tolist() and sim["initial_joints"] == READY_JOINTS.tolist()
+    assert sim["n_samples"] == DEFAULT_CAMPAIGN_SIZE and sim["mode"] == "lockstep"
+    planner = sections["sens_planner"]
+    assert planner["k_d"] == NULL_SPACE_DAMPING
+    for key in ("plan_dt", "solver", "max_iterations", "time_budget"):
+        assert planner[key] == getattr(PlannerConfig, key), key
