@@ -10,7 +10,6 @@ until it is stopped, after which the bridge's watchdog stops the robot and exits
 
 from __future__ import annotations
 
-import gc
 import math
 import os
 import signal
@@ -46,14 +45,6 @@ from sens_planner.robot import READY_JOINTS  # noqa: E402
 
 PARAMS = Path(__file__).resolve().parents[1] / "src/sens_planner/config/sensplan.yaml"
 _DOMAINS = claim_domains(2)
-
-
-@pytest.fixture(autouse=True)
-def _collect_ros_garbage():
-    """Free this test's rclpy objects now: a later test that forks (a process pool) must not
-    collect them in its children, where their finalizers touch DDS state the fork broke."""
-    yield
-    gc.collect()
 
 
 class Clock:
@@ -311,13 +302,6 @@ def test_unavailable_backends_say_why(monkeypatch):
 
 
 # ---- the node, as a real process -------------------------------------------------------------
-@pytest.fixture
-def log_dir(tmp_path):
-    yield tmp_path
-    for log in sorted(tmp_path.glob("*.log")):  # shown by pytest when a test fails
-        print(f"---- {log.name}\n{log.read_text()[-4000:]}")
-
-
 @pytest.mark.timeout(60)
 def test_node_refuses_without_enable_torque_control(tmp_path):
     cmd = [sys.executable, "-m", "panda_sim.franka_bridge_node", "--ros-args"]

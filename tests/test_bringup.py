@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import ast
-import gc
 import os
 import py_compile
 import re
@@ -37,14 +36,6 @@ LAUNCH = REPO / "src/sens_planner/launch/sensplan.launch.py"
 BRINGUP = Path(sys.prefix) / "lib/sens_planner/sens-bringup"  # where `ros2 run` finds it
 READY_S = 90.0  # imports, CasADi builds and discovery, on a busy machine
 _DOMAINS = claim_domains(2)
-
-
-@pytest.fixture(autouse=True)
-def _collect_ros_garbage():
-    """Free this test's rclpy objects now: a later test that forks (a process pool) must not
-    collect them in its children, where their finalizers touch DDS state the fork broke."""
-    yield
-    gc.collect()
 
 
 class Bringup:

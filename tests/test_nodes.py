@@ -54,13 +54,6 @@ def _traj1(dynamics, offset=(0.1, 0.25, -0.15), start=READY_JOINTS, duration=2.2
     return Trajectory(spline, coeffs, np.asarray(start, float), R, spec)
 
 
-@pytest.fixture
-def log_dir(tmp_path):
-    yield tmp_path
-    for log in sorted(tmp_path.glob("*.log")):  # shown by pytest when a test fails
-        print(f"---- {log.name}\n{log.read_text()[-4000:]}")
-
-
 # ---- (a) lockstep sim + controller -----------------------------------------------------------
 @pytest.mark.timeout(60)
 def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir):

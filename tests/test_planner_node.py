@@ -18,13 +18,6 @@ from sens_planner.messages import trajectory_from_msg, tube_from_msg
 TARGET = PRESETS["traj1"]["target"]
 
 
-@pytest.fixture
-def log_dir(tmp_path):
-    yield tmp_path
-    for log in sorted(tmp_path.glob("*.log")):
-        print(f"---- {log.name}\n{log.read_text()[-4000:]}")
-
-
 def plan_request(target, method="init", **fields):
     req = PlanTrajectory.Request(method=method, target=Point(x=target[0], y=target[1], z=target[2]))
     for key, value in fields.items():
