@@ -10,14 +10,17 @@ until the first one: the arm falls). Services `~/set_payload` (sens_msgs/SetPayl
 
 from __future__ import annotations
 
+import signal
 import time
 
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -147,17 +150,25 @@ class SimNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    # Ctrl-C / SIGTERM only raise a flag, checked between spin_once calls: an exception
+    # would land inside whichever callback runs, and rclpy's own handler would invalidate
+    # the context under it.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored
+        signal.signal(sig, lambda *_: stop.append(True))
     node = None
     try:
         node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        # The experimental EventsExecutor halves rclpy's per-message overhead (the lockstep
+        # loop is two messages per step); its spin() delivers nothing in rclpy 7.1, so it is
+        # driven with spin_once.
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not stop:
+            executor.spin_once(timeout_sec=0.05)
+    except ExternalShutdownException:
         pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # else: a callback raced the shutdown by SIGINT/SIGTERM (publish on a dead context)
     finally:
         if node is not None:
             node.destroy_node()
