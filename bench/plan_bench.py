@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sens_planner.cli import PRESETS
 from sens_planner.planner import Planner, PlannerConfig, PlanningError
 from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import TrajectorySpec
+from sens_planner.trajectory import PRESETS, TrajectorySpec
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -7,10 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from sens_planner.cli import PRESETS
 from sens_planner.planner import Planner, PlannerConfig, PlanningError
 from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
+from sens_planner.trajectory import PRESETS, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_planner.tubes import sensitivity_norm, tube_radii
 
 

@@ -11,8 +11,8 @@ from geometry_msgs.msg import Point
 from ros_harness import Client, claim_domains, processes
 
 from sens_msgs.srv import PlanTrajectory
-from sens_planner.cli import PRESETS
 from sens_planner.messages import trajectory_from_msg, tube_from_msg
+from sens_planner.trajectory import PRESETS
 
 (DOMAIN,) = claim_domains(1)
 TARGET = PRESETS["traj1"]["target"]

@@ -24,13 +24,12 @@ import numpy as np
 
 from panda_sim.mujoco_model import PandaSim
 from sens_controller.execution import RUNNING, ControllerConfig, TorqueController
-from sens_planner.cli import PRESETS
 from sens_planner.control_law import Gains
 from sens_planner.payload import UncertainPayload
 from sens_planner.planner import Planner, PlannerConfig, PlanningError
 from sens_planner.recording import run_metadata, write_run
 from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import Trajectory, TrajectorySpec
+from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
 
 from .report import write_report
 from .tubes import coverage, predicted_tubes
@@ -183,15 +182,10 @@ def run_campaign(args, log=print) -> dict:
         spec, q0 = base.spec, base.start_joints
     else:
         start, _ = Planner().start_pose(q0)
-        preset = PRESETS.get(args.preset, {})
-        target = args.target if args.target is not None else preset["target"]
-        spec = TrajectorySpec(
-            start,
-            target,
-            tbar_kind=preset.get("tbar", "tf"),
-            t_w=preset.get("t_w"),
-            velocity=preset.get("velocity"),
-        )
+        if args.target is not None:
+            spec = TrajectorySpec(start, args.target)
+        else:
+            spec = TrajectorySpec.preset(args.preset, start)
     samples = UncertainPayload().sample(args.runs, np.random.default_rng(args.seed))
     log(f"planning {len(cases)} cases ...")
     plans = {c.name: plan_case(c, spec, q0, args.solver, log) for c in cases}

@@ -16,20 +16,7 @@ from .control_law import Gains
 from .payload import InvalidPayload, UncertainPayload
 from .planner import SOLVERS, Planner, PlannerConfig, PlanningError, Progress
 from .robot import READY_JOINTS
-from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
-
-# The paper's three cases, from the ready pose (EE at about [0.307, 0, 0.487] m). Targets
-# are base-frame positions (m); the paper does not give its own.
-PRESETS = {
-    "traj1": {"target": [0.45, 0.30, 0.30], "tbar": TBAR_FINAL},
-    "traj2": {"target": [0.50, -0.25, 0.35], "tbar": TBAR_FINAL},
-    "traj3": {
-        "target": [0.50, 0.0, 0.30],
-        "tbar": TBAR_WAYPOINT,
-        "t_w": 1.2,
-        "velocity": [0.3, 0.0, 0.0],
-    },
-}
+from .trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 
 class UsageError(Exception):

@@ -28,6 +28,20 @@ FORMAT_VERSION = 1
 TBAR_FINAL, TBAR_WAYPOINT = "tf", "tw"
 
 
+# The paper's three cases, from the ready pose (EE at about [0.307, 0, 0.487] m). Targets
+# are base-frame positions (m); the paper does not give its own.
+PRESETS = {
+    "traj1": {"target": [0.45, 0.30, 0.30], "tbar": TBAR_FINAL},
+    "traj2": {"target": [0.50, -0.25, 0.35], "tbar": TBAR_FINAL},
+    "traj3": {
+        "target": [0.50, 0.0, 0.30],
+        "tbar": TBAR_WAYPOINT,
+        "t_w": 1.2,
+        "velocity": [0.3, 0.0, 0.0],
+    },
+}
+
+
 @dataclass(frozen=True)
 class TrajectorySpec:
     """What a trajectory must do; `constraints()` turns it into M a = b."""
@@ -68,6 +82,20 @@ class TrajectorySpec:
             object.__setattr__(self, "final_orientation", phi)
         if self.segments < 1 or self.degree < 5:
             raise ValueError("need at least 1 segment of degree >= 5 (continuity up to snap)")
+
+    @classmethod
+    def preset(cls, name: str, start_position, **overrides) -> TrajectorySpec:
+        """The spec of preset `name` (PRESETS) from `start_position`; fields may be overridden."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown preset {name!r}; choose from {', '.join(PRESETS)}")
+        p = PRESETS[name]
+        fields = {
+            "target": p["target"],
+            "tbar_kind": p["tbar"],
+            "t_w": p.get("t_w"),
+            "velocity": p.get("velocity"),
+        }
+        return cls(start_position=start_position, **{**fields, **overrides})
 
     @property
     def tbar(self) -> float:
