@@ -4,6 +4,8 @@ An independent client asks /sens_planner/plan for a trajectory, executes it thro
 /sens_controller/execute, and checks where the arm lands; bad requests get success = false.
 """
 
+import time
+
 import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
@@ -42,12 +44,21 @@ def test_plan_then_execute_lands_on_target(log_dir):
                 PlanTrajectory, "/sens_planner/plan", plan_request([0.4, float("nan"), 0.3])
             )
             assert not nan.success and nan.message
-            resp = client.call(
+            # A long solve does not block the node: a bad request is answered meanwhile.
+            service = client.node.create_client(PlanTrajectory, "/sens_planner/plan")
+            solving = service.call_async(plan_request(TARGET, "opt", time_budget=5.0))
+            time.sleep(0.5)  # let the solve start
+            t0 = time.monotonic()
+            meanwhile = client.call(
                 PlanTrajectory,
                 "/sens_planner/plan",
-                plan_request(TARGET, "opt", time_budget=5.0),
-                answer_s=120.0,
+                plan_request(TARGET, method="bogus"),
+                answer_s=3.0,
             )
+            answered_s = time.monotonic() - t0
+            assert not meanwhile.success and "method" in meanwhile.message
+            assert not solving.done() and answered_s < 2.0
+            resp = client.future(solving, 120.0, "the OPT response")
             assert resp.success, resp.message
             assert resp.norm_opt <= resp.norm_init
             names, times, nominal, radius = tube_from_msg(resp.ee_tube)

@@ -128,14 +128,25 @@ class Planner:
         pos, R = self.dynamics.ee_pose(q0)
         return np.asarray(pos).ravel(), np.asarray(R)
 
-    def init(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
-        """INIT (17): minimum snap subject to M a = b, nominal torques checked on the 1 kHz loop."""
+    def check(
+        self, spec: TrajectorySpec, start_joints: np.ndarray, method="init", solver=None
+    ) -> np.ndarray:
+        """The cheap checks of a request (milliseconds): the start joints, or PlanningError."""
         q0 = self.robot.check_joints(start_joints)
         if np.linalg.norm(spec.target - SHOULDER_M) > REACH_M:
             raise PlanningError(f"target {spec.target.tolist()} is out of reach ({REACH_M} m)")
-        pos, R_ref = self.start_pose(q0)
-        if np.linalg.norm(spec.start_position - pos) > 1e-9:
+        if np.linalg.norm(spec.start_position - self.start_pose(q0)[0]) > 1e-9:
             raise PlanningError("spec start position is not the EE position at the start joints")
+        if method not in ("init", "opt"):
+            raise PlanningError(f"unknown method {method!r}; choose init or opt")
+        if (solver or self.config.solver) not in SOLVERS:
+            raise PlanningError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+        return q0
+
+    def init(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
+        """INIT (17): minimum snap subject to M a = b, nominal torques checked on the 1 kHz loop."""
+        q0 = self.check(spec, start_joints)
+        _, R_ref = self.start_pose(q0)
         spline = spec.spline()
         try:
             coeffs = spline.min_cost(*spec.constraints(spline))
@@ -195,8 +206,7 @@ class Planner:
         time_budget: float | None = None,
     ) -> PlanResult:
         """INIT, then OPT when method is "opt"; both evaluated, the result's info filled in."""
-        if method not in ("init", "opt"):
-            raise PlanningError(f"unknown method {method!r}; choose init or opt")
+        self.check(spec, start_joints, method, solver)
         start = time.perf_counter()
         init = self.init(spec, start_joints)
         init_ev = self.evaluate(init)

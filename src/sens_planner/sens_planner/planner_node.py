@@ -101,6 +101,7 @@ class PlannerNode(Node):
         method = request.method or "opt"
         solver = request.solver or self._param("solver")
         budget = request.time_budget or self._param("time_budget")
+        planner.check(spec, q0, method, solver)  # refuse bad requests now, not after a solve
         with self._solve_lock:
             self.get_logger().info(f"planning {method} to {spec.target.tolist()} ({solver})")
             result = planner.plan(
