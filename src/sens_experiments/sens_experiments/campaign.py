@@ -245,14 +245,15 @@ def run_campaign(args, log=print) -> dict:
 
 
 def _progress(done: int, total: int, start: float) -> None:
-    width = 30
-    filled = int(width * done / total)
+    """A bar redrawn in place on a terminal; one line per 10 % into a log file."""
     rate = done / max(time.perf_counter() - start, 1e-9)
     eta = (total - done) / rate if rate > 0 else 0
-    sys.stderr.write(
-        f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
-        f"runs, {rate:.1f}/s, {eta:.0f} s left "
-    )
+    text = f"{done}/{total} runs, {rate:.1f}/s, {eta:.0f} s left"
+    if sys.stderr.isatty():
+        filled = int(30 * done / total)
+        sys.stderr.write(f"\r  [{'#' * filled}{'.' * (30 - filled)}] {text} ")
+    elif done == total or done % max(total // 10, 1) == 0:
+        sys.stderr.write(f"  {text}\n")
     sys.stderr.flush()
 
 
