@@ -82,9 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def spec_from_args(args, start_position: np.ndarray) -> TrajectorySpec:
     preset = PRESETS.get(args.preset, {})
-    target = np.asarray(args.target if args.target is not None else preset["target"], float)
-    if not np.all(np.isfinite(target)):
-        raise UsageError("--target must be finite")
+    target = args.target if args.target is not None else preset["target"]  # spec validates
     t_w = args.tw if args.tw is not None else preset.get("t_w")
     if args.tbar is not None and args.tw is not None:
         raise UsageError("give --tbar tf or --tw T, not both")

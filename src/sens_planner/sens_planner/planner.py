@@ -40,6 +40,13 @@ SOLVERS = {
 ACTIVE_MARGIN = 0.05  # constraints this far (fraction of the limit) from active are screened
 
 
+def _algorithm(solver: str) -> int:
+    """The nlopt algorithm of a solver name, or PlanningError."""
+    if solver not in SOLVERS:
+        raise PlanningError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+    return SOLVERS[solver]
+
+
 def norm_rows(spec: TrajectorySpec) -> slice:
     """Rows of X = [r_e, v_e] whose sensitivity the norm (14) measures at t̄.
 
@@ -139,8 +146,7 @@ class Planner:
             raise PlanningError("spec start position is not the EE position at the start joints")
         if method not in ("init", "opt"):
             raise PlanningError(f"unknown method {method!r}; choose init or opt")
-        if (solver or self.config.solver) not in SOLVERS:
-            raise PlanningError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+        _algorithm(solver or self.config.solver)
         return q0
 
     def init(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
@@ -241,11 +247,10 @@ class Planner:
         time_budget = cfg.time_budget if time_budget is None else time_budget
         if not (np.isfinite(time_budget) and time_budget > 0):
             raise PlanningError(f"time budget must be a positive number of s, got {time_budget}")
-        if solver not in SOLVERS:
-            raise PlanningError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+        algorithm = _algorithm(solver)
         problem = _OptProblem(self, init)
         z0 = np.zeros(problem.n_z)
-        opt = nlopt.opt(SOLVERS[solver], problem.n_z)
+        opt = nlopt.opt(algorithm, problem.n_z)
         start = time.perf_counter()
         best = {"z": z0, "cost": 1.0}
         iteration = 0
