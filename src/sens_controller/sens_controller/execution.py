@@ -123,6 +123,10 @@ class TorqueController:
         self.last_stamp_ns: int | None = None
         self.last_q: np.ndarray | None = None  # last valid joint positions
 
+    def reset(self) -> None:
+        """Forget the run and the last state: the next state starts an independent history."""
+        self.run, self.last_stamp_ns, self.last_q = None, None, None
+
     # ---- runs ------------------------------------------------------------------------------
     def check(self, traj: Trajectory) -> str | None:
         """Why `traj` cannot start from the current state, or None."""

@@ -86,8 +86,15 @@ def plan_case(case: Case, spec: TrajectorySpec, q0, solver: str, log) -> tuple[T
 
 
 @cache
-def _worker_models():
+def _worker_sim() -> PandaSim:
     return PandaSim()
+
+
+@cache
+def _worker_controller(integral: bool, extra_time: float) -> TorqueController:
+    """One controller per configuration and worker: building one costs ~75 ms, a run ~300."""
+    config = ControllerConfig(gains=Gains.paper(integral), extra_time=extra_time)
+    return TorqueController(config)
 
 
 def simulate_run(
@@ -102,9 +109,9 @@ def simulate_run(
 
     With `bag`, the whole 1 kHz run is recorded there as the live nodes publish it.
     """
-    sim = _worker_models()
-    gains = Gains.paper(case.integral)
-    controller = TorqueController(ControllerConfig(gains=gains, extra_time=case.extra_time))
+    sim = _worker_sim()
+    controller = _worker_controller(case.integral, case.extra_time)
+    controller.reset()
     sim.set_payload(payload)
     sim.reset(traj.start_joints)
     controller.update(-STEP_NS, sim.q, sim.v)  # the state at rest before the start
