@@ -153,6 +153,30 @@ def test_refusals_and_aborts(dynamics):
     )
 
 
+def test_without_idle_hold_a_run_starts_at_the_offered_state(dynamics):
+    """hold_when_idle off: no command while idle, so a lockstep sim stands still; the
+    unanswered state, offered again with its stamp, starts the run; after the run, silence."""
+    config = ControllerConfig(hold_when_idle=False, extra_time=0.0)
+    core = TorqueController(config, dynamics=dynamics)
+    traj = _trajectory(dynamics, duration=0.01)
+    q, v = READY_JOINTS.copy(), np.zeros(7)
+    assert core.update(0, q, v) is None  # idle: silent, but the state is known
+    run = core.start(traj)
+    tau, ref, _ = core.update(0, q, v)  # the re-offer of the same stamp starts the run
+    assert ref[0] == 0.0 and run.t0_ns == 0
+    assert core.update(0, q, v) is None  # now it was answered: no second command
+    for k in range(1, 11):
+        assert core.update(k * STEP_NS, q, v) is not None
+    assert run.status == SUCCEEDED
+    assert core.update(11 * STEP_NS, q, v) is None  # finished: silent again
+    # Reconfiguring works between runs, not during one.
+    core.configure(ControllerConfig(gains=Gains.paper(True), hold_when_idle=True))
+    assert core.update(12 * STEP_NS, q, v) is not None  # holds the final reference now
+    core.start(traj)
+    with pytest.raises(ValueError, match="while a trajectory runs"):
+        core.configure(config)
+
+
 def test_config_is_checked():
     with pytest.raises(ValueError, match="stale_timeout"):
         ControllerConfig(stale_timeout=0.0)

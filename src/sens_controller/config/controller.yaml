@@ -14,3 +14,4 @@ sens_controller:
     hold_damping: 5.0     # N*m*s/rad, idle hold u = g(q, p_c) - hold_damping*v
     extra_time: 0.0       # s tracked after t_f before the goal reports
     start_tolerance: 0.02 # rad, largest |start joints - current joints| accepted
+    hold_when_idle: true  # false: between runs a lockstep sim stands still (experiments)

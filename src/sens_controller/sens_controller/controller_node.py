@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -37,6 +37,7 @@ from sens_planner.trajectory import Trajectory
 from .execution import ControllerConfig, TorqueController
 
 QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+HISTORY_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 FEEDBACK_PERIOD_S = 0.05  # ~20 Hz
 NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running goal
 
@@ -52,6 +53,7 @@ PARAMETERS = {  # name: (default, description)
     "hold_damping": (5.0, "damping of the idle hold u = g(q) - hold_damping*v, N*m*s/rad"),
     "extra_time": (0.0, "time tracked after t_f before the goal reports, s"),
     "start_tolerance": (0.02, "largest |start joints - current joints| accepted, rad"),
+    "hold_when_idle": (True, "hold the arm while no trajectory runs (off: a lockstep sim waits)"),
 }
 
 
@@ -62,7 +64,14 @@ def config_from(values: dict) -> ControllerConfig:
         K_I=values["K_I"] if values["integral_action"] else 0.0,
         k_d=values["k_d"],
     )
-    rest = ("control_period", "stale_timeout", "hold_damping", "extra_time", "start_tolerance")
+    rest = (
+        "control_period",
+        "stale_timeout",
+        "hold_damping",
+        "extra_time",
+        "start_tolerance",
+        "hold_when_idle",
+    )
     return ControllerConfig(
         gains, np.asarray(values["payload_nominal"]), **{k: values[k] for k in rest}
     )
@@ -76,9 +85,11 @@ class ControllerNode(Node):
             for name, (default, d) in PARAMETERS.items()
         }
         self.core = TorqueController(config_from(values))
+        self.add_on_set_parameters_callback(self.on_set_parameters)
         self.names = list(self.core.dynamics.robot.joint_names)
         self.last_state_wall = time.monotonic()
-        self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", QOS)
+        # A deep history: a recorder that falls behind for a moment loses no command.
+        self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", HISTORY_QOS)
         self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", 10)
         self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", 10)
         self.create_subscription(JointState, "joint_states", self.on_joint_state, QOS)
@@ -92,6 +103,17 @@ class ControllerNode(Node):
         )
         self.tick = Future()  # completed (and renewed) at 20 Hz: wakes running goals
         self.create_timer(FEEDBACK_PERIOD_S, self.on_tick)
+
+    def on_set_parameters(self, parameters) -> SetParametersResult:
+        """Parameters set at run time (`ros2 param set`) apply from the next joint state;
+        refused while a trajectory runs, or when the new configuration is invalid."""
+        values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        values.update({p.name: p.value for p in parameters if p.name in PARAMETERS})
+        try:
+            self.core.configure(config_from(values))
+        except (ValueError, TypeError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
 
     # ---- 1 kHz path ------------------------------------------------------------------------
     def on_joint_state(self, msg: JointState) -> None:

@@ -7,14 +7,18 @@ with the law's z_next at `control_period` (the planner's discretisation). After 
 extra_time the run succeeds and the law keeps holding the final reference until the next
 run. Without a trajectory (idle, after a cancel or a fault) the arm is held by gravity
 compensation and damping, u = g(q, p_c) - hold_damping·q̇. Torques are clamped to ±tau_max.
+With `hold_when_idle` off, only a running trajectory is answered: a lockstep simulator then
+stands still between runs, so a run starts exactly at the state the simulator was reset to
+(deterministic experiments; on a real robot, keep it on).
 
 Safety: a state with NaN/inf or a wrong size, a gap between consecutive stamps larger than
 `stale_timeout`, or time running backwards aborts the running trajectory with the reason
 and falls back to the damping hold (from the last valid joint positions if the state is
 unusable). Gaps count from the first state of a run on (the wait between acceptance and that
 state is not part of the run), and that first state must still be within `start_tolerance`
-of the start joints. A state with the same stamp as the previous one is a re-offer of a state
-already answered and gets no second command (a lockstep simulator would step twice).
+of the start joints. A state with the stamp of the last answered one is a re-offer and gets
+no second command (a lockstep simulator would step twice); a re-offered state that was not
+answered (idle, hold_when_idle off) is answered once a run has started.
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ class ControllerConfig:
     hold_damping: float = 5.0  # N·m·s/rad
     extra_time: float = 0.0  # s tracked after t_f before the run reports
     start_tolerance: float = 0.02  # rad, |q_start - q| per joint
+    hold_when_idle: bool = True  # answer states with the damping hold while no run is running
 
     def __post_init__(self):
         object.__setattr__(self, "payload_nominal", check_physical(self.payload_nominal))
@@ -115,17 +120,26 @@ class TorqueController:
         )
         self.nq = loop.nq
         self.tau_max = self.dynamics.robot.tau_max
-        # Constant inputs of the law, converted once.
-        self._p_c = cs.DM(self.config.payload_nominal)
-        self._gains = cs.DM(self.config.gains.vector())
-        self._dt = cs.DM(self.config.control_period)
+        self.configure(self.config)
         self.run: Run | None = None  # running, or holding its final reference
         self.last_stamp_ns: int | None = None
+        self.answered_ns: int | None = None  # stamp of the last state given a command
         self.last_q: np.ndarray | None = None  # last valid joint positions
+
+    def configure(self, config: ControllerConfig) -> None:
+        """Use `config` from the next state on (gains, p_c and periods are inputs of the
+        compiled law: nothing is rebuilt). ValueError while a trajectory runs."""
+        if getattr(self, "run", None) is not None and self.run.status == RUNNING:
+            raise ValueError("cannot reconfigure while a trajectory runs")
+        self.config = config
+        # Constant inputs of the law, converted once.
+        self._p_c = cs.DM(config.payload_nominal)
+        self._gains = cs.DM(config.gains.vector())
+        self._dt = cs.DM(config.control_period)
 
     def reset(self) -> None:
         """Forget the run and the last state: the next state starts an independent history."""
-        self.run, self.last_stamp_ns, self.last_q = None, None, None
+        self.run, self.last_stamp_ns, self.answered_ns, self.last_q = None, None, None, None
 
     # ---- runs ------------------------------------------------------------------------------
     def check(self, traj: Trajectory) -> str | None:
@@ -176,12 +190,19 @@ class TorqueController:
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None] | None:
         """(tau, [t, s_d, ṡ_d, s̈_d] or None, [t, r_e, v_e] or None) for this state.
 
-        None when no command must be sent (a re-offered stamp, or no valid state ever).
+        None when no command must be sent (a re-offered stamp, no valid state ever, or idle
+        with hold_when_idle off).
         """
+        out = self._answer(stamp_ns, q, v)
+        if out is not None:
+            self.answered_ns = stamp_ns
+        return out
+
+    def _answer(self, stamp_ns: int, q, v):
         q, v = np.asarray(q, dtype=float).reshape(-1), np.asarray(v, dtype=float).reshape(-1)
-        previous, self.last_stamp_ns = self.last_stamp_ns, stamp_ns
-        if previous is not None and stamp_ns == previous:
+        if stamp_ns == self.answered_ns:
             return None
+        previous, self.last_stamp_ns = self.last_stamp_ns, stamp_ns
         if (
             q.shape != (self.nq,)
             or v.shape != (self.nq,)
@@ -190,7 +211,7 @@ class TorqueController:
             self.abort("joint state with NaN/inf or wrong size")
             if self.last_q is None:
                 return None
-            return self._hold(self.last_q, np.zeros(self.nq)), None, None
+            return self._idle(self.last_q, np.zeros(self.nq))
         self.last_q = q
         tracking = self.run is not None and self.run.t0_ns is not None
         if tracking and stamp_ns < previous:
@@ -198,9 +219,13 @@ class TorqueController:
         elif tracking and (stamp_ns - previous) * 1e-9 > self.config.stale_timeout:
             gap = (stamp_ns - previous) * 1e-9
             self.abort(f"stale joint state: {gap * 1e3:.1f} ms since the previous one")
-        if self.run is None:
-            return self._hold(q, v), None, None
+        if self.run is None or (self.run.status != RUNNING and not self.config.hold_when_idle):
+            return self._idle(q, v)
         return self._track(self.run, stamp_ns, q, v)
+
+    def _idle(self, q: np.ndarray, v: np.ndarray):
+        """The damping hold's answer, or None with hold_when_idle off."""
+        return (self._hold(q, v), None, None) if self.config.hold_when_idle else None
 
     def _hold(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u = g(q, p_c) - hold_damping·q̇, clamped."""
@@ -221,7 +246,7 @@ class TorqueController:
             reason = self.check_start(run.traj, q)
             if reason is not None:
                 self.abort(f"the arm moved before the start: {reason}")
-                return self._hold(q, v), None, None
+                return self._idle(q, v)
             run.t0_ns = stamp_ns
         t = (stamp_ns - run.t0_ns) / 1e9
         ref = self._reference(run, t)

@@ -1,11 +1,14 @@
-"""`sens-campaign`: the paper's Monte Carlo experiments, in process (MuJoCo + the controller core).
+"""`sens-campaign`: the paper's Monte Carlo experiments, in process or through the ROS 2 nodes.
 
 Per case (INIT / OPT, with and without integral action, optionally with 5 s of extra time
 after t_f), N payloads drawn uniformly inside the ellipsoid (11) with a seed, the same draws
-for every case. Each run is MuJoCo with the true payload, driven by the controller node's
-own core (`sens_controller.execution.TorqueController`, the one control law at p_c) on the
-planned trajectory; the errors are measured at t̄ like the controller reports them. Runs are
-spread over local worker processes; Ctrl-C keeps the runs done so far.
+for every case. In process, each run is MuJoCo with the true payload, driven by the
+controller node's own core (`sens_controller.execution.TorqueController`, the one control
+law at p_c) on the planned trajectory, spread over local worker processes. With `--ros`,
+the trajectories come from the planner service and every run goes through the controller's
+action against the lockstep sim node, recorded from the live topics (`ros_campaign.py`);
+the two paths give the same errors for the same sample. The errors are measured at t̄ like
+the controller reports them. Ctrl-C keeps the runs done so far.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import multiprocessing
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass
 from functools import cache
 from pathlib import Path
@@ -71,18 +75,47 @@ class RunResult:
     ee: np.ndarray  # (n, 6) r_e, v_e
     tau: np.ndarray  # (n, 7)
 
+    @classmethod
+    def of(cls, case: Case, sample: int, payload, dr, dv, ees, taus) -> RunResult:
+        """From a run's errors at t̄ and its rows [t, r_e, v_e] and torques, one per state."""
+        ees, taus = np.asarray(ees), np.asarray(taus)
+        return cls(
+            case.name,
+            sample,
+            np.asarray(payload).tolist(),
+            np.asarray(dr).tolist(),
+            np.asarray(dv).tolist(),
+            ees[::SAVE_EVERY, 0],
+            ees[::SAVE_EVERY, 1:],
+            taus[::SAVE_EVERY],
+        )
+
+
+@cache
+def _planner(integral: bool) -> Planner:
+    return Planner(PlannerConfig(gains=Gains.paper(integral)))
+
 
 def plan_case(case: Case, spec: TrajectorySpec, q0, solver: str, log) -> tuple[Trajectory, dict]:
     """The case's trajectory, planned for its gains, and its predicted tubes (1 kHz)."""
-    planner = Planner(PlannerConfig(gains=Gains.paper(case.integral)))
-    result = planner.plan(spec, q0, case.method, solver)
+    result = _planner(case.integral).plan(spec, q0, case.method, solver)
     ev = result.evaluation
     log(
         f"  {case.name}: norm {ev.norm:.3e} (INIT {result.init_evaluation.norm:.3e}), "
         f"{result.solve_seconds:.1f} s"
     )
-    tubes = predicted_tubes(ev, spec)
-    return result.trajectory, tubes
+    return result.trajectory, predicted_tubes(ev, spec)
+
+
+def plan_case_ros(client, case: Case, spec: TrajectorySpec, q0, solver: str, log):
+    """plan_case through the planner service; the tubes are evaluated here from the answer."""
+    traj, response = client.plan(spec, q0, case.method, case.integral, solver)
+    traj.method = case.method
+    log(
+        f"  {case.name} (service): norm {response.norm_opt:.3e} (INIT {response.norm_init:.3e}), "
+        f"{response.solve_seconds:.1f} s"
+    )
+    return traj, predicted_tubes(_planner(case.integral).evaluate(traj), traj.spec)
 
 
 @cache
@@ -128,7 +161,6 @@ def simulate_run(
     outcome = run.outcome
     if not outcome.success:
         raise RuntimeError(f"{case.name} sample {sample}: {outcome.message}")
-    ees, taus = np.array(ees), np.array(taus)
     if bag is not None:
         qs.append(sim.q)
         vs.append(sim.v)
@@ -145,16 +177,16 @@ def simulate_run(
         )
         t = np.arange(len(qs)) * STEP_NS * 1e-9
         write_run(bag, t, np.array(qs), np.array(vs), taus, np.array(refs), ees, meta)
-    return RunResult(
-        case.name,
-        sample,
-        payload.tolist(),
-        outcome.position_error.tolist(),
-        outcome.velocity_error.tolist(),
-        ees[::SAVE_EVERY, 0],
-        ees[::SAVE_EVERY, 1:],
-        taus[::SAVE_EVERY],
+    return RunResult.of(
+        case, sample, payload, outcome.position_error, outcome.velocity_error, ees, taus
     )
+
+
+def ros_run(client, case: Case, traj: Trajectory, sample: int, payload, bag, seed) -> RunResult:
+    """simulate_run through the nodes: the sim node carries `payload`, the controller runs."""
+    result, ees, taus = client.run(case, traj, sample, payload, bag, seed)
+    dr, dv = result.final_position_error, result.velocity_error
+    return RunResult.of(case, sample, payload, [dr.x, dr.y, dr.z], [dv.x, dv.y, dv.z], ees, taus)
 
 
 def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
@@ -176,6 +208,10 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
         "tube_radius_tbar": tubes["tube_at_tbar"][:3].tolist(),
         "tube_coverage_xyz": fraction.tolist(),
         "tube_worst_violation_m": float(excess.max()),
+        "errors": [  # per run: position and velocity error at t̄ (m, m/s, base frame)
+            {"sample": r.sample, "position": r.position_error, "velocity": r.velocity_error}
+            for r in runs
+        ],
     }
 
 
@@ -188,55 +224,46 @@ def run_campaign(args, log=print) -> dict:
         base = Trajectory.load(args.trajectory)
         spec, q0 = base.spec, base.start_joints
     else:
-        start, _ = Planner().start_pose(q0)
+        start, _ = _planner(False).start_pose(q0)
         if args.target is not None:
             spec = TrajectorySpec(start, args.target)
         else:
             spec = TrajectorySpec.preset(args.preset, start)
     samples = UncertainPayload().sample(args.runs, np.random.default_rng(args.seed))
-    log(f"planning {len(cases)} cases ...")
-    plans = {c.name: plan_case(c, spec, q0, args.solver, log) for c in cases}
-    for c in cases:
-        plans[c.name][0].save(out / f"{c.name}.traj.json")
-        (out / c.name).mkdir(exist_ok=True)
     jobs = [(c, i) for c in cases for i in range(args.runs)]
-    results: dict[str, list[RunResult]] = {c.name: [] for c in cases}
-    log(f"running {len(jobs)} simulations on {args.workers} workers ...")
-    start = time.perf_counter()
-    done = 0
-    interrupted = False
-    # Fresh worker interpreters ("spawn"): a fork of a process that has used rclpy or
-    # CasADi threads can crash in the child.
-    spawn = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=args.workers, mp_context=spawn) as pool:
-        futures = [
-            pool.submit(
-                simulate_run,
-                c,
-                plans[c.name][0],
-                i,
-                samples[i],
-                out / c.name / f"run_{i:03d}.mcap" if args.record else None,
-                args.seed,
-            )
-            for c, i in jobs
-        ]
-        try:
-            for future in as_completed(futures):
-                r = future.result()
-                results[r.case].append(r)
-                done += 1
-                _progress(done, len(jobs), start)
-        except KeyboardInterrupt:
-            interrupted = True
-            for f in futures:
-                f.cancel()
-            log("\ninterrupted: keeping the runs done so far")
-    sys.stderr.write("\n")
+    bags = {
+        (c.name, i): out / c.name / f"run_{i:03d}.mcap" if args.record else None for c, i in jobs
+    }
+    with ExitStack() as resources:
+        if args.ros:
+            from .ros_campaign import CampaignClient, node_stack  # rclpy only on this path
+
+            if not args.attach:
+                resources.enter_context(node_stack(log))
+            client = CampaignClient()
+            resources.callback(client.close)
+            client.configure(cases[0].integral, cases[0].extra_time)  # the sim stops now
+            log(f"planning {len(cases)} cases through the planner service ...")
+            plans = {c.name: plan_case_ros(client, c, spec, q0, args.solver, log) for c in cases}
+        else:
+            log(f"planning {len(cases)} cases ...")
+            plans = {c.name: plan_case(c, spec, q0, args.solver, log) for c in cases}
+        for c in cases:
+            plans[c.name][0].save(out / f"{c.name}.traj.json")
+            (out / c.name).mkdir(exist_ok=True)
+        if args.ros:
+            log(f"running {len(jobs)} runs through the nodes (lockstep) ...")
+            results, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
+        else:
+            log(f"running {len(jobs)} simulations on {args.workers} workers ...")
+            results, interrupted = _run_pool(args.workers, jobs, plans, samples, bags, args.seed)
+    if interrupted:
+        log("\ninterrupted: keeping the runs done so far")
     summary = {
         "spec": {
             k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(spec).items()
         },
+        "path": "ros" if args.ros else "in-process",
         "runs_per_case": args.runs,
         "seed": args.seed,
         "interrupted": interrupted,
@@ -251,6 +278,48 @@ def run_campaign(args, log=print) -> dict:
     return summary
 
 
+def _run_pool(workers, jobs, plans, samples, bags, seed):
+    """The runs on local worker processes; (results per case, interrupted)."""
+    results: dict[str, list[RunResult]] = {name: [] for name in plans}
+    start = time.perf_counter()
+    # Fresh worker interpreters ("spawn"): a fork of a process that has used rclpy or
+    # CasADi threads can crash in the child.
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
+        futures = [
+            pool.submit(simulate_run, c, plans[c.name][0], i, samples[i], bags[c.name, i], seed)
+            for c, i in jobs
+        ]
+        try:
+            for done, future in enumerate(as_completed(futures), 1):
+                r = future.result()
+                results[r.case].append(r)
+                _progress(done, len(jobs), start)
+        except KeyboardInterrupt:
+            for f in futures:
+                f.cancel()
+            return results, True
+    return results, False
+
+
+def _run_ros(client, jobs, plans, samples, bags, seed):
+    """The runs one after the other through the nodes; (results per case, interrupted)."""
+    results: dict[str, list[RunResult]] = {name: [] for name in plans}
+    start = time.perf_counter()
+    configured = None
+    try:
+        for done, (c, i) in enumerate(jobs, 1):
+            if configured != (c.integral, c.extra_time):
+                client.configure(c.integral, c.extra_time)
+                configured = (c.integral, c.extra_time)
+            r = ros_run(client, c, plans[c.name][0], i, samples[i], bags[c.name, i], seed)
+            results[c.name].append(r)
+            _progress(done, len(jobs), start)
+    except KeyboardInterrupt:
+        return results, True
+    return results, False
+
+
 def _progress(done: int, total: int, start: float) -> None:
     """A bar redrawn in place on a terminal; one line per 10 % into a log file."""
     rate = done / max(time.perf_counter() - start, 1e-9)
@@ -259,6 +328,8 @@ def _progress(done: int, total: int, start: float) -> None:
     if sys.stderr.isatty():
         filled = int(30 * done / total)
         sys.stderr.write(f"\r  [{'#' * filled}{'.' * (30 - filled)}] {text} ")
+        if done == total:
+            sys.stderr.write("\n")
     elif done == total or done % max(total // 10, 1) == 0:
         sys.stderr.write(f"  {text}\n")
     sys.stderr.flush()
@@ -282,6 +353,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--solver", default="gradient")
     p.add_argument("--workers", type=int, default=2, help="local worker processes")
+    p.add_argument(
+        "--ros",
+        action="store_true",
+        help="plan and run through the ROS 2 nodes (started here, lockstep sim), recording the "
+        "live topics",
+    )
+    p.add_argument(
+        "--attach",
+        action="store_true",
+        help="with --ros: use the nodes already running (sens-bringup, lockstep) on this "
+        "ROS_DOMAIN_ID instead of starting them",
+    )
     p.add_argument("--out", type=Path, default=Path("bags/campaign"))
     p.add_argument(
         "--no-record",
@@ -300,9 +383,11 @@ def main(argv=None) -> int:
         parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
     if args.runs < 1 or args.workers < 1:
         parser.error("--runs and --workers must be at least 1")
+    if args.attach and not args.ros:
+        parser.error("--attach needs --ros")
     try:
         summary = run_campaign(args, log=lambda *a: print(*a, file=sys.stderr, flush=True))
-    except (PlanningError, ValueError) as err:
+    except (PlanningError, ValueError, RuntimeError) as err:
         print(f"sens-campaign: error: {err}", file=sys.stderr)
         return 2
     print((Path(args.out) / "report.md").read_text())

@@ -36,6 +36,7 @@ sens_controller:          # controller_node: law (6)-(7) with the paper's gains
     hold_damping: 5.0     # N*m*s/rad, idle hold u = g(q, p_c) - hold_damping*v
     extra_time: 0.0       # s tracked after t_f before the goal reports
     start_tolerance: 0.02 # rad
+    hold_when_idle: true  # false: between runs a lockstep sim stands still (experiments)
 
 sens_planner:             # planner_node: /sens_planner/plan
   ros__parameters:

@@ -21,6 +21,7 @@ import json
 import re
 import struct
 import sys
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache, partial
@@ -387,12 +388,24 @@ class TopicRecorder(Node):
     the node's clock at reception (sim time with use_sim_time, like `ros2 bag record
     --use-sim-time`), publish time = the publisher's source timestamp; each channel carries the
     QoS its publishers offered. The caller spins it, and closes the bag after destroying it.
+    `record(bag)` switches to another bag (None: no bag) and `pause()` drops what arrives,
+    without re-subscribing, so a campaign loses nothing to discovery between runs; from
+    `record` on, only messages published after it count (a backlog still being delivered is
+    dropped), and the raw messages of the `keep` topics are in `kept[topic]`.
     """
 
-    def __init__(self, bag: BagWriter, topics, node_name: str = "sens_recorder", **node_kwargs):
+    def __init__(
+        self,
+        bag: BagWriter | None,
+        topics,
+        node_name: str = "sens_recorder",
+        keep=(),
+        **node_kwargs,
+    ):
         super().__init__(node_name, **node_kwargs)
-        self.bag = bag
+        self.bag, self.active, self.since_ns = bag, True, 0
         self.counts: dict[str, int] = {}
+        self.kept = {self.resolve_topic_name(t): [] for t in keep}
         qos = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         for topic, msg_type in topics:
             name = self.resolve_topic_name(topic)
@@ -400,7 +413,24 @@ class TopicRecorder(Node):
             self.create_subscription(msg_type, name, callback, qos, raw=True)
             self.counts[name] = 0
 
+    def record(self, bag: BagWriter | None) -> None:
+        """Record into `bag` what is published from now on; counts and kept messages anew."""
+        self.bag, self.active, self.since_ns = bag, True, time.time_ns()
+        self.counts = dict.fromkeys(self.counts, 0)
+        for messages in self.kept.values():
+            messages.clear()
+
+    def pause(self) -> None:
+        """Drop what arrives until the next `record` (the caller closes the bag)."""
+        self.bag, self.active = None, False
+
     def _on_message(self, topic: str, type_: str, data: bytes, info: dict) -> None:
+        if not self.active or info["source_timestamp"] < self.since_ns:
+            return
+        if topic in self.kept:
+            self.kept[topic].append(data)
+        if self.bag is None:
+            return
         if self.counts[topic] == 0:
             offers = [e.qos_profile for e in self.get_publishers_info_by_topic(topic)]
             self.bag.add_topic(topic, type_, offers or [LIVE_OFFER])

@@ -1,0 +1,232 @@
+"""The campaign through the ROS 2 nodes: plans from the planner service, runs through the
+controller's action against the lockstep sim, recorded from the live topics.
+
+Per case the controller is reconfigured by its parameters (`integral_action`, `extra_time`,
+and `hold_when_idle` off, so that between runs the lockstep sim stands still); per run the
+sim gets the true payload and is reset to the trajectory's start by `~/set_payload`, then
+the trajectory goes to `/sens_controller/execute`. The run therefore starts at rest exactly
+at the start joints, at sim time 0, like the in-process path, and gives the same errors to
+round-off. One `TopicRecorder` (sim time) writes `RUN_TOPICS` into each run's bag.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from argparse import Namespace
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
+
+import rclpy  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.action import ActionClient  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from sens_msgs.action import ExecuteTrajectory  # noqa: E402
+from sens_msgs.srv import PlanTrajectory, SetPayload  # noqa: E402
+from sens_planner import bringup  # noqa: E402
+from sens_planner.messages import trajectory_from_msg, trajectory_to_msg  # noqa: E402
+from sens_planner.recording import RUN_TOPICS, BagWriter, TopicRecorder, run_metadata  # noqa: E402
+from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec  # noqa: E402
+
+CONTROLLER = "/sens_controller"
+SIM = "/panda_sim"
+EE_TOPIC = "/sens_controller/ee_state"
+COMMAND_TOPIC = "/effort_commands"
+CALL_TIMEOUT_S = 10.0
+PLAN_TIMEOUT_S = 600.0
+
+
+class StackError(RuntimeError):
+    """The node stack is missing, misconfigured, or did not answer in time."""
+
+
+@contextmanager
+def node_stack(log, ready_timeout: float = 60.0):
+    """sim (lockstep) + controller + planner as processes, as `sens-bringup` starts them."""
+    search = bringup.prefixes()
+    args = Namespace(robot="sim", mode="lockstep", params=bringup.default_params(search))
+    supervisor = bringup.Supervisor(bringup.stack(args, search), bringup.child_env())
+    log("starting the node stack (sim lockstep, controller, planner) ...")
+    supervisor.start()
+    try:
+        missing, _ = bringup.wait_ready(ready_timeout, lambda: supervisor.exited() is not None)
+        ended = supervisor.exited()
+        if ended is not None:
+            raise StackError(f"{ended.name} ended with exit code {ended.process.returncode}")
+        if missing:
+            raise StackError(f"not ready after {ready_timeout:.0f} s: {', '.join(missing)}")
+        yield supervisor
+    finally:
+        supervisor.stop()
+
+
+class CampaignClient:
+    """The campaign's ROS side: service, action and parameter clients and the recorder."""
+
+    def __init__(self, ready_timeout: float = 30.0):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("sens_campaign", context=self.context)
+        self.recorder = TopicRecorder(
+            None,
+            RUN_TOPICS.items(),
+            "sens_campaign_recorder",
+            keep=(EE_TOPIC, COMMAND_TOPIC),
+            context=self.context,
+            parameter_overrides=[Parameter("use_sim_time", value=True)],
+        )
+        self.recorder.pause()
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.recorder)
+        node = self.node
+        self.plan_client = node.create_client(PlanTrajectory, bringup.PLAN_SERVICE)
+        self.payload_client = node.create_client(SetPayload, f"{SIM}/set_payload")
+        self.sim_params = node.create_client(GetParameters, f"{SIM}/get_parameters")
+        self.controller_params = node.create_client(SetParameters, f"{CONTROLLER}/set_parameters")
+        self.action = ActionClient(node, ExecuteTrajectory, bringup.EXECUTE_ACTION)
+        self._wait_ready(ready_timeout)
+
+    def close(self) -> None:
+        self.action.destroy()
+        self.executor.shutdown()
+        self.recorder.destroy_node()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+    # ---- plumbing --------------------------------------------------------------------------
+    def _wait_ready(self, timeout: float) -> None:
+        clients = [self.plan_client, self.payload_client, self.sim_params, self.controller_params]
+        deadline = time.monotonic() + timeout
+        while not (all(c.service_is_ready() for c in clients) and self.action.server_is_ready()):
+            if time.monotonic() > deadline:
+                missing = [c.srv_name for c in clients if not c.service_is_ready()]
+                if not self.action.server_is_ready():
+                    missing.append(bringup.EXECUTE_ACTION)
+                raise StackError(f"no {', '.join(missing)} after {timeout:.0f} s (sens-bringup?)")
+            self.executor.spin_once(timeout_sec=0.05)
+        mode = self._get(self.sim_params, ["mode"])[0]
+        if mode != "lockstep":
+            raise StackError(f"the sim runs in {mode!r} mode; campaigns need lockstep")
+
+    def _wait(self, future, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > deadline:
+                future.cancel()
+                raise StackError(f"{what}: no answer after {timeout:.0f} s")
+            self.executor.spin_once(timeout_sec=0.05)
+        return future.result()
+
+    def _get(self, client, names: list[str]) -> list:
+        response = self._wait(
+            client.call_async(GetParameters.Request(names=names)), CALL_TIMEOUT_S, client.srv_name
+        )
+        return [parameter_value_to_python(v) for v in response.values]
+
+    def configure(self, integral: bool, extra_time: float) -> None:
+        """Controller parameters of a case; hold_when_idle off: the sim waits between runs."""
+        values = {"integral_action": integral, "extra_time": extra_time, "hold_when_idle": False}
+        request = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        )
+        response = self._wait(
+            self.controller_params.call_async(request), CALL_TIMEOUT_S, "controller parameters"
+        )
+        refused = [r.reason for r in response.results if not r.successful]
+        if refused:
+            raise StackError(f"the controller refused its parameters: {'; '.join(refused)}")
+
+    # ---- planning --------------------------------------------------------------------------
+    def plan(self, spec: TrajectorySpec, q0, method: str, integral: bool, solver: str):
+        """(trajectory, response) from /sens_planner/plan."""
+        request = PlanTrajectory.Request(
+            start_joints=np.asarray(q0, float).tolist(),
+            duration=spec.duration,
+            integral=integral,
+            method=method,
+            solver=solver,
+        )
+        request.target.x, request.target.y, request.target.z = map(float, spec.target)
+        if spec.tbar_kind == TBAR_WAYPOINT:
+            request.tbar_kind = PlanTrajectory.Request.TBAR_WAYPOINT
+            request.t_w = spec.t_w
+            request.velocity.x, request.velocity.y, request.velocity.z = map(float, spec.velocity)
+        future = self.plan_client.call_async(request)
+        response = self._wait(future, PLAN_TIMEOUT_S, "planning")
+        if not response.success:
+            raise StackError(f"the planner refused: {response.message}")
+        traj = trajectory_from_msg(response.trajectory)
+        return traj, response
+
+    # ---- one run ---------------------------------------------------------------------------
+    def run(self, case, traj: Trajectory, sample: int, payload, bag: Path | None, seed: int):
+        """Execute `traj` on the sim carrying `payload`; (result, ee rows, torque rows)."""
+        request = SetPayload.Request(
+            values=np.asarray(payload, float).tolist(),
+            reset=True,
+            reset_joints=np.asarray(traj.start_joints, float).tolist(),
+        )
+        answer = self._wait(self.payload_client.call_async(request), CALL_TIMEOUT_S, "set_payload")
+        if not answer.success:
+            raise StackError(f"sample {sample}: the sim refused the payload: {answer.message}")
+        writer = None
+        if bag is not None:
+            meta = run_metadata(
+                case.name,
+                traj.spec.target,
+                traj.spec.tbar,
+                payload,
+                sample,
+                seed,
+                method=case.method,
+                integral=case.integral,
+                extra_time=case.extra_time,
+                path="ros",
+            )
+            writer = BagWriter(bag, meta)
+        self.recorder.record(writer)
+        try:
+            result = self._execute(traj, timeout=60.0 + 20.0 * (traj.duration + case.extra_time))
+            expected = round((traj.duration + case.extra_time) / 1e-3) + 1
+            ee, tau = self._drain(expected)
+        finally:
+            self.recorder.pause()
+            if writer is not None:
+                writer.close()
+        if not result.success:
+            raise StackError(f"{case.name} sample {sample}: {result.message}")
+        return result, ee, tau
+
+    def _execute(self, traj: Trajectory, timeout: float):
+        goal = ExecuteTrajectory.Goal(trajectory=trajectory_to_msg(traj))
+        handle = self._wait(self.action.send_goal_async(goal), CALL_TIMEOUT_S, "goal")
+        if not handle.accepted:
+            raise StackError("the controller rejected the goal (see its log)")
+        return self._wait(handle.get_result_async(), timeout, "execution").result
+
+    def _drain(self, expected: int, timeout: float = 2.0):
+        """The run's EE states and torques, once all `expected` of each have arrived."""
+        kept = self.recorder.kept
+        deadline = time.monotonic() + timeout
+        while min(len(kept[EE_TOPIC]), len(kept[COMMAND_TOPIC])) < expected:
+            if time.monotonic() > deadline:
+                counts = {t: len(m) for t, m in kept.items()}
+                raise StackError(f"lost messages: {counts}, expected {expected} of each")
+            self.executor.spin_once(timeout_sec=0.01)
+
+        def rows(topic):
+            return np.array(
+                [deserialize_message(m, Float64MultiArray).data for m in kept[topic]], float
+            )
+
+        return rows(EE_TOPIC), rows(COMMAND_TOPIC)

@@ -1,0 +1,74 @@
+"""The campaign through the ROS 2 nodes: the same errors as in process, bags of live topics.
+
+`sens-campaign --ros` starts its own stack (sim lockstep, controller, planner) as processes
+in this test's domain, plans through the service, runs each payload through the controller's
+action and records the live topics; every one of its runs must equal the in-process run of
+the same trajectory and payload (MuJoCo + the controller core) to 1e-6 m.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from ros_harness import claim_domains, node_env
+
+from sens_experiments.campaign import CASES, simulate_run
+from sens_planner.payload import UncertainPayload
+from sens_planner.recording import read_run
+from sens_planner.trajectory import Trajectory
+
+SENS_CAMPAIGN = Path(sys.prefix) / "bin" / "sens-campaign"
+RUNS = 2
+
+
+def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
+    (domain,) = claim_domains(1)
+    out = tmp_path / "campaign"
+    cmd = [str(SENS_CAMPAIGN), "--ros", "--cases", "init_i", "--runs", str(RUNS)]
+    with open(log_dir / "campaign.log", "w") as log:
+        proc = subprocess.Popen(
+            [*cmd, "--out", str(out)],
+            env=node_env(domain),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        try:
+            assert proc.wait(timeout=240) == 0, (log_dir / "campaign.log").read_text()[-3000:]
+        finally:
+            if proc.poll() is None:  # stops its own stack on SIGINT
+                os.killpg(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["path"] == "ros" and not summary["interrupted"]
+    (case,) = summary["cases"]
+    traj = Trajectory.load(out / "init_i.traj.json")
+    samples = UncertainPayload().sample(RUNS, np.random.default_rng(0))
+    assert sorted(e["sample"] for e in case["errors"]) == list(range(RUNS))
+    for e in case["errors"]:
+        local = simulate_run(CASES["init_i"], traj, e["sample"], samples[e["sample"]])
+        assert np.abs(np.subtract(e["position"], local.position_error)).max() <= 1e-6
+        assert np.abs(np.subtract(e["velocity"], local.velocity_error)).max() <= 1e-6
+        assert np.linalg.norm(e["position"]) > 1e-5  # a perturbed payload: a real error
+
+    # The bags hold the live topics of exactly the run, with its metadata.
+    bag = read_run(out / "init_i" / "run_001.mcap")
+    assert bag["complete"] and bag["metadata"]["sample"] == "1"
+    assert np.allclose([float(x) for x in bag["metadata"]["payload"].split()], samples[1])
+    topics = bag["topics"]
+    ee = topics["/sens_controller/ee_state"]["data"]
+    steps = round(traj.duration / 1e-3) + 1
+    assert len(ee) == len(topics["/effort_commands"]["data"]) == steps
+    assert np.allclose(ee[:, 0], np.arange(steps) * 1e-3)
+    states = topics["/joint_states"]
+    assert states["stamp_ns"][0] == 0 and np.allclose(states["position"][0], traj.start_joints)
+    assert np.all(np.diff(states["stamp_ns"]) >= 0)  # nothing of the previous run
