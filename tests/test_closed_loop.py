@@ -113,3 +113,25 @@ def test_mujoco_runs_the_planners_closed_loop(
         _, pos = run(p_c + dp)
         actual, predicted = pos - pos_nom, XPi_final[:3] @ dp
         assert np.linalg.norm(actual - predicted) <= 0.05 * np.linalg.norm(actual)
+
+
+def test_direction_step_is_one_column_of_the_sensitivity(dynamics, uncertain_payload, rng):
+    """Π b from the one-direction recursion equals the full Π times b (and ᵡΠ b likewise)."""
+    loop = ClosedLoop(dynamics, 5e-3)
+    traj = make_trajectory(dynamics, duration=0.6)
+    refs = traj.references(loop.dt)
+    gains = Gains.paper(True).vector()
+    p_c, R = uncertain_payload.nominal, traj.reference_orientation
+    x0 = x0_of(loop, READY_JOINTS)
+    full = loop.simulate(x0, refs, R, p_c, gains)
+    b = rng.normal(size=10) * uncertain_payload.delta
+    k = len(refs) - 1
+    x_k, pi_k = loop.direction_rollout_function(k)(
+        x0, np.zeros(loop.nx), refs[:k].T, R, p_c, gains, loop.dt, b
+    )
+    assert np.allclose(np.asarray(x_k).ravel(), full.x[k], rtol=0, atol=1e-12)
+    expected = full.Pi[k] @ b
+    assert np.linalg.norm(np.asarray(pi_k).ravel() - expected) <= 1e-10 * np.linalg.norm(expected)
+    Xpi = np.asarray(loop.ee_direction(x_k, pi_k)).ravel()
+    expected = full.XPi[k] @ b  # X at t_k, from the state after k steps
+    assert np.linalg.norm(Xpi - expected) <= 1e-10 * np.linalg.norm(expected)

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from sens_planner.planner import Planner, PlannerConfig, PlanningError
+from sens_planner.planner import Planner, PlannerConfig, PlanningError, _OptProblem
 from sens_planner.robot import READY_JOINTS
 from sens_planner.trajectory import PRESETS, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_planner.tubes import sensitivity_norm, tube_radii
@@ -69,6 +69,19 @@ def test_opt_lowers_the_norm_within_the_limits(planner, init_traj1):
     assert ev.torque_margin >= 0 and ev.joint_margin >= 0
     M, b = opt.spec.constraints(opt.spline)
     assert np.abs(M @ opt.coeffs - b).max() < 1e-9  # M a = b still holds
+
+
+def test_opt_cost_gradient_equals_finite_differences(planner, init_traj1, rng):
+    """The cost's exact gradient (one sensitivity column through the rollout) vs central
+    differences of the cost itself, along random directions of the search space."""
+    problem = _OptProblem(planner, init_traj1)
+    z = 0.05 * rng.normal(size=problem.n_z) * problem.z_bound
+    _, grad = problem.cost(z, True)
+    for _ in range(3):
+        d = rng.normal(size=problem.n_z)
+        d *= 1e-4 * problem.z_bound[0] / np.linalg.norm(d)
+        fd = (problem.cost(z + d, False)[0] - problem.cost(z - d, False)[0]) / 2
+        assert abs(grad @ d - fd) <= 1e-4 * abs(fd) + 1e-12
 
 
 def test_trajectory_file_round_trip(tmp_path, init_traj1):

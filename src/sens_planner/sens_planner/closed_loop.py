@@ -13,17 +13,24 @@ State x = [q, v, z] (z: integral state of (7), carried even when K_I = 0). The s
 and the EE-state sensitivity (8) is ᵡΠ_p = (∂X/∂x) Π for X = [r_e, v_e]. At p = p_c the
 plant's acceleration under u(x) is the controller's q̈_c(x) for every x, so F_x + F_u ∂u/∂x
 is the derivative of the step with q̈_c, and F_p = -h B⁻¹ ∂(B q̈ + C q̇ + g)/∂p.
+
+`direction_step` is the same recursion for one column π = Π b (a direction b of parameter
+space), with directional derivatives: what a gradient of vᵀ ᵡΠ b needs (the planner's λmax).
+`simulate` runs the compiled sensitivity step in a C loop that writes into numpy arrays
+(`compiled.Accumulator`); the CasADi `mapaccum` rollouts are for graphs that need AD.
 """
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
-from functools import cached_property
+from functools import wraps
 
 import casadi as cs
 import numpy as np
 
-from .compiled import compiled
+from .compiled import Accumulator, compiled
 from .control_law import CONTROL_PERIOD_S, N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
 from .dynamics import Dynamics
 from .payload import N_PARAMS
@@ -57,9 +64,23 @@ class Rollout:
         return self.x[:, : self.nq]
 
 
-def _split_columns(matrix: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """(rows, cols·N) horizontally stacked blocks -> (N, rows, cols)."""
-    return np.asarray(matrix).reshape(rows, -1, cols).transpose(1, 0, 2)
+_SHARED: weakref.WeakKeyDictionary[Dynamics, dict] = weakref.WeakKeyDictionary()
+_SHARED_LOCK = threading.RLock()
+
+
+def _per_dynamics(build):
+    """A cached property shared by every ClosedLoop of the same Dynamics (any dt): the step
+    Functions take dt as an input, and building the sensitivity step takes ~1 s."""
+
+    @wraps(build)
+    def get(self):
+        with _SHARED_LOCK:
+            cache = _SHARED.setdefault(self.dynamics, {})
+            if build.__name__ not in cache:
+                cache[build.__name__] = build(self)
+            return cache[build.__name__]
+
+    return property(get)
 
 
 class ClosedLoop:
@@ -73,7 +94,7 @@ class ClosedLoop:
         self.dt = dt
         self.nq = self.dynamics.nq
         self.nx = 2 * self.nq + TASK_DIM
-        self._rollouts: dict[tuple[int, bool], cs.Function] = {}
+        self._rollouts: dict[tuple, cs.Function] = {}
 
     def _symbols(self):
         return (
@@ -97,7 +118,7 @@ class ClosedLoop:
         pos, _ = self.dynamics.ee_pose_sx(q)
         return cs.vertcat(pos, cs.jtimes(pos, q, v))
 
-    @cached_property
+    @_per_dynamics
     def step(self) -> cs.Function:
         """closed_loop_step(x, ref, R_ref, p, p_c, gains, dt) -> (x_next, u, X): true payload p."""
         x, ref, R_ref, p_c, gains, dt = self._symbols()
@@ -115,7 +136,7 @@ class ClosedLoop:
             ["x_next", "u", "X"],
         )
 
-    @cached_property
+    @_per_dynamics
     def sensitivity_step(self) -> cs.Function:
         """The nominal closed loop (p = p_c) and its sensitivities, all at the current step.
 
@@ -152,11 +173,77 @@ class ClosedLoop:
             ["x_next", "Pi_next", "u", "Theta", "X", "XPi"],
         )
 
-    @cached_property
-    def compiled_sensitivity_step(self) -> cs.Function:
-        return compiled(self.sensitivity_step, reverse=True)
+    @_per_dynamics
+    def direction_step(self) -> cs.Function:
+        """The nominal closed loop and its sensitivity along one parameter direction b.
 
-    @cached_property
+        direction_step(x, pi, ref, R_ref, p_c, gains, dt, b) -> (x_next, pi_next), with
+        pi = Π b: the same recursion as `sensitivity_step` for one column (directional
+        derivatives instead of Jacobians, about a third of the operations). A cost whose
+        adjoint on Π is rank one, vᵀ ᵡΠ b as in the gradient of λmax, needs only this.
+        """
+        x, ref, R_ref, p_c, gains, h = self._symbols()
+        pi = cs.SX.sym("pi", self.nx)
+        b = cs.SX.sym("b", N_PARAMS)
+        dyn, n = self.dynamics, self.nq
+        q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
+        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains)
+        x_next = self._advance(x, qdd, s, ref, h)
+        pi_q0, pi_v0, pi_z0 = pi[:n], pi[n : 2 * n], pi[2 * n :]
+        dqdd = cs.jtimes(qdd, x, pi)
+        p = cs.SX.sym("p", N_PARAMS)
+        dID_b = cs.substitute(cs.jtimes(dyn.rnea_sx(q, v, qdd, p), p, b), p, p_c)
+        qdd_b = -chol_solve(cs.chol(dyn.mass_matrix_sx(q, p_c)), dID_b)
+        pi_v = pi_v0 + h * (dqdd + qdd_b)
+        pi_q = pi_q0 + h * pi_v
+        pi_z = pi_z0 - h * cs.jtimes(s, q, pi_q0)
+        outputs = cs.cse([x_next, cs.vertcat(pi_q, pi_v, pi_z)])
+        return cs.Function(
+            "direction_step",
+            [x, pi, ref, R_ref, p_c, gains, h, b],
+            outputs,
+            ["x", "pi", "ref", "R_ref", "p_c", "gains", "dt", "b"],
+            ["x_next", "pi_next"],
+        )
+
+    @_per_dynamics
+    def ee_direction(self) -> cs.Function:
+        """ee_direction(x, pi) -> ᵡΠ b = (∂X/∂x) pi for pi = Π b."""
+        x, pi = cs.SX.sym("x", self.nx), cs.SX.sym("pi", self.nx)
+        return cs.Function(
+            "ee_direction", [x, pi], [cs.jtimes(self.ee_state_sx(x), x, pi)], ["x", "pi"], ["Xpi"]
+        )
+
+    @_per_dynamics
+    def compiled_direction_step(self) -> cs.Function:
+        return compiled(self.direction_step, reverse=True)
+
+    def direction_rollout_function(self, n_steps: int) -> cs.Function:
+        """n_steps of the compiled direction step: (x0, pi0, refs, R_ref, p_c, gains, dt, b)
+        -> (x_N, pi_N), the state and directional sensitivity after the last step."""
+        key = (n_steps, "direction")
+        if key not in self._rollouts:
+            body = self.compiled_direction_step
+            accum = body.mapaccum(f"direction_step_x{n_steps}", n_steps, 2)
+            ins = [cs.MX.sym(body.name_in(i), body.sparsity_in(i)) for i in range(body.n_in())]
+            refs = cs.MX.sym("refs", REF_DIM, n_steps)
+            mapped = [ins[0], ins[1], refs] + [cs.repmat(i, 1, n_steps) for i in ins[3:]]
+            ins[2] = refs
+            xs, pis = accum(*mapped)
+            self._rollouts[key] = cs.Function(
+                f"direction_rollout_{n_steps}", ins, [xs[:, -1], pis[:, -1]]
+            )
+        return self._rollouts[key]
+
+    @_per_dynamics
+    def _sensitivity_accumulator(self) -> Accumulator:
+        return Accumulator(self.sensitivity_step, reverse=True)
+
+    @_per_dynamics
+    def compiled_sensitivity_step(self) -> cs.Function:
+        return self._sensitivity_accumulator.function
+
+    @_per_dynamics
     def compiled_step(self) -> cs.Function:
         return compiled(self.step)
 
@@ -201,21 +288,29 @@ class ClosedLoop:
         refs = np.asarray(refs, dtype=float)
         N = refs.shape[0]
         x0 = np.asarray(x0, dtype=float)
-        f = self.rollout_function(N, sensitivity=p is None)
-        fixed = [R_ref, p_c, gains, self.dt] if p is None else [R_ref, p, p_c, gains, self.dt]
-        first = [x0, np.zeros((self.nx, N_PARAMS))] if p is None else [x0]
-        out = [o.full() for o in f(*first, refs.T, *fixed)]
         t = self.dt * np.arange(N + 1)
         if p is not None:
-            xs, us, Xs = out
+            f = self.rollout_function(N, sensitivity=False)
+            out = f(x0, refs.T, R_ref, p, p_c, gains, self.dt)
+            xs, us, Xs = (o.full() for o in out)
             return Rollout(t, np.vstack([x0, xs.T]), us.T, Xs.T)
-        xs, Pis, us, Thetas, Xs, XPis = out
+        # The C loop writes every step's outputs straight into these arrays: step k's
+        # column-major (rows x 10) blocks are the C-order (10, rows) slices [k].
+        nx, nq = self.nx, self.nq
+        x = np.empty((N + 1, nx))
+        x[0] = x0
+        Pi = np.empty((N + 1, N_PARAMS, nx))
+        Pi[0] = 0.0
+        u, X = np.empty((N, nq)), np.empty((N, EE_STATE_DIM))
+        Theta, XPi = np.empty((N, N_PARAMS, nq)), np.empty((N, N_PARAMS, EE_STATE_DIM))
+        inputs = [x0, Pi[0], refs, R_ref, p_c, gains, self.dt]
+        self._sensitivity_accumulator.run(N, 2, inputs, [x[1:], Pi[1:], u, Theta, X, XPi])
         return Rollout(
             t=t,
-            x=np.vstack([x0, xs.T]),
-            u=us.T,
-            X=Xs.T,
-            Pi=np.concatenate([first[1][None], _split_columns(Pis, self.nx, N_PARAMS)]),
-            Theta=_split_columns(Thetas, self.nq, N_PARAMS),
-            XPi=_split_columns(XPis, EE_STATE_DIM, N_PARAMS),
+            x=x,
+            u=u,
+            X=X,
+            Pi=Pi.transpose(0, 2, 1),
+            Theta=Theta.transpose(0, 2, 1),
+            XPi=XPi.transpose(0, 2, 1),
         )
