@@ -42,9 +42,11 @@ test: lint
 
 # The main job on the embedded simulation: model consistency, then the paper's Traj1
 # campaign (INIT / OPT, with and without integral action, 30 perturbed payloads each).
+# The main job, through the node stack: sim (lockstep), controller and planner as processes;
+# INIT and OPT planned by the service, 30 payloads per case executed by the controller.
 demo: setup
 	$(BIN)/sens-check
-	$(BIN)/sens-campaign --preset traj1 --runs 30 --out bags/demo
+	$(BIN)/sens-campaign --ros --preset traj1 --runs 30 --out bags/demo
 
 bench: setup
 	@ls bench/*.py >/dev/null 2>&1 || { echo "no benchmarks yet"; exit 0; }

@@ -10,17 +10,12 @@ until the first one: the arm falls). Services `~/set_payload` (sens_msgs/SetPayl
 
 from __future__ import annotations
 
-import signal
 import time
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -29,6 +24,7 @@ from std_srvs.srv import Trigger
 from sens_msgs.srv import SetPayload
 from sens_planner.payload import NOMINAL
 from sens_planner.robot import READY_JOINTS
+from sens_planner.spinning import spin_node
 
 from .mujoco_model import TIMESTEP, PandaSim
 from .stepping import (
@@ -41,9 +37,9 @@ from .stepping import (
 )
 
 QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-# Joint states keep 100 samples for late acknowledgements, so a recorder that falls behind
+# Joint states keep 1 s of samples for late acknowledgements, so a recorder that falls behind
 # for a moment loses none (the controller's own subscription keeps only the newest).
-STATE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+STATE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # mode: (stepper, timer period in s, timer callback): lockstep checks for unanswered states,
 # realtime steps on the wall clock.
 MODES = {"lockstep": (Lockstep, 0.02, "reoffer"), "realtime": (Realtime, TIMESTEP, "tick")}
@@ -150,29 +146,7 @@ class SimNode(Node):
 
 
 def main(args=None):
-    # Ctrl-C / SIGTERM only raise a flag, checked between spin_once calls: an exception
-    # would land inside whichever callback runs, and rclpy's own handler would invalidate
-    # the context under it.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored
-        signal.signal(sig, lambda *_: stop.append(True))
-    node = None
-    try:
-        node = SimNode()
-        # The experimental EventsExecutor halves rclpy's per-message overhead (the lockstep
-        # loop is two messages per step); its spin() delivers nothing in rclpy 7.1, so it is
-        # driven with spin_once.
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not stop:
-            executor.spin_once(timeout_sec=0.05)
-    except ExternalShutdownException:
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(SimNode, args)
 
 
 if __name__ == "__main__":

@@ -7,10 +7,11 @@ While a trajectory is tracked it also publishes, per state, `~/reference`
 [t, r_e(3), v_e(3)]), t = reference time (s since the first state of the run), base frame,
 m, rad, m/s. The work is done by `execution.TorqueController`.
 
-Executor: single-threaded, with the goal execution a coroutine that wakes at 20 Hz (feedback,
-cancel, outcome), so the action server never blocks the joint-state callback and no lock is
-needed. Measured on 2 cores, a MultiThreadedExecutor with separate callback groups ran the
-lockstep loop at ~340 Hz, the single-threaded one at ~840 Hz (GIL and wait-set overhead).
+Executor: rclpy's EventsExecutor on one thread (`sens_planner.spinning`), with the goal
+execution a coroutine that wakes at 20 Hz (feedback, cancel, outcome), so the action server
+never blocks the joint-state callback and no lock is needed. Measured on 2 cores, a
+MultiThreadedExecutor with separate callback groups ran the lockstep loop at ~340 Hz, the
+SingleThreadedExecutor at ~840 Hz (GIL and wait-set overhead).
 """
 
 from __future__ import annotations
@@ -18,10 +19,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -32,12 +31,14 @@ from sens_msgs.action import ExecuteTrajectory
 from sens_planner.control_law import NULL_SPACE_DAMPING, Gains
 from sens_planner.messages import trajectory_from_msg
 from sens_planner.payload import NOMINAL
+from sens_planner.spinning import spin_node
 from sens_planner.trajectory import Trajectory
 
 from .execution import ControllerConfig, TorqueController
 
 QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-HISTORY_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# Published history of 1 s at 1 kHz: a recorder that falls behind for a moment loses nothing.
+HISTORY_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 FEEDBACK_PERIOD_S = 0.05  # ~20 Hz
 NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running goal
 
@@ -88,10 +89,9 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.names = list(self.core.dynamics.robot.joint_names)
         self.last_state_wall = time.monotonic()
-        # A deep history: a recorder that falls behind for a moment loses no command.
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", HISTORY_QOS)
-        self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", 10)
-        self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", 10)
+        self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", HISTORY_QOS)
+        self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", HISTORY_QOS)
         self.create_subscription(JointState, "joint_states", self.on_joint_state, QOS)
         self.action = ActionServer(
             self,
@@ -216,24 +216,7 @@ class ControllerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    executor = SingleThreadedExecutor()
-    try:
-        node = ControllerNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # else: a callback raced the shutdown by SIGINT/SIGTERM (publish on a dead context)
-    finally:
-        executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(ControllerNode, args)
 
 
 if __name__ == "__main__":

@@ -7,18 +7,18 @@ controller node's own core (`sens_controller.execution.TorqueController`, the on
 law at p_c) on the planned trajectory, spread over local worker processes. With `--ros`,
 the trajectories come from the planner service and every run goes through the controller's
 action against the lockstep sim node, recorded from the live topics (`ros_campaign.py`);
-the two paths give the same errors for the same sample. The errors are measured at t̄ like
-the controller reports them. Ctrl-C keeps the runs done so far.
+the two paths give the same errors for the same sample. With `--ray`, the in-process runs go
+to a Ray cluster instead of local processes (the same results). The errors are measured at
+t̄ like the controller reports them. Ctrl-C keeps the runs done so far.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass
 from functools import cache
@@ -35,6 +35,7 @@ from sens_planner.recording import run_metadata, write_run
 from sens_planner.robot import READY_JOINTS
 from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
 
+from .executors import open_pool
 from .report import write_report
 from .tubes import coverage, predicted_tubes
 
@@ -62,6 +63,10 @@ CASES = {
     ]
 }
 DEFAULT_CASES = ("init", "opt", "init_i", "opt_i")
+
+
+class RunFailed(RuntimeError):
+    """One run did not complete (aborted, or its recording lost messages)."""
 
 
 @dataclass
@@ -160,7 +165,7 @@ def simulate_run(
         k += 1
     outcome = run.outcome
     if not outcome.success:
-        raise RuntimeError(f"{case.name} sample {sample}: {outcome.message}")
+        raise RunFailed(outcome.message)
     if bag is not None:
         qs.append(sim.q)
         vs.append(sim.v)
@@ -253,10 +258,13 @@ def run_campaign(args, log=print) -> dict:
             (out / c.name).mkdir(exist_ok=True)
         if args.ros:
             log(f"running {len(jobs)} runs through the nodes (lockstep) ...")
-            results, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
+            results, failures, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
         else:
-            log(f"running {len(jobs)} simulations on {args.workers} workers ...")
-            results, interrupted = _run_pool(args.workers, jobs, plans, samples, bags, args.seed)
+            where = f"Ray ({args.ray})" if args.ray else f"{args.workers} workers"
+            log(f"running {len(jobs)} simulations on {where} ...")
+            results, failures, interrupted = _run_pool(
+                args.workers, args.ray, jobs, plans, samples, bags, args.seed
+            )
     if interrupted:
         log("\ninterrupted: keeping the runs done so far")
     summary = {
@@ -267,6 +275,7 @@ def run_campaign(args, log=print) -> dict:
         "runs_per_case": args.runs,
         "seed": args.seed,
         "interrupted": interrupted,
+        "failed": failures,  # runs that did not complete, with the reason; not in the figures
         "cases": [
             _case_summary(c, sorted(results[c.name], key=lambda r: r.sample), plans[c.name][1])
             for c in cases
@@ -278,33 +287,36 @@ def run_campaign(args, log=print) -> dict:
     return summary
 
 
-def _run_pool(workers, jobs, plans, samples, bags, seed):
-    """The runs on local worker processes; (results per case, interrupted)."""
+def _run_pool(workers, ray_address, jobs, plans, samples, bags, seed):
+    """The runs on local worker processes or a Ray cluster; (results per case, failures,
+    interrupted)."""
     results: dict[str, list[RunResult]] = {name: [] for name in plans}
+    failures: list[dict] = []
     start = time.perf_counter()
-    # Fresh worker interpreters ("spawn"): a fork of a process that has used rclpy or
-    # CasADi threads can crash in the child.
-    spawn = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
-        futures = [
-            pool.submit(simulate_run, c, plans[c.name][0], i, samples[i], bags[c.name, i], seed)
-            for c, i in jobs
-        ]
+    with open_pool(workers, ray_address) as pool:
+        futures = {}
+        for c, i in jobs:
+            traj, bag = plans[c.name][0], bags[c.name, i]
+            futures[pool.submit(simulate_run, c, traj, i, samples[i], bag, seed)] = (c, i)
         try:
             for done, future in enumerate(as_completed(futures), 1):
-                r = future.result()
-                results[r.case].append(r)
+                try:
+                    r = future.result()
+                    results[r.case].append(r)
+                except RunFailed as err:
+                    _failed(failures, *futures[future], err)
                 _progress(done, len(jobs), start)
         except KeyboardInterrupt:
-            for f in futures:
-                f.cancel()
-            return results, True
-    return results, False
+            pool.cancel()
+            return results, failures, True
+    return results, failures, False
 
 
 def _run_ros(client, jobs, plans, samples, bags, seed):
-    """The runs one after the other through the nodes; (results per case, interrupted)."""
+    """The runs one after the other through the nodes; (results per case, failures,
+    interrupted)."""
     results: dict[str, list[RunResult]] = {name: [] for name in plans}
+    failures: list[dict] = []
     start = time.perf_counter()
     configured = None
     try:
@@ -312,12 +324,20 @@ def _run_ros(client, jobs, plans, samples, bags, seed):
             if configured != (c.integral, c.extra_time):
                 client.configure(c.integral, c.extra_time)
                 configured = (c.integral, c.extra_time)
-            r = ros_run(client, c, plans[c.name][0], i, samples[i], bags[c.name, i], seed)
-            results[c.name].append(r)
+            try:
+                r = ros_run(client, c, plans[c.name][0], i, samples[i], bags[c.name, i], seed)
+                results[c.name].append(r)
+            except RunFailed as err:
+                _failed(failures, c, i, err)
             _progress(done, len(jobs), start)
     except KeyboardInterrupt:
-        return results, True
-    return results, False
+        return results, failures, True
+    return results, failures, False
+
+
+def _failed(failures: list, case: Case, sample: int, err: Exception) -> None:
+    failures.append({"case": case.name, "sample": sample, "reason": str(err)})
+    sys.stderr.write(f"\n  {case.name} sample {sample} failed: {err}\n")
 
 
 def _progress(done: int, total: int, start: float) -> None:
@@ -352,7 +372,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=30, help="perturbed runs per case (default 30)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--solver", default="gradient")
-    p.add_argument("--workers", type=int, default=2, help="local worker processes")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    p.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="run on the Ray cluster at ADDRESS (HOST:PORT of its GCS, or auto), or on a Ray "
+        "instance started here with --workers CPUs (local)",
+    )
     p.add_argument(
         "--ros",
         action="store_true",
@@ -385,6 +411,8 @@ def main(argv=None) -> int:
         parser.error("--runs and --workers must be at least 1")
     if args.attach and not args.ros:
         parser.error("--attach needs --ros")
+    if args.ray and args.ros:
+        parser.error("--ray is for the in-process runs; --ros runs through the one node stack")
     try:
         summary = run_campaign(args, log=lambda *a: print(*a, file=sys.stderr, flush=True))
     except (PlanningError, ValueError, RuntimeError) as err:

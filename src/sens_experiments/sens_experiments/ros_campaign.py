@@ -37,6 +37,8 @@ from sens_planner.messages import trajectory_from_msg, trajectory_to_msg  # noqa
 from sens_planner.recording import RUN_TOPICS, BagWriter, TopicRecorder, run_metadata  # noqa: E402
 from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec  # noqa: E402
 
+from .campaign import RunFailed  # noqa: E402
+
 CONTROLLER = "/sens_controller"
 SIM = "/panda_sim"
 EE_TOPIC = "/sens_controller/ee_state"
@@ -54,7 +56,10 @@ def node_stack(log, ready_timeout: float = 60.0):
     """sim (lockstep) + controller + planner as processes, as `sens-bringup` starts them."""
     search = bringup.prefixes()
     args = Namespace(robot="sim", mode="lockstep", params=bringup.default_params(search))
-    supervisor = bringup.Supervisor(bringup.stack(args, search), bringup.child_env())
+    children = bringup.stack(args, search)
+    for child in children:  # per-goal INFO lines would bury the progress
+        child.argv += ["--log-level", "warn"]
+    supervisor = bringup.Supervisor(children, bringup.child_env())
     log("starting the node stack (sim lockstep, controller, planner) ...")
     supervisor.start()
     try:
@@ -204,7 +209,7 @@ class CampaignClient:
             if writer is not None:
                 writer.close()
         if not result.success:
-            raise StackError(f"{case.name} sample {sample}: {result.message}")
+            raise RunFailed(result.message)
         return result, ee, tau
 
     def _execute(self, traj: Trajectory, timeout: float):
@@ -221,7 +226,7 @@ class CampaignClient:
         while min(len(kept[EE_TOPIC]), len(kept[COMMAND_TOPIC])) < expected:
             if time.monotonic() > deadline:
                 counts = {t: len(m) for t, m in kept.items()}
-                raise StackError(f"lost messages: {counts}, expected {expected} of each")
+                raise RunFailed(f"lost messages: {counts}, expected {expected} of each")
             self.executor.spin_once(timeout_sec=0.01)
 
         def rows(topic):
