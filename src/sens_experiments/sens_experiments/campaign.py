@@ -2,14 +2,14 @@
 
 Per case (INIT / OPT, with and without integral action, optionally with 5 s of extra time
 after t_f), N payloads drawn uniformly inside the ellipsoid (11) with a seed, the same draws
-for every case. In process, each run is MuJoCo with the true payload, driven by the
-controller node's own core (`sens_controller.execution.TorqueController`, the one control
-law at p_c) on the planned trajectory, spread over local worker processes. With `--ros`,
-the trajectories come from the planner service and every run goes through the controller's
-action against the lockstep sim node, recorded from the live topics (`ros_campaign.py`);
-the two paths give the same errors for the same sample. With `--ray`, the in-process runs go
-to a Ray cluster instead of local processes (the same results). The errors are measured at
-t̄ like the controller reports them. Ctrl-C keeps the runs done so far.
+for every case. In process, the cases are planned in parallel and each run is MuJoCo with
+the true payload, driven by the controller node's own core
+(`sens_controller.execution.TorqueController`, the one control law at p_c) on the planned
+trajectory, all on local worker processes, or on a Ray cluster with `--ray` (the same
+results). With `--ros`, the trajectories come from the planner service and every run goes
+through the controller's action against the lockstep sim node, recorded from the live
+topics (`ros_campaign.py`); the two paths give the same errors for the same sample. The
+errors are measured at t̄ like the controller reports them. Ctrl-C keeps the runs done so far.
 """
 
 from __future__ import annotations
@@ -101,15 +101,15 @@ def _planner(integral: bool) -> Planner:
     return Planner(PlannerConfig(gains=Gains.paper(integral)))
 
 
-def plan_case(case: Case, spec: TrajectorySpec, q0, solver: str, log) -> tuple[Trajectory, dict]:
-    """The case's trajectory, planned for its gains, and its predicted tubes (1 kHz)."""
+def plan_case(case: Case, spec: TrajectorySpec, q0, solver: str) -> tuple[Trajectory, dict, str]:
+    """The case's trajectory, planned for its gains, its predicted tubes (1 kHz), a summary."""
     result = _planner(case.integral).plan(spec, q0, case.method, solver)
     ev = result.evaluation
-    log(
+    line = (
         f"  {case.name}: norm {ev.norm:.3e} (INIT {result.init_evaluation.norm:.3e}), "
         f"{result.solve_seconds:.1f} s"
     )
-    return result.trajectory, predicted_tubes(ev, spec)
+    return result.trajectory, predicted_tubes(ev, spec), line
 
 
 def plan_case_ros(client, case: Case, spec: TrajectorySpec, q0, solver: str, log):
@@ -251,8 +251,15 @@ def run_campaign(args, log=print) -> dict:
             log(f"planning {len(cases)} cases through the planner service ...")
             plans = {c.name: plan_case_ros(client, c, spec, q0, args.solver, log) for c in cases}
         else:
-            log(f"planning {len(cases)} cases ...")
-            plans = {c.name: plan_case(c, spec, q0, args.solver, log) for c in cases}
+            where = f"Ray ({args.ray})" if args.ray else f"{args.workers} workers"
+            pool = resources.enter_context(open_pool(args.workers, args.ray))
+            log(f"planning {len(cases)} cases on {where} ...")
+            futures = [pool.submit(plan_case, c, spec, q0, args.solver) for c in cases]
+            plans = {}
+            for c, future in zip(cases, futures, strict=True):
+                traj, tubes, line = future.result()
+                plans[c.name] = (traj, tubes)
+                log(line)
         for c in cases:
             plans[c.name][0].save(out / f"{c.name}.traj.json")
             (out / c.name).mkdir(exist_ok=True)
@@ -260,11 +267,8 @@ def run_campaign(args, log=print) -> dict:
             log(f"running {len(jobs)} runs through the nodes (lockstep) ...")
             results, failures, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
         else:
-            where = f"Ray ({args.ray})" if args.ray else f"{args.workers} workers"
             log(f"running {len(jobs)} simulations on {where} ...")
-            results, failures, interrupted = _run_pool(
-                args.workers, args.ray, jobs, plans, samples, bags, args.seed
-            )
+            results, failures, interrupted = _run_pool(pool, jobs, plans, samples, bags, args.seed)
     if interrupted:
         log("\ninterrupted: keeping the runs done so far")
     summary = {
@@ -287,28 +291,27 @@ def run_campaign(args, log=print) -> dict:
     return summary
 
 
-def _run_pool(workers, ray_address, jobs, plans, samples, bags, seed):
+def _run_pool(pool, jobs, plans, samples, bags, seed):
     """The runs on local worker processes or a Ray cluster; (results per case, failures,
     interrupted)."""
     results: dict[str, list[RunResult]] = {name: [] for name in plans}
     failures: list[dict] = []
     start = time.perf_counter()
-    with open_pool(workers, ray_address) as pool:
-        futures = {}
-        for c, i in jobs:
-            traj, bag = plans[c.name][0], bags[c.name, i]
-            futures[pool.submit(simulate_run, c, traj, i, samples[i], bag, seed)] = (c, i)
-        try:
-            for done, future in enumerate(as_completed(futures), 1):
-                try:
-                    r = future.result()
-                    results[r.case].append(r)
-                except RunFailed as err:
-                    _failed(failures, *futures[future], err)
-                _progress(done, len(jobs), start)
-        except KeyboardInterrupt:
-            pool.cancel()
-            return results, failures, True
+    futures = {}
+    for c, i in jobs:
+        traj, bag = plans[c.name][0], bags[c.name, i]
+        futures[pool.submit(simulate_run, c, traj, i, samples[i], bag, seed)] = (c, i)
+    try:
+        for done, future in enumerate(as_completed(futures), 1):
+            try:
+                r = future.result()
+                results[r.case].append(r)
+            except RunFailed as err:
+                _failed(failures, *futures[future], err)
+            _progress(done, len(jobs), start)
+    except KeyboardInterrupt:
+        pool.cancel()
+        return results, failures, True
     return results, failures, False
 
 

@@ -9,6 +9,7 @@ runs, and rclpy's own handler would invalidate the context under it.
 
 from __future__ import annotations
 
+import gc
 import signal
 from collections.abc import Callable
 
@@ -28,6 +29,9 @@ def spin_node(make_node: Callable[[], Node], args=None) -> None:
     node = None
     try:
         node = make_node()
+        # Everything built so far (models, compiled code, messages) lives as long as the node:
+        # out of the collector's sight, a full collection no longer stalls the loop for ms.
+        gc.freeze()
         executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok() and not stop:
