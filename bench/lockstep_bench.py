@@ -48,6 +48,7 @@ from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "loop.json"
 REALTIME_STALE_TIMEOUT = 0.05  # s; the controller's default 0.005 aborts on Python stalls
+REALTIME_PRIORITY = 50  # SCHED_FIFO priority of both nodes in real-time mode
 RECORD_QOS = QoSProfile(
     depth=10000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE
 )
@@ -73,8 +74,10 @@ class Session:
         self.domain = random.SystemRandom().randint(150, 199)
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), OPENBLAS_NUM_THREADS="1")
         params = [a for k, v in controller_params.items() for a in ("-p", f"{k}:={v}")]
+        # Real time: both nodes under SCHED_FIFO (where permitted), as a real-time setup runs.
+        priority = ["-p", f"thread_priority:={REALTIME_PRIORITY}"] if mode == "realtime" else []
         nodes = [
-            ("panda_sim.sim_node", ["-p", f"mode:={mode}"]),
+            ("panda_sim.sim_node", ["-p", f"mode:={mode}", *priority]),
             ("sens_controller.controller_node", params),
         ]
         self.procs = [
@@ -213,6 +216,7 @@ def measure_loop(mode: str, duration: float, logs: bool) -> dict:
     params = {"extra_time": extra}
     if mode == "realtime":
         params["stale_timeout"] = REALTIME_STALE_TIMEOUT
+        params["thread_priority"] = REALTIME_PRIORITY
     with session(mode, params, logs) as s:
         states, commands = [], []
         clock = time.monotonic_ns

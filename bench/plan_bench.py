@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sens_planner.planner import Planner, PlannerConfig, PlanningError
+from sens_planner.planner import Planner, PlannerConfig
 from sens_planner.robot import READY_JOINTS
 from sens_planner.trajectory import PRESETS, TrajectorySpec
 
@@ -68,22 +68,6 @@ def plan(planner: Planner, target, solver: str | None = None) -> dict:
     }
 
 
-def random_targets(planner: Planner, n: int, seed: int) -> list[np.ndarray]:
-    """n targets in front of the robot whose INIT exists (torque and joint limits)."""
-    rng = np.random.default_rng(seed)
-    start_pos, _ = planner.start_pose(READY_JOINTS)
-    targets = []
-    while len(targets) < n:
-        target = rng.uniform([0.30, -0.35, 0.20], [0.60, 0.35, 0.55])
-        try:
-            ev = planner.evaluate(planner.init(TrajectorySpec(start_pos, target), READY_JOINTS))
-        except PlanningError:
-            continue
-        if ev.joint_margin > 0 and ev.torque_margin > 0:
-            targets.append(target)
-    return targets
-
-
 def peak_memory_of_one_plan() -> float:
     """Peak resident memory (MB) of a fresh process that plans Traj1 with OPT."""
     code = (
@@ -125,7 +109,7 @@ def main() -> int:
 
     print(f"{args.targets} random targets ...", flush=True)
     runs = []
-    for i, target in enumerate(random_targets(planner, args.targets, args.seed)):
+    for i, target in enumerate(planner.random_targets(args.targets, args.seed)):
         runs.append(plan(planner, target))
         r = runs[-1]
         print(

@@ -82,3 +82,26 @@ def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(dynamic
         json.loads((tmp_path / "tubes" / "tubes.json").read_text())["panda_joint4"]["inside"] > 0.99
     )
     assert tubes_main([str(tmp_path / "nothing.mcap"), "--trajectory", "x.json"]) == 2
+
+
+def test_random_targets_give_one_campaign_each_and_an_aggregate(tmp_path):
+    argv = ["--random-targets", "2", "--cases", "init,opt", "--runs", "2", "--no-record"]
+    aggregate = run_campaign(
+        build_parser().parse_args([*argv, "--out", str(tmp_path)]), lambda *a: None
+    )
+    per_target = [
+        json.loads((tmp_path / f"target_{k:02d}" / "summary.json").read_text()) for k in (1, 2)
+    ]
+    assert [s["spec"]["target"] for s in per_target] == aggregate["targets"]
+    assert aggregate["targets"][0] != aggregate["targets"][1]
+    for name in ("init", "opt"):
+        means = [
+            next(c for c in s["cases"] if c["case"] == name)["position_error_mean"]
+            for s in per_target
+        ]
+        assert np.isclose(aggregate["cases"][name]["position_error_mean"], np.mean(means))
+    init = [s["cases"][0]["position_error_mean"] for s in per_target]
+    opt = [s["cases"][1]["position_error_mean"] for s in per_target]
+    expected = [100 * (o / i - 1) for o, i in zip(opt, init, strict=True)]
+    assert np.allclose(aggregate["changes"]["opt_vs_init"]["percent"], expected)
+    assert "opt vs init" in (tmp_path / "report.md").read_text()

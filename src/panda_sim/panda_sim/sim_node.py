@@ -24,7 +24,7 @@ from std_srvs.srv import Trigger
 from sens_msgs.srv import SetPayload
 from sens_planner.payload import NOMINAL
 from sens_planner.robot import READY_JOINTS
-from sens_planner.spinning import spin_node
+from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
 from .mujoco_model import TIMESTEP, PandaSim
 from .stepping import (
@@ -56,6 +56,7 @@ class SimNode(Node):
         self.n_samples = p("n_samples", DEFAULT_CAMPAIGN_SIZE, "campaign size the draws are of")
         joints = p("initial_joints", READY_JOINTS.tolist(), "start and reset joints, rad")
         publish_clock = p("publish_clock", True, "publish sim time on /clock")
+        p(PRIORITY_PARAMETER, 0, PRIORITY_HELP)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
 

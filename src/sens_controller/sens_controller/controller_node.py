@@ -31,7 +31,7 @@ from sens_msgs.action import ExecuteTrajectory
 from sens_planner.control_law import NULL_SPACE_DAMPING, Gains
 from sens_planner.messages import trajectory_from_msg
 from sens_planner.payload import NOMINAL
-from sens_planner.spinning import spin_node
+from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 from sens_planner.trajectory import Trajectory
 
 from .execution import ControllerConfig, TorqueController
@@ -55,6 +55,7 @@ PARAMETERS = {  # name: (default, description)
     "extra_time": (0.0, "time tracked after t_f before the goal reports, s"),
     "start_tolerance": (0.02, "largest |start joints - current joints| accepted, rad"),
     "hold_when_idle": (True, "hold the arm while no trajectory runs (off: a lockstep sim waits)"),
+    PRIORITY_PARAMETER: (0, PRIORITY_HELP),
 }
 
 

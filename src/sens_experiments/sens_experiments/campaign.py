@@ -220,26 +220,46 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
     }
 
 
-def run_campaign(args, log=print) -> dict:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    q0 = np.asarray(READY_JOINTS)
-    cases = [CASES[name] for name in args.cases]
+def _specs(args) -> tuple[list[tuple[Path, TrajectorySpec]], np.ndarray]:
+    """(output folder, spec) of every target of the campaign, and the start joints."""
+    out, q0 = Path(args.out), np.asarray(READY_JOINTS)
     if args.trajectory:
         base = Trajectory.load(args.trajectory)
-        spec, q0 = base.spec, base.start_joints
-    else:
-        start, _ = _planner(False).start_pose(q0)
-        if args.target is not None:
-            spec = TrajectorySpec(start, args.target)
-        else:
-            spec = TrajectorySpec.preset(args.preset, start)
+        return [(out, base.spec)], base.start_joints
+    start, _ = _planner(False).start_pose(q0)
+    if args.random_targets:
+        targets = _planner(False).random_targets(args.random_targets, args.target_seed, q0)
+        return [
+            (out / f"target_{k:02d}", TrajectorySpec(start, t)) for k, t in enumerate(targets, 1)
+        ], q0
+    if args.target is not None:
+        return [(out, TrajectorySpec(start, args.target))], q0
+    return [(out, TrajectorySpec.preset(args.preset, start))], q0
+
+
+def run_campaign(args, log=print) -> dict:
+    """Plan every case of every target, run them all, write summaries, reports and bags.
+
+    Returns the summary (of the one target, or the aggregate over several)."""
+    cases = [CASES[name] for name in args.cases]
+    units, q0 = _specs(args)  # unit u: one target's campaign, in its own folder
     samples = UncertainPayload().sample(args.runs, np.random.default_rng(args.seed))
-    jobs = [(c, i) for c in cases for i in range(args.runs)]
+    keys = [(u, c) for u in range(len(units)) for c in cases]
+    jobs = [(u, c, i) for u, c in keys for i in range(args.runs)]
+    for u, c in keys:
+        (units[u][0] / c.name).mkdir(parents=True, exist_ok=True)
     bags = {
-        (c.name, i): out / c.name / f"run_{i:03d}.mcap" if args.record else None for c, i in jobs
+        (u, c.name, i): units[u][0] / c.name / f"run_{i:03d}.mcap" if args.record else None
+        for u, c, i in jobs
     }
+    where = (
+        "through the planner service"
+        if args.ros
+        else (f"on Ray ({args.ray})" if args.ray else f"on {args.workers} workers")
+    )
+    log(f"planning {len(keys)} trajectories {where} ...")
     with ExitStack() as resources:
+        plans = {}
         if args.ros:
             from .ros_campaign import CampaignClient, node_stack  # rclpy only on this path
 
@@ -248,66 +268,132 @@ def run_campaign(args, log=print) -> dict:
             client = CampaignClient()
             resources.callback(client.close)
             client.configure(cases[0].integral, cases[0].extra_time)  # the sim stops now
-            log(f"planning {len(cases)} cases through the planner service ...")
-            plans = {c.name: plan_case_ros(client, c, spec, q0, args.solver, log) for c in cases}
+            for u, c in keys:
+                plans[u, c.name] = plan_case_ros(client, c, units[u][1], q0, args.solver, log)
         else:
-            where = f"Ray ({args.ray})" if args.ray else f"{args.workers} workers"
             pool = resources.enter_context(open_pool(args.workers, args.ray))
-            log(f"planning {len(cases)} cases on {where} ...")
-            futures = [pool.submit(plan_case, c, spec, q0, args.solver) for c in cases]
-            plans = {}
-            for c, future in zip(cases, futures, strict=True):
+            futures = {
+                (u, c.name): pool.submit(plan_case, c, units[u][1], q0, args.solver)
+                for u, c in keys
+            }
+            for key, future in futures.items():
                 traj, tubes, line = future.result()
-                plans[c.name] = (traj, tubes)
-                log(line)
-        for c in cases:
-            plans[c.name][0].save(out / f"{c.name}.traj.json")
-            (out / c.name).mkdir(exist_ok=True)
+                plans[key] = (traj, tubes)
+                log(line if len(units) == 1 else f"  target {key[0] + 1}{line[1:]}")
+        for (u, name), (traj, _) in plans.items():
+            traj.save(units[u][0] / f"{name}.traj.json")
         if args.ros:
             log(f"running {len(jobs)} runs through the nodes (lockstep) ...")
             results, failures, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
         else:
-            log(f"running {len(jobs)} simulations on {where} ...")
+            log(f"running {len(jobs)} simulations {where} ...")
             results, failures, interrupted = _run_pool(pool, jobs, plans, samples, bags, args.seed)
     if interrupted:
         log("\ninterrupted: keeping the runs done so far")
-    summary = {
-        "spec": {
-            k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(spec).items()
-        },
-        "path": "ros" if args.ros else "in-process",
-        "runs_per_case": args.runs,
-        "seed": args.seed,
-        "interrupted": interrupted,
-        "failed": failures,  # runs that did not complete, with the reason; not in the figures
-        "cases": [
-            _case_summary(c, sorted(results[c.name], key=lambda r: r.sample), plans[c.name][1])
-            for c in cases
-            if results[c.name]
-        ],
+    summaries = []
+    for u, (out, spec) in enumerate(units):
+        mine = {c.name: sorted(results[u, c.name], key=lambda r: r.sample) for c in cases}
+        summary = {
+            "spec": {
+                k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(spec).items()
+            },
+            "path": "ros" if args.ros else "in-process",
+            "runs_per_case": args.runs,
+            "seed": args.seed,
+            "interrupted": interrupted,
+            # runs that did not complete, with the reason; not in the figures
+            "failed": [f for f in failures if f["target"] == u],
+            "cases": [
+                _case_summary(c, mine[c.name], plans[u, c.name][1]) for c in cases if mine[c.name]
+            ],
+        }
+        (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        write_report(out, summary, mine, {c.name: plans[u, c.name][1] for c in cases})
+        summaries.append(summary)
+    if len(units) == 1:
+        return summaries[0]
+    aggregate = aggregate_summaries(summaries, [c.name for c in cases])
+    out = Path(args.out)
+    (out / "summary.json").write_text(json.dumps(aggregate, indent=1) + "\n")
+    (out / "report.md").write_text(aggregate_report(aggregate))
+    return aggregate
+
+
+def aggregate_summaries(summaries: list[dict], case_names: list[str]) -> dict:
+    """Per case over the targets: mean of the mean final errors, smallest tube coverage, and
+    the OPT-vs-INIT change of every target (%) with its median."""
+    by_target = [{c["case"]: c for c in s["cases"]} for s in summaries]
+    cases = {}
+    for name in case_names:
+        rows = [t[name] for t in by_target if name in t]
+        if rows:
+            cases[name] = {
+                "targets": len(rows),
+                "position_error_mean": float(np.mean([r["position_error_mean"] for r in rows])),
+                "velocity_error_mean": float(np.mean([r["velocity_error_mean"] for r in rows])),
+                "tube_coverage_min": float(min(min(r["tube_coverage_xyz"]) for r in rows)),
+            }
+    changes = {}
+    for opt, init in (("opt", "init"), ("opt_i", "init_i"), ("opt_i_5s", "init_i_5s")):
+        pairs = [(t[opt], t[init]) for t in by_target if opt in t and init in t]
+        if pairs:
+            pct = [
+                100 * (o["position_error_mean"] / i["position_error_mean"] - 1) for o, i in pairs
+            ]
+            changes[f"{opt}_vs_{init}"] = {"median_percent": float(np.median(pct)), "percent": pct}
+    return {
+        "targets": [s["spec"]["target"] for s in summaries],
+        "runs_per_case": summaries[0]["runs_per_case"],
+        "seed": summaries[0]["seed"],
+        "interrupted": any(s["interrupted"] for s in summaries),
+        "failed": sum(len(s["failed"]) for s in summaries),
+        "cases": cases,
+        "changes": changes,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    write_report(out, summary, results, {name: p[1] for name, p in plans.items()})
-    return summary
+
+
+def aggregate_report(aggregate: dict) -> str:
+    lines = [
+        f"{len(aggregate['targets'])} targets, {aggregate['runs_per_case']} runs per case and "
+        f"target, seed {aggregate['seed']} (one folder per target: target_NN/)",
+        "",
+        "| case | mean final position error [mm] | mean velocity error [mm/s] | "
+        "smallest tube coverage |",
+        "|---|---|---|---|",
+    ]
+    for name, c in aggregate["cases"].items():
+        lines.append(
+            f"| {name} | {1e3 * c['position_error_mean']:.3f} | "
+            f"{1e3 * c['velocity_error_mean']:.3f} | {100 * c['tube_coverage_min']:.1f} % |"
+        )
+    lines.append("")
+    for key, change in aggregate["changes"].items():
+        pct = change["percent"]
+        lines.append(
+            f"- {key.replace('_vs_', ' vs ')}: mean final position error "
+            f"{change['median_percent']:+.1f} % (median over targets; "
+            f"{min(pct):+.1f} to {max(pct):+.1f} %)"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def _run_pool(pool, jobs, plans, samples, bags, seed):
-    """The runs on local worker processes or a Ray cluster; (results per case, failures,
-    interrupted)."""
-    results: dict[str, list[RunResult]] = {name: [] for name in plans}
+    """The runs on local worker processes or a Ray cluster; (results per target and case,
+    failures, interrupted)."""
+    results: dict[tuple, list[RunResult]] = {key: [] for key in plans}
     failures: list[dict] = []
     start = time.perf_counter()
     futures = {}
-    for c, i in jobs:
-        traj, bag = plans[c.name][0], bags[c.name, i]
-        futures[pool.submit(simulate_run, c, traj, i, samples[i], bag, seed)] = (c, i)
+    for u, c, i in jobs:
+        traj, bag = plans[u, c.name][0], bags[u, c.name, i]
+        futures[pool.submit(simulate_run, c, traj, i, samples[i], bag, seed)] = (u, c, i)
     try:
         for done, future in enumerate(as_completed(futures), 1):
+            u, c, i = futures[future]
             try:
-                r = future.result()
-                results[r.case].append(r)
+                results[u, c.name].append(future.result())
             except RunFailed as err:
-                _failed(failures, *futures[future], err)
+                _failed(failures, u, c, i, err)
             _progress(done, len(jobs), start)
     except KeyboardInterrupt:
         pool.cancel()
@@ -316,30 +402,30 @@ def _run_pool(pool, jobs, plans, samples, bags, seed):
 
 
 def _run_ros(client, jobs, plans, samples, bags, seed):
-    """The runs one after the other through the nodes; (results per case, failures,
-    interrupted)."""
-    results: dict[str, list[RunResult]] = {name: [] for name in plans}
+    """The runs one after the other through the nodes; (results per target and case,
+    failures, interrupted)."""
+    results: dict[tuple, list[RunResult]] = {key: [] for key in plans}
     failures: list[dict] = []
     start = time.perf_counter()
     configured = None
     try:
-        for done, (c, i) in enumerate(jobs, 1):
+        for done, (u, c, i) in enumerate(jobs, 1):
             if configured != (c.integral, c.extra_time):
                 client.configure(c.integral, c.extra_time)
                 configured = (c.integral, c.extra_time)
+            traj, bag = plans[u, c.name][0], bags[u, c.name, i]
             try:
-                r = ros_run(client, c, plans[c.name][0], i, samples[i], bags[c.name, i], seed)
-                results[c.name].append(r)
+                results[u, c.name].append(ros_run(client, c, traj, i, samples[i], bag, seed))
             except RunFailed as err:
-                _failed(failures, c, i, err)
+                _failed(failures, u, c, i, err)
             _progress(done, len(jobs), start)
     except KeyboardInterrupt:
         return results, failures, True
     return results, failures, False
 
 
-def _failed(failures: list, case: Case, sample: int, err: Exception) -> None:
-    failures.append({"case": case.name, "sample": sample, "reason": str(err)})
+def _failed(failures: list, target: int, case: Case, sample: int, err: Exception) -> None:
+    failures.append({"target": target, "case": case.name, "sample": sample, "reason": str(err)})
     sys.stderr.write(f"\n  {case.name} sample {sample} failed: {err}\n")
 
 
@@ -366,6 +452,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     what.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"))
     what.add_argument("--preset", choices=sorted(PRESETS), default="traj1")
+    what.add_argument(
+        "--random-targets",
+        type=int,
+        metavar="N",
+        help="N reachable targets drawn at random (seed --target-seed), one campaign each in "
+        "OUT/target_NN/, all planned and run on the same workers; OUT/summary.json and "
+        "OUT/report.md aggregate them",
+    )
     p.add_argument(
         "--cases",
         type=lambda s: s.split(","),
@@ -373,7 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"comma-separated, of {', '.join(CASES)} (default {','.join(DEFAULT_CASES)})",
     )
     p.add_argument("--runs", type=int, default=30, help="perturbed runs per case (default 30)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the payload draws")
+    p.add_argument("--target-seed", type=int, default=1, help="seed of --random-targets")
     p.add_argument("--solver", default="gradient")
     p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
     p.add_argument(
@@ -412,6 +507,8 @@ def main(argv=None) -> int:
         parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
     if args.runs < 1 or args.workers < 1:
         parser.error("--runs and --workers must be at least 1")
+    if args.random_targets is not None and args.random_targets < 1:
+        parser.error("--random-targets must be at least 1")
     if args.attach and not args.ros:
         parser.error("--attach needs --ros")
     if args.ray and args.ros:

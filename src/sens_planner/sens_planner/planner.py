@@ -27,7 +27,7 @@ from .closed_loop import ClosedLoop, Rollout
 from .control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
 from .dynamics import Dynamics
 from .payload import N_PARAMS, UncertainPayload
-from .robot import REACH_M, SHOULDER_M
+from .robot import REACH_M, READY_JOINTS, SHOULDER_M
 from .trajectory import TBAR_FINAL, Trajectory, TrajectorySpec
 from .tubes import sensitivity_norm, tube_radii
 
@@ -39,6 +39,8 @@ SOLVERS = {
 }
 
 
+# Where random targets are drawn (m, base frame): in front of the robot, table height and up.
+RANDOM_TARGET_BOX = ([0.30, -0.35, 0.20], [0.60, 0.35, 0.55])
 ACTIVE_MARGIN = 0.05  # constraints this far (fraction of the limit) from active are screened
 
 
@@ -150,6 +152,22 @@ class Planner:
             raise PlanningError(f"unknown method {method!r}; choose init or opt")
         _algorithm(solver or self.config.solver)
         return q0
+
+    def random_targets(self, n: int, seed: int, start_joints=READY_JOINTS) -> list[np.ndarray]:
+        """n targets drawn uniformly in RANDOM_TARGET_BOX (m, base frame) whose INIT from
+        start_joints exists and keeps the torque and joint limits (the paper's random set)."""
+        rng = np.random.default_rng(seed)
+        start, _ = self.start_pose(start_joints)
+        targets: list[np.ndarray] = []
+        while len(targets) < n:
+            target = rng.uniform(*RANDOM_TARGET_BOX)
+            try:
+                ev = self.evaluate(self.init(TrajectorySpec(start, target), start_joints))
+            except PlanningError:
+                continue
+            if ev.joint_margin > 0 and ev.torque_margin > 0:
+                targets.append(target)
+        return targets
 
     def init(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
         """INIT (17): minimum snap subject to M a = b, nominal torques checked on the 1 kHz loop."""

@@ -10,6 +10,7 @@ runs, and rclpy's own handler would invalidate the context under it.
 from __future__ import annotations
 
 import gc
+import os
 import signal
 from collections.abc import Callable
 
@@ -19,9 +20,31 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+PRIORITY_PARAMETER = "thread_priority"
+PRIORITY_HELP = (
+    "> 0: run every thread of the node under SCHED_FIFO at this priority (1-99; needs the "
+    "rtprio limit or CAP_SYS_NICE), for real-time loops; 0: normal scheduling"
+)
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """SCHED_FIFO at `priority` for every thread of this process (threads started later
+    inherit it), like ros2_control's real-time threads; why not, or None when done."""
+    if not 1 <= priority <= 99:
+        return f"{PRIORITY_PARAMETER} must be 1..99, got {priority}"
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:
+        return f"no real-time scheduling ({err}); running with normal priority"
+    return None
+
 
 def spin_node(make_node: Callable[[], Node], args=None) -> None:
-    """rclpy.init, build the node, spin it until SIGINT/SIGTERM or shutdown, clean up."""
+    """rclpy.init, build the node, spin it until SIGINT/SIGTERM or shutdown, clean up.
+
+    A node that declares `thread_priority` > 0 runs under SCHED_FIFO (a warning if denied).
+    """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored
@@ -32,6 +55,11 @@ def spin_node(make_node: Callable[[], Node], args=None) -> None:
         # Everything built so far (models, compiled code, messages) lives as long as the node:
         # out of the collector's sight, a full collection no longer stalls the loop for ms.
         gc.freeze()
+        if node.has_parameter(PRIORITY_PARAMETER):
+            priority = node.get_parameter(PRIORITY_PARAMETER).value
+            problem = set_realtime_priority(priority) if priority else None
+            if problem:
+                node.get_logger().warning(problem)
         executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok() and not stop:
