@@ -15,3 +15,4 @@ sens_controller:
     extra_time: 0.0       # s tracked after t_f before the goal reports
     start_tolerance: 0.02 # rad, largest |start joints - current joints| accepted
     hold_when_idle: true  # false: between runs a lockstep sim stands still (experiments)
+    thread_priority: 0   # > 0: SCHED_FIFO priority (real time; needs rtprio rights)

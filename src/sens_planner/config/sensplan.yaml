@@ -13,6 +13,7 @@ panda_sim:                # sim_node (--robot sim)
     n_samples: 30
     initial_joints: [0.0, -0.7853981633974483, 0.0, -2.356194490192345, 0.0, 1.5707963267948966, 0.7853981633974483]
     publish_clock: true
+    thread_priority: 0    # > 0: SCHED_FIFO priority (real-time mode; needs rtprio rights)
 
 franka_bridge:            # franka_bridge_node (--robot real / fake)
   ros__parameters:
@@ -37,6 +38,7 @@ sens_controller:          # controller_node: law (6)-(7) with the paper's gains
     extra_time: 0.0       # s tracked after t_f before the goal reports
     start_tolerance: 0.02 # rad
     hold_when_idle: true  # false: between runs a lockstep sim stands still (experiments)
+    thread_priority: 0   # > 0: SCHED_FIFO priority (real time; needs rtprio rights)
 
 sens_planner:             # planner_node: /sens_planner/plan
   ros__parameters:
