@@ -50,6 +50,21 @@ class Case:
     integral: bool
     extra_time: float = 0.0  # s tracked after t_f
 
+    def metadata(self, traj: Trajectory, payload, sample: int, seed: int, **extra) -> dict:
+        """The `sensplan` record of one run of this case."""
+        return run_metadata(
+            self.name,
+            traj.spec.target,
+            traj.spec.tbar,
+            payload,
+            sample,
+            seed,
+            method=self.method,
+            integral=self.integral,
+            extra_time=self.extra_time,
+            **extra,
+        )
+
 
 CASES = {
     c.name: c
@@ -169,17 +184,7 @@ def simulate_run(
     if bag is not None:
         qs.append(sim.q)
         vs.append(sim.v)
-        meta = run_metadata(
-            case.name,
-            traj.spec.target,
-            traj.spec.tbar,
-            payload,
-            sample,
-            seed,
-            method=case.method,
-            integral=case.integral,
-            extra_time=case.extra_time,
-        )
+        meta = case.metadata(traj, payload, sample, seed)
         t = np.arange(len(qs)) * STEP_NS * 1e-9
         write_run(bag, t, np.array(qs), np.array(vs), taus, np.array(refs), ees, meta)
     return RunResult.of(

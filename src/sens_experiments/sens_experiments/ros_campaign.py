@@ -34,7 +34,7 @@ from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 from sens_msgs.srv import PlanTrajectory, SetPayload  # noqa: E402
 from sens_planner import bringup  # noqa: E402
 from sens_planner.messages import trajectory_from_msg, trajectory_to_msg  # noqa: E402
-from sens_planner.recording import RUN_TOPICS, BagWriter, TopicRecorder, run_metadata  # noqa: E402
+from sens_planner.recording import RUN_TOPICS, BagWriter, TopicRecorder  # noqa: E402
 from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec  # noqa: E402
 
 from .campaign import RunFailed  # noqa: E402
@@ -186,19 +186,7 @@ class CampaignClient:
             raise StackError(f"sample {sample}: the sim refused the payload: {answer.message}")
         writer = None
         if bag is not None:
-            meta = run_metadata(
-                case.name,
-                traj.spec.target,
-                traj.spec.tbar,
-                payload,
-                sample,
-                seed,
-                method=case.method,
-                integral=case.integral,
-                extra_time=case.extra_time,
-                path="ros",
-            )
-            writer = BagWriter(bag, meta)
+            writer = BagWriter(bag, case.metadata(traj, payload, sample, seed, path="ros"))
         self.recorder.record(writer)
         try:
             result = self._execute(traj, timeout=60.0 + 20.0 * (traj.duration + case.extra_time))
