@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from ros_harness import claim_domains, node_env
+from ros_harness import claim_domains, node_env, processes
 
 from sens_experiments.campaign import CASES, simulate_run
 from sens_planner.payload import UncertainPayload
@@ -25,20 +25,18 @@ SENS_CAMPAIGN = Path(sys.prefix) / "bin" / "sens-campaign"
 RUNS = 2
 
 
-def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
-    (domain,) = claim_domains(1)
-    out = tmp_path / "campaign"
-    cmd = [str(SENS_CAMPAIGN), "--ros", "--cases", "init_i", "--runs", str(RUNS)]
-    with open(log_dir / "campaign.log", "w") as log:
+def _campaign(domain: int, log_path: Path, *args: str, timeout: float = 240) -> None:
+    """`sens-campaign --ros ARGS` in `domain`, to completion; always stopped."""
+    with open(log_path, "w") as log:
         proc = subprocess.Popen(
-            [*cmd, "--out", str(out)],
+            [str(SENS_CAMPAIGN), "--ros", *args],
             env=node_env(domain),
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
         try:
-            assert proc.wait(timeout=240) == 0, (log_dir / "campaign.log").read_text()[-3000:]
+            assert proc.wait(timeout=timeout) == 0, log_path.read_text()[-3000:]
         finally:
             if proc.poll() is None:  # stops its own stack on SIGINT
                 os.killpg(proc.pid, signal.SIGINT)
@@ -47,6 +45,21 @@ def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
                 except subprocess.TimeoutExpired:
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
+
+
+def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
+    (domain,) = claim_domains(1)
+    out = tmp_path / "campaign"
+    _campaign(
+        domain,
+        log_dir / "campaign.log",
+        "--cases",
+        "init_i",
+        "--runs",
+        str(RUNS),
+        "--out",
+        str(out),
+    )
 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["path"] == "ros" and not summary["interrupted"]
@@ -72,3 +85,24 @@ def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
     states = topics["/joint_states"]
     assert states["stamp_ns"][0] == 0 and np.allclose(states["position"][0], traj.start_joints)
     assert np.all(np.diff(states["stamp_ns"]) >= 0)  # nothing of the previous run
+
+
+def test_ros_campaign_attaches_to_running_nodes(tmp_path, log_dir):
+    """--attach: the nodes were started by someone else (the controller holding the arm,
+    the sim stepping); the campaign reconfigures them and its run is the in-process one."""
+    (domain,) = claim_domains(1)
+    out = tmp_path / "attached"
+    nodes = [
+        ("panda_sim.sim_node", ["-p", "mode:=lockstep"]),
+        ("sens_controller.controller_node", []),
+        ("sens_planner.planner_node", []),
+    ]
+    with processes(domain, log_dir, *nodes):
+        args = ["--attach", "--cases", "init", "--runs", "1", "--no-record", "--out", str(out)]
+        _campaign(domain, log_dir / "attached.log", *args)
+    (case,) = json.loads((out / "summary.json").read_text())["cases"]
+    (e,) = case["errors"]
+    traj = Trajectory.load(out / "init.traj.json")
+    payload = UncertainPayload().sample(1, np.random.default_rng(0))[0]
+    local = simulate_run(CASES["init"], traj, 0, payload)
+    assert np.abs(np.subtract(e["position"], local.position_error)).max() <= 1e-6
