@@ -135,3 +135,59 @@ def test_direction_step_is_one_column_of_the_sensitivity(dynamics, uncertain_pay
     Xpi = np.asarray(loop.ee_direction(x_k, pi_k)).ravel()
     expected = full.XPi[k] @ b  # X at t_k, from the state after k steps
     assert np.linalg.norm(Xpi - expected) <= 1e-10 * np.linalg.norm(expected)
+
+
+def test_simulate_equals_casadis_own_rollout(dynamics, uncertain_payload):
+    """simulate's three C passes (nominal states, SIMD-batched Jacobians on two threads, Π
+    recursion) give what CasADi's mapaccum of the compiled sensitivity step gives."""
+    loop = ClosedLoop(dynamics, DT)
+    traj = make_trajectory(dynamics, duration=0.3)
+    refs = traj.references(DT)
+    gains = Gains.paper(True).vector()
+    p_c, R = uncertain_payload.nominal, traj.reference_orientation
+    x0 = x0_of(loop, READY_JOINTS)
+    fast = loop.simulate(x0, refs, R, p_c, gains)
+    N = len(refs)
+    xs, Pis, us, Thetas, Xs, XPis = (
+        np.asarray(o)
+        for o in loop.rollout_function(N)(x0, np.zeros((loop.nx, 10)), refs.T, R, p_c, gains, DT)
+    )
+    for got, want in [
+        (fast.x[1:], xs.T),
+        (fast.u, us.T),
+        (fast.X, Xs.T),
+        (fast.Pi[1:], Pis.reshape(loop.nx, N, 10).transpose(1, 0, 2)),
+        (fast.Theta, Thetas.reshape(loop.nq, N, 10).transpose(1, 0, 2)),
+        (fast.XPi, XPis.reshape(6, N, 10).transpose(1, 0, 2)),
+    ]:
+        assert np.abs(got - want).max() <= 1e-12 * max(np.abs(want).max(), 1.0)
+
+
+def test_batch_evaluates_every_operation_like_the_scalar_code(rng):
+    """compiled.Batch (generated code rewritten to SIMD lanes) against CasADi's own
+    evaluation, for the kinds of operation the rewriter knows, n not a multiple of lanes; an
+    operation it does not know is refused, not compiled."""
+    import casadi as cs
+
+    from sens_planner.compiled import Batch
+
+    x, c = cs.SX.sym("x", 3), cs.SX.sym("c")
+    y = cs.vertcat(
+        cs.sqrt(x[0] ** 2 + 1) * cs.sin(x[1]) - cs.cos(x[2]) / (2 + x[0] ** 2),
+        cs.if_else(x[0] < x[1], cs.exp(x[2]), cs.log(1 + x[1] ** 2)),
+        x[0] * cs.tanh(x[1]) + cs.atan2(x[2], c) + cs.acos(cs.tanh(x[0])) * c,
+        cs.logic_and(x[0] <= x[2], x[1] != 0) + cs.logic_not(x[0] == x[1]) - 3.5e-3 * x[2],
+    )
+    f = cs.Function("batch_probe", [x, c], [y, cs.jacobian(y, x)])
+    batch = Batch(f, quiet=True)
+    n = 11
+    xs = rng.normal(size=(n, 3))
+    xs[3, 1] = xs[3, 0]  # equal inputs: the comparisons' other branch
+    out = [np.empty((n, 4)), np.empty((n, 12))]
+    batch.run([xs, 0.7], out)
+    for k in range(n):
+        value, jac = (np.asarray(o) for o in f(xs[k], 0.7))
+        assert np.array_equal(out[0][k], value.ravel(order="F"))
+        assert np.array_equal(out[1][k], jac.ravel(order="F"))
+    with pytest.raises(NotImplementedError, match="casadi_fabs"):
+        Batch(cs.Function("batch_refused", [x], [cs.fabs(x)]), quiet=True)

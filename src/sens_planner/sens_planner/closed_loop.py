@@ -24,13 +24,14 @@ from __future__ import annotations
 
 import threading
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import wraps
 
 import casadi as cs
 import numpy as np
 
-from .compiled import Accumulator, compiled
+from .compiled import Accumulator, Batch, compiled
 from .control_law import CONTROL_PERIOD_S, N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
 from .dynamics import Dynamics
 from .payload import N_PARAMS
@@ -66,6 +67,7 @@ class Rollout:
 
 _SHARED: weakref.WeakKeyDictionary[Dynamics, dict] = weakref.WeakKeyDictionary()
 _SHARED_LOCK = threading.RLock()
+_POOL = ThreadPoolExecutor(1, thread_name_prefix="sensitivity")  # the second core's half
 
 
 def _per_dynamics(build):
@@ -207,6 +209,89 @@ class ClosedLoop:
         )
 
     @_per_dynamics
+    def nominal_step(self) -> cs.Function:
+        """nominal_step(x, ref, R_ref, p_c, gains, dt) -> x_next: the nominal closed loop
+        (p = p_c), the same expression as sensitivity_step's x_next."""
+        x, ref, R_ref, p_c, gains, h = self._symbols()
+        n = self.nq
+        u, s, qdd = self.law.torque_sx(x[:n], x[n : 2 * n], x[2 * n :], ref, R_ref, p_c, gains)
+        return cs.Function(
+            "nominal_step",
+            [x, ref, R_ref, p_c, gains, h],
+            [self._advance(x, qdd, s, ref, h)],
+            ["x", "ref", "R_ref", "p_c", "gains", "dt"],
+            ["x_next"],
+        )
+
+    @_per_dynamics
+    def step_jacobians(self) -> cs.Function:
+        """What sensitivity_step multiplies Π with, at one state (no Π: steps independent).
+
+        step_jacobians(x, ref, R_ref, p_c, gains, dt) -> (u, X, Yq, Yv, Yz, qdd_p, S_q, X_q,
+        X_v): y = (u, q̈_c) and its Jacobians Y· w.r.t. q, v, z, F_p's q̈_p, ∂s/∂q, ∂X/∂q, ∂X/∂v.
+        """
+        x, ref, R_ref, p_c, gains, h = self._symbols()
+        dyn, n = self.dynamics, self.nq
+        q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
+        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains)
+        y = cs.vertcat(u, qdd)
+        p = cs.SX.sym("p", N_PARAMS)
+        dID_dp = cs.substitute(cs.jacobian(dyn.rnea_sx(q, v, qdd, p), p), p, p_c)
+        qdd_p = -chol_solve(cs.chol(dyn.mass_matrix_sx(q, p_c)), dID_dp)
+        X = self.ee_state_sx(x)
+        outputs = [u, X, cs.jacobian(y, q), cs.jacobian(y, v), cs.jacobian(y, z), qdd_p]
+        outputs += [cs.jacobian(s, q), cs.jacobian(X, q), cs.jacobian(X, v)]
+        return cs.Function(
+            "step_jacobians",
+            [x, ref, R_ref, p_c, gains, h],
+            [cs.densify(o) for o in cs.cse(outputs)],
+            ["x", "ref", "R_ref", "p_c", "gains", "dt"],
+            ["u", "X", "Yq", "Yv", "Yz", "qdd_p", "S_q", "X_q", "X_v"],
+        )
+
+    @_per_dynamics
+    def sensitivity_recursion(self) -> cs.Function:
+        """sensitivity_recursion(Pi, Yq, Yv, Yz, qdd_p, S_q, X_q, X_v, dt) -> (Pi_next, Theta,
+        XPi): sensitivity_step's update of Π from step_jacobians' outputs (same expressions)."""
+        n, nz = self.nq, self.nx - 2 * self.nq
+        Pi = cs.SX.sym("Pi", self.nx, N_PARAMS)
+        Yq, Yv, Yz = (
+            cs.SX.sym("Yq", 2 * n, n),
+            cs.SX.sym("Yv", 2 * n, n),
+            cs.SX.sym("Yz", 2 * n, nz),
+        )
+        qdd_p, S_q = cs.SX.sym("qdd_p", n, N_PARAMS), cs.SX.sym("S_q", nz, n)
+        X_q, X_v = cs.SX.sym("X_q", EE_STATE_DIM, n), cs.SX.sym("X_v", EE_STATE_DIM, n)
+        h = cs.SX.sym("dt")
+        Pi_q0, Pi_v0, Pi_z0 = Pi[:n, :], Pi[n : 2 * n, :], Pi[2 * n :, :]
+        d = Yq @ Pi_q0 + Yv @ Pi_v0 + Yz @ Pi_z0
+        Theta, dqdd = d[:n, :], d[n:, :]
+        Pi_v = Pi_v0 + h * (dqdd + qdd_p)
+        Pi_q = Pi_q0 + h * Pi_v
+        Pi_z = Pi_z0 - h * (S_q @ Pi_q0)
+        XPi = X_q @ Pi_q0 + X_v @ Pi_v0
+        ins = [Pi, Yq, Yv, Yz, qdd_p, S_q, X_q, X_v, h]
+        return cs.Function(
+            "sensitivity_recursion",
+            ins,
+            [cs.vertcat(Pi_q, Pi_v, Pi_z), Theta, XPi],
+            ["Pi", "Yq", "Yv", "Yz", "qdd_p", "S_q", "X_q", "X_v", "dt"],
+            ["Pi_next", "Theta", "XPi"],
+        )
+
+    @_per_dynamics
+    def _nominal_accumulator(self) -> Accumulator:
+        return Accumulator(self.nominal_step)
+
+    @_per_dynamics
+    def _jacobians_batch(self) -> Batch:
+        return Batch(self.step_jacobians)
+
+    @_per_dynamics
+    def _recursion_accumulator(self) -> Accumulator:
+        return Accumulator(self.sensitivity_recursion)
+
+    @_per_dynamics
     def ee_direction(self) -> cs.Function:
         """ee_direction(x, pi) -> ᵡΠ b = (∂X/∂x) pi for pi = Π b."""
         x, pi = cs.SX.sym("x", self.nx), cs.SX.sym("pi", self.nx)
@@ -236,12 +321,8 @@ class ClosedLoop:
         return self._rollouts[key]
 
     @_per_dynamics
-    def _sensitivity_accumulator(self) -> Accumulator:
-        return Accumulator(self.sensitivity_step, reverse=True)
-
-    @_per_dynamics
     def compiled_sensitivity_step(self) -> cs.Function:
-        return self._sensitivity_accumulator.function
+        return compiled(self.sensitivity_step, reverse=True)
 
     @_per_dynamics
     def compiled_step(self) -> cs.Function:
@@ -294,17 +375,31 @@ class ClosedLoop:
             out = f(x0, refs.T, R_ref, p, p_c, gains, self.dt)
             xs, us, Xs = (o.full() for o in out)
             return Rollout(t, np.vstack([x0, xs.T]), us.T, Xs.T)
-        # The C loop writes every step's outputs straight into these arrays: step k's
+        # Three C loops write straight into numpy arrays: the nominal states (sequential,
+        # a tenth of the work), the Jacobians at every state (independent: SIMD lanes and
+        # both halves of the steps on two threads), and the cheap recursion of Π. Step k's
         # column-major (rows x 10) blocks are the C-order (10, rows) slices [k].
-        nx, nq = self.nx, self.nq
+        nx, nq, nz = self.nx, self.nq, self.nx - 2 * self.nq
         x = np.empty((N + 1, nx))
         x[0] = x0
+        fixed = [R_ref, p_c, gains, self.dt]
+        self._nominal_accumulator.run(N, 1, [x0, refs, *fixed], [x[1:]])
+        jac = self._jacobians_batch
+        u, X = np.empty((N, nq)), np.empty((N, EE_STATE_DIM))
+        J = [np.empty((N, r * c)) for r, c in [(2 * nq, nq), (2 * nq, nq), (2 * nq, nz)]]
+        J += [np.empty((N, r * c)) for r, c in [(nq, N_PARAMS), (nz, nq), (6, nq), (6, nq)]]
+        args, outs = [x[:N], refs, *fixed], [u, X, *J]
+        half = jac.lanes * ((N // 2 + jac.lanes - 1) // jac.lanes)
+        if N > 4 * jac.lanes:
+            other = _POOL.submit(jac.run, args, outs, half, N)
+            jac.run(args, outs, 0, half)
+            other.result()
+        else:
+            jac.run(args, outs)
         Pi = np.empty((N + 1, N_PARAMS, nx))
         Pi[0] = 0.0
-        u, X = np.empty((N, nq)), np.empty((N, EE_STATE_DIM))
         Theta, XPi = np.empty((N, N_PARAMS, nq)), np.empty((N, N_PARAMS, EE_STATE_DIM))
-        inputs = [x0, Pi[0], refs, R_ref, p_c, gains, self.dt]
-        self._sensitivity_accumulator.run(N, 2, inputs, [x[1:], Pi[1:], u, Theta, X, XPi])
+        self._recursion_accumulator.run(N, 1, [Pi[0], *J, self.dt], [Pi[1:], Theta, XPi])
         return Rollout(
             t=t,
             x=x,

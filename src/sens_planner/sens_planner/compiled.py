@@ -8,13 +8,19 @@ milliseconds. The cache lives in $SENSPLAN_CACHE (default ~/.cache/sensplan).
 writing numpy arrays in place: a long run's outputs then cost no conversion from CasADi
 matrices (for the 1 kHz sensitivity rollout, ~0.7 M numbers, that conversion took longer
 than the run).
+
+`Batch` evaluates a compiled Function for many independent inputs, several at a time: the
+generated code is rewritten to GCC vector types (one SIMD lane per input, `LANES` of them),
+and a C driver gathers each block of inputs from numpy arrays and scatters its outputs.
 """
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import inspect
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -128,17 +134,271 @@ class Accumulator:
             raise RuntimeError(f"{self.function.name()} failed (flag {flag})")
 
 
+LANES = 4  # AVX2: four doubles a vector
+
+
+class Batch:
+    """`function` evaluated for n independent inputs, `lanes` at a time in SIMD (see the top).
+
+    `run(inputs, outputs, start, stop)`: inputs[i] one value (as CasADi takes it, the same
+    for every instance) or an (n, nnz) array with one row per instance; outputs[i] (n, nnz)
+    C-contiguous arrays, instance k's block (column-major, as CasADi's) in row k. Instances
+    start..stop-1 are evaluated (all by default); the GIL is released meanwhile, so disjoint
+    ranges can run on several threads. Each lane computes what the scalar code computes.
+    """
+
+    def __init__(
+        self,
+        function: cs.Function,
+        lanes: int = LANES,
+        flags: tuple[str, ...] = CFLAGS,
+        quiet: bool = False,
+    ):
+        library = _library(function, False, flags, quiet, batch_lanes=lanes)
+        self.lanes = lanes
+        self._nnz_in = [function.nnz_in(i) for i in range(function.n_in())]
+        self._nnz_out = [function.nnz_out(i) for i in range(function.n_out())]
+        self._c = getattr(ctypes.CDLL(str(library)), f"{function.name()}_batch")
+        self._c.restype = ctypes.c_int
+        self.name = function.name()
+
+    def run(self, inputs, outputs, start: int = 0, stop: int | None = None):
+        c_double_p = ctypes.POINTER(ctypes.c_double)
+        n_in, n_out = len(self._nnz_in), len(self._nnz_out)
+        if len(inputs) != n_in or len(outputs) != n_out:
+            raise ValueError(f"expected {n_in} inputs and {n_out} outputs")
+        n = outputs[0].shape[0] if n_out else 0
+        stop = n if stop is None else stop
+        if not 0 <= start <= stop <= n:
+            raise ValueError(f"range {start}..{stop} outside 0..{n}")
+        stride_in, arrays = [], []
+        for i, (a, nnz) in enumerate(zip(inputs, self._nnz_in, strict=True)):
+            a = np.asarray(a, dtype=float)
+            if a.size == nnz and not (a.ndim == 2 and a.shape == (n, nnz) and n > 1):
+                arrays.append(np.ravel(a, order="F"))
+                stride_in.append(0)
+            elif a.shape == (n, nnz):
+                arrays.append(np.ascontiguousarray(a))
+                stride_in.append(nnz)
+            else:
+                raise ValueError(f"input {i} of shape {a.shape}: not {nnz} values or ({n}, {nnz})")
+        for i, (a, nnz) in enumerate(zip(outputs, self._nnz_out, strict=True)):
+            if a.dtype != np.float64 or not a.flags.c_contiguous or a.shape != (n, nnz):
+                raise ValueError(f"output {i} must be a C-contiguous float64 ({n}, {nnz}) array")
+        if start == stop:
+            return
+        args = (c_double_p * n_in)(*[a.ctypes.data_as(c_double_p) for a in arrays])
+        ress = (c_double_p * n_out)(*[a.ctypes.data_as(c_double_p) for a in outputs])
+        flag = self._c(
+            ctypes.c_longlong(start),
+            ctypes.c_longlong(stop),
+            args,
+            (ctypes.c_longlong * n_in)(*stride_in),
+            ress,
+            (ctypes.c_longlong * n_out)(*self._nnz_out),
+        )
+        if flag:
+            raise RuntimeError(f"{self.name} batch failed (flag {flag})")
+
+
+_VECTOR_HEADER = """
+typedef double vreal __attribute__((vector_size(8 * LANES)));
+typedef long long vmask __attribute__((vector_size(8 * LANES)));
+#define VS(c) ((vreal){} + (c))
+static const vreal VONE_ = {BROADCAST1};
+#define VBOOL(m) ((vreal)((vmask)VONE_ & (m)))
+#define VZ ((vreal){})
+static inline vreal vifz(vreal c, vreal y) { return (vreal)((vmask)y & (c != VZ)); }
+static inline vreal vnot(vreal x) { return VBOOL(x == VZ); }
+static inline vreal vand(vreal x, vreal y) { return VBOOL((x != VZ) & (y != VZ)); }
+static inline vreal vor(vreal x, vreal y) { return VBOOL((x != VZ) | (y != VZ)); }
+static inline vreal vlt(vreal x, vreal y) { return VBOOL(x < y); }
+static inline vreal vle(vreal x, vreal y) { return VBOOL(x <= y); }
+static inline vreal veq(vreal x, vreal y) { return VBOOL(x == y); }
+static inline vreal vne(vreal x, vreal y) { return VBOOL(x != y); }
+static inline vreal vsq(vreal x) { return x * x; }
+"""
+_LANEWISE_1 = ("sqrt", "sin", "cos", "tan", "exp", "log", "fabs", "tanh", "asin", "acos", "atan")
+_LANEWISE_2 = ("atan2", "pow", "fmin", "fmax")
+_BINARY_CALLS = {"<": "vlt", "<=": "vle", "==": "veq", "!=": "vne", "&&": "vand", "||": "vor"}
+_A = r"a\d+"
+_NUM = r"-?(?:\d+\.?\d*(?:e[-+]?\d+)?)"
+
+
+def _vectorize(source: str, function: cs.Function, lanes: int) -> str:
+    """The CasADi-generated `source` of function, plus `NAME_batch` (see Batch): its body
+    casadi_f0 rewritten line by line to vector types. Any line of a form not known here
+    raises NotImplementedError instead of compiling something wrong."""
+    name = function.name()
+    match = re.search(r"^static int casadi_f0\(.*?\n(.*?)^}\n", source, re.S | re.M)
+    if match is None or "casadi_f1" in source:
+        raise NotImplementedError(f"{name}: not one generated body")
+    stmts = []  # (vector statement, name it assigns or None)
+    for line in match.group(1).splitlines():
+        text = line.strip()
+        if text.startswith("casadi_real ") or text == "return 0;":
+            continue  # locals are declared per piece below
+        m = re.fullmatch(rf"if \(res\[(\d+)\]!=0\) res\[\1\]\[(\d+)\]=({_A});", text)
+        if m:
+            i, j, a = m.groups()
+            stmts.append(("".join(f"res[{k}][{i}][{j}]={a}[{k}];" for k in range(lanes)), None))
+            continue
+        m = re.fullmatch(rf"({_A})=(.*);", text)
+        if m is None:
+            raise NotImplementedError(f"{name}: {text}")
+        lhs, rhs = m.groups()
+        stmts.append((f"{lhs}={_vector_expression(rhs, lanes, name)};", lhs))
+    pieces, names = _split(stmts)
+    n_in, n_out = function.n_in(), function.n_out()
+    lanewise = []
+    for f in _LANEWISE_1:
+        lanewise.append(
+            f"static inline vreal v{f}(vreal x) {{ vreal r; int l; "
+            f"for (l = 0; l < LANES; ++l) r[l] = {f}(x[l]); return r; }}"
+        )
+    for f in _LANEWISE_2:
+        lanewise.append(
+            f"static inline vreal v{f}(vreal x, vreal y) {{ vreal r; int l; "
+            f"for (l = 0; l < LANES; ++l) r[l] = {f}(x[l], y[l]); return r; }}"
+        )
+    header = _VECTOR_HEADER.replace("LANES", str(lanes)).replace(
+        "BROADCAST1", ", ".join(["1.0"] * lanes)
+    )
+    return (
+        source
+        + f"\n#define LANES {lanes}\n"
+        + header
+        + "\n".join(lanewise)
+        + "\n"
+        + "".join(
+            f"static __attribute__((noinline)) void {name}_vec{c}(const casadi_real* arg[{lanes}]"
+            f"[{max(n_in, 1)}], casadi_real* res[{lanes}][{max(n_out, 1)}], vreal* w) {{\n"
+            + piece
+            + "}\n"
+            for c, piece in enumerate(pieces)
+        )
+        + f"static void {name}_vec(const casadi_real* arg[{lanes}][{max(n_in, 1)}], "
+        + f"casadi_real* res[{lanes}][{max(n_out, 1)}]) {{\n"
+        + f"  vreal w[{max(names, 1)}];\n"
+        + "".join(f"  {name}_vec{c}(arg, res, w);\n" for c in range(len(pieces)))
+        + f"""}}
+
+CASADI_SYMBOL_EXPORT int {name}_batch(casadi_int start, casadi_int stop,
+    const casadi_real** arg0, const casadi_int* stride_in,
+    casadi_real** res0, const casadi_int* stride_out) {{
+  const casadi_real* arg[{lanes}][{max(n_in, 1)}]; casadi_real* res[{lanes}][{max(n_out, 1)}];
+  casadi_int b, k, i, l;
+  for (b = start; b < stop; b += {lanes}) {{
+    for (l = 0; l < {lanes}; ++l) {{
+      k = b + l < stop ? b + l : stop - 1;  /* a short last block repeats its last input */
+      for (i = 0; i < {n_in}; ++i) arg[l][i] = arg0[i] + k * stride_in[i];
+      for (i = 0; i < {n_out}; ++i) res[l][i] = res0[i] + k * stride_out[i];
+    }}
+    {name}_vec(arg, res);
+  }}
+  return 0;
+}}
+"""
+    )
+
+
+_PIECE = 1500  # statements a C function: GCC's register allocation is superlinear in size
+
+
+def _split(stmts):
+    """The statements in C functions of _PIECE each (compile time), and the size of the
+    array w carrying between them the locals one piece leaves to a later one."""
+    token = re.compile(_A)
+    chunks = [stmts[i : i + _PIECE] for i in range(0, len(stmts), _PIECE)]
+    live: set[str] = set()  # names read after the current chunk before being written
+    live_out = []
+    for chunk in reversed(chunks):
+        live_out.append(set(live))
+        for text, lhs in reversed(chunk):
+            if lhs is not None:
+                live.discard(lhs)
+            rhs = text.split("=", 1)[1] if lhs is not None else text
+            live.update(token.findall(rhs))
+    live_out.reverse()
+    if live:
+        raise NotImplementedError(f"locals read before written: {sorted(live)[:5]}")
+    index = {}
+    pieces = []
+    for chunk, out in zip(chunks, live_out, strict=True):
+        used, written, live_in = set(), set(), set()
+        for text, lhs in chunk:
+            rhs = text.split("=", 1)[1] if lhs is not None else text
+            for a in token.findall(rhs):
+                used.add(a)
+                if a not in written:
+                    live_in.add(a)
+            if lhs is not None:
+                used.add(lhs)
+                written.add(lhs)
+        for a in sorted(live_in | out):
+            index.setdefault(a, len(index))
+        lines = [f"  vreal {', '.join(sorted(used))};"] if used else []
+        lines += [f"  {a}=w[{index[a]}];" for a in sorted(live_in)]
+        lines += [f"  {text}" for text, _ in chunk]
+        lines += [f"  w[{index[a]}]={a};" for a in sorted(out & written)]
+        pieces.append("\n".join(lines) + "\n")
+    return pieces, len(index)
+
+
+def _vector_expression(rhs: str, lanes: int, name: str) -> str:
+    """One right-hand side of the generated code in vector form (see _vectorize)."""
+    a = _A
+    m = re.fullmatch(r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0", rhs)
+    if m:
+        i, j = m.groups()
+        return "((vreal){" + ", ".join(f"arg[{k}][{i}][{j}]" for k in range(lanes)) + "})"
+    if re.fullmatch(_NUM, rhs):
+        return f"VS({rhs})"
+    if re.fullmatch(rf"\(({a})[-+*/]({a})\)|\(-({a})\)|\({_NUM}\*({a})\)|{a}", rhs):
+        return rhs  # arithmetic: the same in vector types, lane by lane
+    m = re.fullmatch(rf"\(({a})\?({a}):0\)", rhs)
+    if m:
+        return f"vifz({m.group(1)},{m.group(2)})"
+    m = re.fullmatch(rf"\(!({a})\)", rhs)
+    if m:
+        return f"vnot({m.group(1)})"
+    m = re.fullmatch(rf"\(({a})(<=|<|==|!=|&&|\|\|)({a})\)", rhs)
+    if m:
+        return f"{_BINARY_CALLS[m.group(2)]}({m.group(1)},{m.group(3)})"
+    m = re.fullmatch(rf"casadi_sq\(({a})\)", rhs)
+    if m:
+        return f"vsq({m.group(1)})"
+    m = re.fullmatch(rf"(\w+)\(({a})\)", rhs)
+    if m and m.group(1) in _LANEWISE_1:
+        return f"v{m.group(1)}({m.group(2)})"
+    m = re.fullmatch(rf"(\w+)\(({a}),({a})\)", rhs)
+    if m and m.group(1) in _LANEWISE_2:
+        return f"v{m.group(1)}({m.group(2)},{m.group(3)})"
+    raise NotImplementedError(f"{name}: {rhs}")
+
+
+# The vectorizer's own code, read once at import: a change of it is a new build.
+_BATCH_SALT = (
+    _VECTOR_HEADER
+    + str(_PIECE)
+    + "".join(inspect.getsource(f) for f in (_vectorize, _split, _vector_expression))
+)
+
+
 def _library(
     function: cs.Function,
     reverse: bool,
     flags: tuple[str, ...],
     quiet: bool,
     accumulate: bool = False,
+    batch_lanes: int = 0,
 ) -> Path:
     """The shared object of function (built once, then found by content hash)."""
     salt = f"{' '.join(flags)} reverse={reverse}"
     if accumulate:
         salt += _ACCUMULATE_C
+    if batch_lanes:
+        salt += f" batch={batch_lanes} " + _BATCH_SALT
     key = hashlib.sha256((function.serialize() + salt).encode()).hexdigest()[:16]
     name = function.name()
     library = CACHE_DIR / f"{name}-{key}.so"
@@ -159,6 +419,8 @@ def _library(
             if accumulate:
                 with open(source, "a") as out:
                     out.write(_ACCUMULATE_C.replace("NAME", name))
+            if batch_lanes:
+                source.write_text(_vectorize(source.read_text(), function, batch_lanes))
             partial = CACHE_DIR / f".{library.name}.{os.getpid()}.tmp"
             subprocess.run(
                 ["gcc", *flags, "-shared", "-fPIC", "-o", str(partial), str(source), "-lm"],
