@@ -1,17 +1,14 @@
 """1 kHz loop of sim_node + controller_node: 60 s in lockstep and real-time mode.
 
 Run by `make bench` (or `.venv/bin/python bench/lockstep_bench.py [--duration S]
-[--modes lockstep realtime] [--short [--runs N] [--realtime]] [--logs]`).
-Starts both nodes in a private ROS domain on loopback, resets the sim and executes ONE
-Traj1-like INIT goal whose controller `extra_time` makes it last ~`--duration` s of sim time
-(lockstep) / wall time (realtime). The bench's own node records the wall arrival time and
-header stamp of every `/joint_states` message (reliable, deep queue) and counts
-`/effort_commands`; that recorder is a third 1 kHz Python subscriber on a 2-core machine and
-adds load to the loop it measures. Real-time mode runs the controller with
-`stale_timeout:=0.05` (the default 5 ms aborts on Python stalls). Writes
-`bench/results/loop.json` and prints a table; nothing is asserted.
-`--short` keeps the old measurement: steps/s of `--runs` short goals from the action feedback
-(no recorder), in one mode.
+[--modes lockstep realtime] [--logs]`). Starts both nodes in a private ROS domain on
+loopback, resets the sim and executes ONE Traj1-like INIT goal whose controller `extra_time`
+makes it last ~`--duration` s of sim time (lockstep) / wall time (realtime). The timing is
+the sim's own (`/diagnostics`, `panda_sim.stepping.LoopStats`: wall-clock period between
+published steps since the reset), so no third 1 kHz process loads the 2 cores. Real-time
+mode runs the controller with `stale_timeout:=0.05` (the default 5 ms aborts on Python
+stalls); `--sim-priority 50` puts the sim under SCHED_FIFO. Writes `bench/results/loop.json`
+and prints a table; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -23,7 +20,6 @@ import os
 import platform
 import random
 import signal
-import statistics
 import subprocess
 import sys
 import time
@@ -33,11 +29,9 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
 from rclpy.experimental import EventsExecutor  # noqa: E402
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
@@ -48,15 +42,10 @@ from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "loop.json"
 REALTIME_STALE_TIMEOUT = 0.05  # s; the controller's default 0.005 aborts on Python stalls
-REALTIME_PRIORITY = 50  # SCHED_FIFO priority of both nodes in real-time mode
-RECORD_QOS = QoSProfile(
-    depth=10000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE
-)
-STEP_NS = 1_000_000
 TARGETS = {"lockstep_rate_hz_min": 990.0, "lockstep_lost_commands": 0, "realtime_p99_ms_max": 1.2}
-RECORDER_NOTE = (
-    "measured by the bench's own 1 kHz Python recorder (joint_states + effort_commands "
-    "subscriptions), which adds load to the loop on this machine"
+NOTE = (
+    "timing measured by the sim itself (/diagnostics); real time: controller "
+    f"stale_timeout:={REALTIME_STALE_TIMEOUT}"
 )
 
 
@@ -70,12 +59,11 @@ def traj1(dynamics: Dynamics) -> Trajectory:
 class Session:
     """Both nodes as processes in a private domain + the bench's client node."""
 
-    def __init__(self, mode: str, controller_params: dict, logs: bool):
+    def __init__(self, mode: str, controller_params: dict, logs: bool, sim_priority: int = 0):
         self.domain = random.SystemRandom().randint(150, 199)
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), OPENBLAS_NUM_THREADS="1")
         params = [a for k, v in controller_params.items() for a in ("-p", f"{k}:={v}")]
-        # Real time: both nodes under SCHED_FIFO (where permitted), as a real-time setup runs.
-        priority = ["-p", f"thread_priority:={REALTIME_PRIORITY}"] if mode == "realtime" else []
+        priority = ["-p", f"thread_priority:={sim_priority}"] if sim_priority else []
         nodes = [
             ("panda_sim.sim_node", ["-p", f"mode:={mode}", *priority]),
             ("sens_controller.controller_node", params),
@@ -132,8 +120,8 @@ class Session:
 
 
 @contextlib.contextmanager
-def session(mode: str, controller_params: dict, logs: bool):
-    s = Session(mode, controller_params, logs)
+def session(mode: str, controller_params: dict, logs: bool, sim_priority: int = 0):
+    s = Session(mode, controller_params, logs, sim_priority)
     try:
         s.ready()
         yield s
@@ -141,96 +129,26 @@ def session(mode: str, controller_params: dict, logs: bool):
         s.close()
 
 
-def short_runs(args) -> int:
-    """The old measurement: steps/s from the action feedback of short goals."""
-    mode = "realtime" if args.realtime else "lockstep"
-    with session(mode, {"stale_timeout": args.stale_timeout}, args.logs) as s:
-        goal = ExecuteTrajectory.Goal(trajectory=trajectory_to_msg(traj1(Dynamics())))
-        rates = []
-        for run in range(args.runs):
-            s.wait(s.reset.call_async(Trigger.Request()))
-            s.spin_for(0.5)
-            feedback = []
-
-            def on_feedback(msg, feedback=feedback):
-                feedback.append((time.monotonic(), msg.feedback.time_from_start))
-
-            handle = s.wait(s.action.send_goal_async(goal, feedback_callback=on_feedback))
-            if not handle.accepted:
-                print(f"run {run}: goal rejected (see the controller log)")
-                continue
-            result = s.wait(handle.get_result_async(), 60.0).result
-            (w0, t0), (w1, t1) = feedback[0], feedback[-1]
-            rates.append((t1 - t0) / (w1 - w0) * 1e3)
-            print(f"run {run}: {rates[-1]:6.0f} steps/s  {result.message}")
-        if rates:
-            print(f"{mode}: median {statistics.median(rates):.0f} steps/s over {len(rates)} runs")
-    return 0
-
-
-def loop_stats(mode: str, states: np.ndarray, commands: np.ndarray) -> dict:
-    """states: (N, 2) [arrival ns, stamp ns]; commands: arrival ns, both within the run."""
-    arrival, stamp = states[:, 0], states[:, 1]
-    distinct = np.concatenate([[True], np.diff(stamp) != 0])
-    repeated = int((~distinct).sum())  # lockstep re-offers: a state left without command
-    arrival, stamp = arrival[distinct], stamp[distinct]
-    wall_s = (arrival[-1] - arrival[0]) * 1e-9
-    period_ms = np.diff(arrival) * 1e-6
-    gaps = np.diff(stamp)
-    steps = int(gaps.sum() // STEP_NS)
-    in_run = commands[(commands > arrival[0]) & (commands <= arrival[-1])]
-    out = {
-        "wall_s": round(wall_s, 3),
-        "sim_s": round(steps * 1e-3, 3),
-        "states": int(distinct.sum()),
-        "repeated_states": repeated,
-        "commands": len(in_run),
-        "period_ms": {
-            "p50": round(float(np.percentile(period_ms, 50)), 4),
-            "p99": round(float(np.percentile(period_ms, 99)), 4),
-            "max": round(float(period_ms.max()), 3),
-        },
-    }
-    if mode == "lockstep":
-        out["rate_hz"] = round(steps * 1e-3 / wall_s * 1e3, 1)  # sim s per wall s x 1000
-        out["missed_cycles"] = int((gaps != STEP_NS).sum())  # stamp not advancing by 1 ms
-        # every step needs one command: states without a command (a re-offer, or a step the
-        # recorder saw no command for)
-        out["lost_commands"] = repeated + max(0, len(gaps) - len(in_run))
-    else:
-        out["rate_hz"] = round((len(arrival) - 1) / wall_s, 1)  # messages per wall s
-        late = int((period_ms > 1.5).sum())
-        out["late_periods"] = late  # arrival period > 1.5 ms
-        out["stamp_gaps"] = int((gaps > STEP_NS).sum())  # steps published together
-        out["unpublished_steps"] = int((gaps[gaps > STEP_NS] // STEP_NS - 1).sum())
-        out["missed_cycles"] = late + out["stamp_gaps"]
-        out["states_without_command"] = max(0, len(arrival) - len(in_run))
-        out["lost_commands"] = out["states_without_command"]
-        out["stale_timeout_s"] = REALTIME_STALE_TIMEOUT
-    return out
-
-
-def measure_loop(mode: str, duration: float, logs: bool) -> dict:
+def measure_loop(mode: str, duration: float, logs: bool, sim_priority: int = 0) -> dict:
     traj = traj1(Dynamics())
     extra = max(0.0, duration - traj.duration)
     params = {"extra_time": extra}
+    if mode == "lockstep":
+        # As in a campaign: no command while idle, so no command is in flight at the reset
+        # (one would be applied to the reset state) and the run starts at the reset state.
+        params["hold_when_idle"] = "false"
     if mode == "realtime":
         params["stale_timeout"] = REALTIME_STALE_TIMEOUT
-        params["thread_priority"] = REALTIME_PRIORITY
-    with session(mode, params, logs) as s:
-        states, commands = [], []
-        clock = time.monotonic_ns
-        s.node.create_subscription(
-            JointState,
-            "/joint_states",
-            lambda m: states.append(
-                (clock(), m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
-            ),
-            RECORD_QOS,
-        )
-        s.node.create_subscription(
-            Float64MultiArray, "/effort_commands", lambda m: commands.append(clock()), RECORD_QOS
-        )
+    with session(mode, params, logs, sim_priority if mode == "realtime" else 0) as s:
+        reports: list[tuple[float, dict]] = []
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                if status.name.endswith(": loop"):
+                    values = {kv.key: kv.value for kv in status.values}
+                    reports.append((time.monotonic(), values))
+
+        s.node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         goal = ExecuteTrajectory.Goal(trajectory=trajectory_to_msg(traj))
         for attempt in range(3):  # realtime: the arm can drift past start_tolerance
             s.wait(s.reset.call_async(Trigger.Request()))
@@ -241,26 +159,45 @@ def measure_loop(mode: str, duration: float, logs: bool) -> dict:
             print(f"{mode}: goal rejected, retrying (see the controller log, --logs)")
         else:
             raise RuntimeError(f"{mode}: goal rejected 3 times (see the controller log, --logs)")
-        start = clock()
         result = s.wait(handle.get_result_async(), 4 * duration + 30.0).result
-        end = clock()
-    st = np.array([x for x in states if start <= x[0] <= end], dtype=np.int64)
-    cm = np.array(commands, dtype=np.int64)
-    out = loop_stats(mode, st, cm)
-    out.update(success=bool(result.success), message=result.message, extra_time_s=extra)
-    return out
+        done = time.monotonic()
+        deadline = done + 5.0
+        while not (reports and reports[-1][0] > done) and time.monotonic() < deadline:
+            s.executor.spin_once(timeout_sec=0.05)
+    if not reports:
+        raise RuntimeError(f"{mode}: no /diagnostics from the sim")
+    v = {k: (x if k == "mode" else float(x)) for k, x in reports[-1][1].items()}
+    held, late, reoffers = int(v["held_steps"]), int(v["late_steps"]), int(v["reoffers"])
+    return {
+        "wall_s": round(v["wall_s"], 3),
+        "steps": int(v["steps"]),
+        "rate_hz": round(v["rate_hz"], 1),
+        "period_ms": {
+            "p50": round(v["period_p50_ms"], 3),
+            "p99": round(v["period_p99_ms"], 3),
+            "max": round(v["period_max_ms"], 3),
+        },
+        "late_steps": late,  # period over 1.5 ms, or taken in a real-time catch-up
+        "held_steps": held,  # real time: stepped on the previous command (none came in time)
+        "reoffers": reoffers,  # lockstep: a state no command answered within 100 ms
+        "missed_cycles": late + held if mode == "realtime" else reoffers,
+        "lost_commands": held if mode == "realtime" else reoffers,
+        "success": bool(result.success),
+        "message": result.message,
+        "extra_time_s": extra,
+    }
 
 
 def print_table(results: dict) -> None:
     print(
         f"{'mode':9} {'rate Hz':>8} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
-        f"{'missed':>7} {'lost':>6} {'states':>7}  goal"
+        f"{'missed':>7} {'lost':>6} {'steps':>7}  goal"
     )
     for mode, r in results.items():
         p = r["period_ms"]
         print(
             f"{mode:9} {r['rate_hz']:8.1f} {p['p50']:7.3f} {p['p99']:7.3f} {p['max']:7.1f} "
-            f"{r['missed_cycles']:7d} {r['lost_commands']:6d} {r['states']:7d}  {r['message']}"
+            f"{r['missed_cycles']:7d} {r['lost_commands']:6d} {r['steps']:7d}  {r['message']}"
         )
 
 
@@ -269,20 +206,18 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="length of the run, s")
     parser.add_argument("--modes", nargs="+", default=["lockstep", "realtime"])
     parser.add_argument("--output", type=Path, default=RESULTS)
-    parser.add_argument("--short", action="store_true", help="old short-goal measurement")
-    parser.add_argument("--runs", type=int, default=3, help="--short: goals")
-    parser.add_argument("--realtime", action="store_true", help="--short: realtime mode")
-    parser.add_argument(
-        "--stale-timeout", type=float, default=0.005, help="--short: controller's, s"
-    )
     parser.add_argument("--logs", action="store_true", help="show the nodes' logs")
+    parser.add_argument(
+        "--sim-priority",
+        type=int,
+        default=0,
+        help="real time: the sim's thread_priority (SCHED_FIFO; 0 = normal, the default)",
+    )
     args = parser.parse_args()
-    if args.short:
-        return short_runs(args)
     results = {}
     for mode in args.modes:
         print(f"{mode}: {args.duration:.0f} s run ...", flush=True)
-        results[mode] = measure_loop(mode, args.duration, args.logs)
+        results[mode] = measure_loop(mode, args.duration, args.logs, args.sim_priority)
     lock, rt = results.get("lockstep"), results.get("realtime")
     targets = dict(TARGETS)
     if lock:
@@ -293,7 +228,8 @@ def main() -> int:
         targets["realtime_met"] = bool(rt["period_ms"]["p99"] <= TARGETS["realtime_p99_ms_max"])
     doc = {
         "duration_s": args.duration,
-        "note": RECORDER_NOTE,
+        "note": NOTE,
+        "sim_priority": args.sim_priority,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "targets": targets,
@@ -302,7 +238,7 @@ def main() -> int:
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(doc, indent=2) + "\n")
     print_table(results)
-    print(f"note: {RECORDER_NOTE}; realtime: controller stale_timeout:={REALTIME_STALE_TIMEOUT}")
+    print(f"note: {NOTE}")
     print(
         "targets: "
         + ", ".join(f"{k}={v}" for k, v in targets.items() if k.endswith("_met"))

@@ -9,6 +9,7 @@ from panda_sim.mujoco_model import PandaSim
 from panda_sim.stepping import (
     STEP_NS,
     Lockstep,
+    LoopStats,
     Realtime,
     SimRun,
     parse_command,
@@ -71,3 +72,24 @@ def test_realtime_follows_the_wall_clock(run):
     assert rt.advance(100.0051) == (2, 0) and np.array_equal(run.effort, np.ones(7))
     assert rt.advance(100.1) == (10, 84)  # 94 due: 10 taken, the rest dropped, re-anchored
     assert rt.advance(100.1011) == (1, 0)
+
+
+def test_loop_stats_measure_periods_late_and_held_steps():
+    stats = LoopStats()
+    stats.reoffered()  # waiting for the first command: not a lost one
+    now = 0.0
+    for k in range(1000):  # 1 ms periods, every tenth one 3 ms, on the previous command
+        now += 3e-3 if k % 10 == 9 else 1e-3
+        stats.stepped(now, fresh=k % 10 != 9)
+    stats.reoffered()  # the loop goes on after it: a lost command
+    stats.stepped(now + 1e-3, steps=3)  # a catch-up: two steps late
+    stats.reoffered()  # after the last step: waiting, not lost
+    s = stats.summary()
+    assert s["steps"] == 1003 and s["reoffers"] == 1
+    assert s["late_steps"] == 100 + 2 and s["held_steps"] == 100 + 2
+    assert abs(s["period_p50_ms"] - 1.0) <= 0.011  # bins of 10 µs
+    assert abs(s["period_p99_ms"] - 3.0) <= 0.011
+    assert abs(s["period_max_ms"] - 3.0) < 1e-9
+    assert abs(s["rate_hz"] - 1002 / (now + 1e-3 - 1e-3)) < 1e-6
+    stats.reset()
+    assert stats.summary()["steps"] == 0

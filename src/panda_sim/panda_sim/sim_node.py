@@ -5,7 +5,9 @@ torque) and `/clock`; subscribes `effort_commands` (std_msgs/Float64MultiArray, 
 N·m: the forward effort controller convention). `mode` "lockstep" (default) steps once per
 command; "realtime" steps at 1 kHz of wall time with the latest command held (zero torque
 until the first one: the arm falls). Services `~/set_payload` (sens_msgs/SetPayload) and
-`~/reset` (std_srvs/Trigger). The stepping logic is `stepping.py`.
+`~/reset` (std_srvs/Trigger). Once a second `/diagnostics` (diagnostic_msgs/DiagnosticArray)
+carries the loop's wall-clock timing since the last reset (`stepping.LoopStats`: rate,
+period p50/p99/max, late and held steps, re-offers). The stepping logic is `stepping.py`.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -30,6 +33,7 @@ from .mujoco_model import TIMESTEP, PandaSim
 from .stepping import (
     DEFAULT_CAMPAIGN_SIZE,
     Lockstep,
+    LoopStats,
     Realtime,
     SimRun,
     parse_command,
@@ -42,6 +46,7 @@ QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 STATE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # mode: (stepper, timer period in s, timer callback): lockstep checks for unanswered states,
 # realtime steps on the wall clock.
+DIAGNOSTICS_PERIOD_S = 1.0
 MODES = {"lockstep": (Lockstep, 0.02, "reoffer"), "realtime": (Realtime, TIMESTEP, "tick")}
 
 
@@ -71,8 +76,10 @@ class SimNode(Node):
         self.create_service(SetPayload, "~/set_payload", self.on_set_payload)
         self.create_service(Trigger, "~/reset", self.on_reset)
         stepper, period, callback = MODES[mode]
-        self.stepper = stepper(self.run)
+        self.mode, self.stepper, self.stats = mode, stepper(self.run), LoopStats()
         self.create_timer(period, getattr(self, callback))
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
         self.get_logger().info(f"{mode} sim, payload {np.array2string(applied, precision=5)}")
         self.offer()
 
@@ -102,20 +109,42 @@ class SimNode(Node):
             self.get_logger().warning(reason, throttle_duration_sec=1.0)
             return
         if self.stepper.command(tau):
+            self.stats.stepped(time.monotonic())
             self.offer()
 
     def reoffer(self) -> None:
         if self.stepper.reoffer_due(time.monotonic()):
+            self.stats.reoffered()
             self.offer()
 
     def tick(self) -> None:
-        stepped, dropped = self.stepper.advance(time.monotonic())
+        now = time.monotonic()
+        fresh = self.stepper.fresh
+        stepped, dropped = self.stepper.advance(now)
         if dropped:
             self.get_logger().warning(
                 f"realtime overrun: {dropped} steps dropped", throttle_duration_sec=1.0
             )
         if stepped:
+            self.stepper.fresh = False
+            self.stats.stepped(now, stepped, fresh)
             self.offer()
+
+    def publish_diagnostics(self) -> None:
+        """The loop's timing since the last reset, as /diagnostics (the ROS convention)."""
+        values = self.stats.summary()
+        late = (values["late_steps"] + values["held_steps"]) / max(values["steps"], 1)
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK if late <= 0.01 else DiagnosticStatus.WARN,
+            name=f"{self.get_name()}: loop",
+            message=f"{self.mode}, {values['rate_hz']:.1f} steps/s since the last reset",
+            hardware_id="mujoco",
+            values=[KeyValue(key="mode", value=self.mode)]
+            + [KeyValue(key=k, value=f"{v:.6g}") for k, v in values.items()],
+        )
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(msg)
 
     def on_set_payload(self, request, response):
         try:
@@ -143,6 +172,7 @@ class SimNode(Node):
     def _reset(self, joints) -> None:
         self.run.reset(joints)
         self.stepper.restart()
+        self.stats.reset()
         self.offer()
 
 

@@ -118,6 +118,7 @@ class Realtime:
         self.run = run
         self.max_catch_up = max_catch_up
         self.tau = np.zeros(run.sim.robot.nq)  # held until the next command
+        self.fresh = False  # a command came since the last step
         self._origin_s: float | None = None
         self._origin_steps = 0
 
@@ -126,7 +127,7 @@ class Realtime:
 
     def command(self, tau: np.ndarray) -> bool:
         """Hold `tau` from the next step on; False: the state is published by `advance`."""
-        self.tau = tau
+        self.tau, self.fresh = tau, True
         return False
 
     def restart(self) -> None:
@@ -146,3 +147,71 @@ class Realtime:
         for _ in range(max(due, 0)):
             self.run.step(self.tau)
         return max(due, 0), dropped
+
+
+class LoopStats:
+    """Wall-clock timing of the sim's loop since the last reset, cheap enough for 1 kHz.
+
+    `stepped(now_s, steps, fresh)` after each published step (`steps` > 1: a real-time
+    catch-up; `fresh` False: the torque was the previous step's, no new command came).
+    Periods between published steps go into a histogram of 10 µs bins (up to 50 ms; the
+    maximum is kept exactly). Late: a period over LATE_PERIODS x TIMESTEP, or a step taken in
+    a catch-up. Re-offers: lockstep states offered again, within a run of steps, because no
+    command answered them within the re-offer period.
+    """
+
+    BIN_S = 1e-5
+    BINS = 5000
+    LATE_PERIODS = 1.5
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self.histogram = np.zeros(self.BINS + 1, dtype=np.int64)
+        self.steps = self.late = self.held = self.reoffers = self._pending_reoffers = 0
+        self.max_period_s = 0.0
+        self._first_s: float | None = None
+        self._last_s: float | None = None
+
+    def stepped(self, now_s: float, steps: int = 1, fresh: bool = True) -> None:
+        if self._last_s is None:
+            self._first_s = now_s
+        else:
+            period = now_s - self._last_s
+            self.histogram[min(int(period / self.BIN_S), self.BINS)] += 1
+            self.max_period_s = max(self.max_period_s, period)
+            self.late += period > self.LATE_PERIODS * TIMESTEP
+        self._last_s = now_s
+        self.reoffers += self._pending_reoffers
+        self._pending_reoffers = 0
+        self.steps += steps
+        self.late += steps - 1
+        self.held += steps - (1 if fresh else 0)
+
+    def reoffered(self) -> None:
+        """A state offered again. It counts once the loop goes on after it: before the first
+        step or after the last one the sim is waiting for a run, not missing a command."""
+        self._pending_reoffers += self._last_s is not None
+
+    def percentile_ms(self, q: float) -> float:
+        """Upper edge of the bin holding the q-th percentile of the periods, ms."""
+        total = self.histogram.sum()
+        if total == 0:
+            return float("nan")
+        k = int(np.searchsorted(np.cumsum(self.histogram), q / 100 * total))
+        return (k + 1) * self.BIN_S * 1e3
+
+    def summary(self) -> dict[str, float]:
+        wall = (self._last_s - self._first_s) if self._first_s is not None else 0.0
+        return {
+            "steps": self.steps,
+            "wall_s": wall,
+            "rate_hz": (self.steps - 1) / wall if wall > 0 else 0.0,
+            "period_p50_ms": self.percentile_ms(50),
+            "period_p99_ms": self.percentile_ms(99),
+            "period_max_ms": self.max_period_s * 1e3,
+            "late_steps": self.late,
+            "held_steps": self.held,
+            "reoffers": self.reoffers,
+        }

@@ -20,46 +20,36 @@ from launch_ros.substitutions import FindPackageShare
 BRIDGE_BACKEND = {"real": "panda_py", "fake": "fake"}
 
 
-REALTIME_PRIORITY = 50  # SCHED_FIFO priority of the 1 kHz nodes in real time (as sens-bringup)
-
-
-def robot_and_controller(context):
-    """sim_node or franka_bridge_node with the overrides the launch arguments ask for, and
-    the controller; both under SCHED_FIFO in real time."""
+def robot_node(context):
+    """sim_node or franka_bridge_node, with the overrides the launch arguments ask for."""
     robot = LaunchConfiguration("robot").perform(context)
     params = LaunchConfiguration("params_file").perform(context)
-    mode = LaunchConfiguration("mode").perform(context) if robot == "sim" else "realtime"
-    priority = {"thread_priority": REALTIME_PRIORITY} if mode == "realtime" else {}
-    controller = Node(
-        package="sens_controller",
-        executable="controller_node",
-        name="sens_controller",
-        parameters=[params, priority],
-        output="screen",
-    )
     if robot == "sim":
-        sim = Node(
-            package="panda_sim",
-            executable="sim_node",
-            name="panda_sim",
-            parameters=[params, {"mode": mode, **priority}],
-            output="screen",
-        )
-        return [sim, controller]
+        mode = LaunchConfiguration("mode").perform(context)
+        return [
+            Node(
+                package="panda_sim",
+                executable="sim_node",
+                name="panda_sim",
+                parameters=[params, {"mode": mode}],
+                output="screen",
+            )
+        ]
     overrides = {"backend": BRIDGE_BACKEND[robot]}
     robot_ip = LaunchConfiguration("robot_ip").perform(context)
     if robot_ip:
         overrides["robot_ip"] = robot_ip
     if LaunchConfiguration("enable_torque_control").perform(context).lower() == "true":
         overrides["enable_torque_control"] = True
-    bridge = Node(
-        package="panda_sim",
-        executable="franka_bridge_node",
-        name="franka_bridge",
-        parameters=[params, overrides],
-        output="screen",
-    )
-    return [bridge, controller]
+    return [
+        Node(
+            package="panda_sim",
+            executable="franka_bridge_node",
+            name="franka_bridge",
+            parameters=[params, overrides],
+            output="screen",
+        )
+    ]
 
 
 def generate_launch_description():
@@ -74,7 +64,14 @@ def generate_launch_description():
             DeclareLaunchArgument("robot_ip", default_value="", description="with robot:=real"),
             DeclareLaunchArgument("enable_torque_control", default_value="false"),
             DeclareLaunchArgument("params_file", default_value=shipped),
-            OpaqueFunction(function=robot_and_controller),
+            OpaqueFunction(function=robot_node),
+            Node(
+                package="sens_controller",
+                executable="controller_node",
+                name="sens_controller",
+                parameters=[params],
+                output="screen",
+            ),
             Node(
                 package="sens_planner",
                 executable="planner_node",

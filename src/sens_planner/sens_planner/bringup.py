@@ -7,12 +7,10 @@ Starts the robot node (`panda_sim/sim_node`; `panda_sim/franka_bridge_node` for 
 backend panda_py, or `--robot fake`, its simulated backend), `sens_controller/controller_node`
 and `sens_planner/planner_node`, each as `<prefix>/lib/<package>/<executable> --ros-args
 --params-file FILE` (where `ros2 run` finds them; prefixes from AMENT_PREFIX_PATH, then this
-Python's), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced; in real-time mode the sim
-and the controller ask for SCHED_FIFO (`thread_priority:=50`, a warning if denied). It waits,
-bounded, until the planner service, the controller's action server and `/joint_states` are
-discoverable, prints "ready" with the processes and the ROS node list, and then waits.
-Ctrl-C / SIGTERM, or any child ending, stops all of them (SIGINT, then SIGKILL after
-`--stop-timeout`).
+Python's), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced. It waits, bounded, until the
+planner service, the controller's action server and `/joint_states` are discoverable, prints
+"ready" with the processes and the ROS node list, and then waits. Ctrl-C / SIGTERM, or any
+child ending, stops all of them (SIGINT, then SIGKILL after `--stop-timeout`).
 
 Exit codes: 0 when stopped by a signal and every child stopped cleanly; 1 when a child ended
 on its own or failed to stop cleanly, or the stack was not ready in time; 2 on bad usage.
@@ -157,16 +155,10 @@ def child_env(environ=os.environ) -> dict:
     return env
 
 
-REALTIME_PRIORITY = 50  # SCHED_FIFO priority of the 1 kHz nodes in real-time mode
-
-
 def node_overrides(role: str, args) -> list[str]:
     """`-p name:=value` arguments of one node from the command line."""
-    realtime = ["-p", f"thread_priority:={REALTIME_PRIORITY}"] if args.mode == "realtime" else []
     if role == "sim":
-        return ["-p", f"mode:={args.mode}", *realtime]
-    if role == "controller":
-        return realtime
+        return ["-p", f"mode:={args.mode}"]
     if role == "bridge":
         extra = ["-p", f"backend:={BRIDGE_BACKEND[args.robot]}"]
         if args.robot_ip:
