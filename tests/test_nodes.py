@@ -199,7 +199,9 @@ def controller(tmp_path_factory):
                 lambda: client.state_pub.get_subscription_count() > 0, DISCOVERY_S, "controller"
             )
             fake = FakeSim(client)
-            assert fake.offer() is not None  # the controller now knows the current joints
+            # The controller now knows the current joints. Offered again if unanswered, as
+            # the sim does: the first one can go before the controller's reader has matched.
+            assert any(fake.offer() is not None for _ in range(5))
             yield client, fake
         finally:
             client.close()
