@@ -100,38 +100,48 @@ class Accumulator:
         self._c.restype = ctypes.c_int
 
     def run(self, n: int, n_accum: int, inputs: list[np.ndarray], outputs: list[np.ndarray]):
-        c_double_p = ctypes.POINTER(ctypes.c_double)
-        n_in, n_out = len(self._nnz_in), len(self._nnz_out)
-        if len(inputs) != n_in or len(outputs) != n_out:
-            raise ValueError(f"expected {n_in} inputs and {n_out} outputs")
-        stride_in, arrays = [], []
-        for i, (a, nnz) in enumerate(zip(inputs, self._nnz_in, strict=True)):
-            a = np.asarray(a, dtype=float)
-            if a.size == nnz:  # one value for every step, in CasADi's (column-major) order
-                arrays.append(np.ravel(a, order="F"))
-                stride_in.append(0)
-            elif i >= n_accum and a.shape == (n, nnz):  # one row per step
-                arrays.append(np.ascontiguousarray(a))
-                stride_in.append(nnz)
-            else:
-                raise ValueError(f"input {i} of shape {a.shape}: not {nnz} values or ({n}, {nnz})")
+        if any(self._nnz_in[i] != self._nnz_out[i] for i in range(n_accum)):
+            raise ValueError("accumulated inputs and outputs differ in size")
         for i, (a, nnz) in enumerate(zip(outputs, self._nnz_out, strict=True)):
             if a.dtype != np.float64 or not a.flags.c_contiguous or a.size != n * nnz:
                 raise ValueError(f"output {i} must be a C-contiguous float64 array of {n} x {nnz}")
-        if any(self._nnz_in[i] != self._nnz_out[i] for i in range(n_accum)):
-            raise ValueError("accumulated inputs and outputs differ in size")
-        args = (c_double_p * n_in)(*[a.ctypes.data_as(c_double_p) for a in arrays])
-        ress = (c_double_p * n_out)(*[a.ctypes.data_as(c_double_p) for a in outputs])
-        flag = self._c(
-            ctypes.c_longlong(n),
-            ctypes.c_longlong(n_accum),
-            args,
-            (ctypes.c_longlong * n_in)(*stride_in),
-            ress,
-            (ctypes.c_longlong * n_out)(*self._nnz_out),
-        )
-        if flag:
-            raise RuntimeError(f"{self.function.name()} failed (flag {flag})")
+        arrays, strides = _strided(inputs, self._nnz_in, n, lambda i: i >= n_accum)
+        _call(self._c, (n, n_accum), arrays, strides, outputs, self._nnz_out, self.function.name())
+
+
+def _strided(inputs, nnz_in: list[int], n: int, rows_allowed) -> tuple[list, list[int]]:
+    """Each input flat, with its stride: one value for every step (stride 0, CasADi's
+    column-major order) or, where rows_allowed(i), an (n, nnz) array of one row per step."""
+    if len(inputs) != len(nnz_in):
+        raise ValueError(f"expected {len(nnz_in)} inputs, got {len(inputs)}")
+    arrays, strides = [], []
+    for i, (a, nnz) in enumerate(zip(inputs, nnz_in, strict=True)):
+        a = np.asarray(a, dtype=float)
+        if a.size == nnz:
+            arrays.append(np.ravel(a, order="F"))
+            strides.append(0)
+        elif rows_allowed(i) and a.shape == (n, nnz):
+            arrays.append(np.ascontiguousarray(a))
+            strides.append(nnz)
+        else:
+            raise ValueError(f"input {i} of shape {a.shape}: not {nnz} values or ({n}, {nnz})")
+    return arrays, strides
+
+
+def _call(c_function, counts: tuple[int, int], arrays, strides, outputs, nnz_out, name: str):
+    """c_function(counts..., inputs, their strides, outputs, their strides) on numpy memory."""
+    if len(outputs) != len(nnz_out):
+        raise ValueError(f"expected {len(nnz_out)} outputs, got {len(outputs)}")
+    c_double_p = ctypes.POINTER(ctypes.c_double)
+    flag = c_function(
+        *(ctypes.c_longlong(c) for c in counts),
+        (c_double_p * len(arrays))(*[a.ctypes.data_as(c_double_p) for a in arrays]),
+        (ctypes.c_longlong * len(strides))(*strides),
+        (c_double_p * len(outputs))(*[a.ctypes.data_as(c_double_p) for a in outputs]),
+        (ctypes.c_longlong * len(nnz_out))(*nnz_out),
+    )
+    if flag:
+        raise RuntimeError(f"{name} failed (flag {flag})")
 
 
 LANES = 4  # AVX2: four doubles a vector
@@ -163,42 +173,16 @@ class Batch:
         self.name = function.name()
 
     def run(self, inputs, outputs, start: int = 0, stop: int | None = None):
-        c_double_p = ctypes.POINTER(ctypes.c_double)
-        n_in, n_out = len(self._nnz_in), len(self._nnz_out)
-        if len(inputs) != n_in or len(outputs) != n_out:
-            raise ValueError(f"expected {n_in} inputs and {n_out} outputs")
-        n = outputs[0].shape[0] if n_out else 0
+        n = outputs[0].shape[0] if outputs else 0
         stop = n if stop is None else stop
         if not 0 <= start <= stop <= n:
             raise ValueError(f"range {start}..{stop} outside 0..{n}")
-        stride_in, arrays = [], []
-        for i, (a, nnz) in enumerate(zip(inputs, self._nnz_in, strict=True)):
-            a = np.asarray(a, dtype=float)
-            if a.size == nnz and not (a.ndim == 2 and a.shape == (n, nnz) and n > 1):
-                arrays.append(np.ravel(a, order="F"))
-                stride_in.append(0)
-            elif a.shape == (n, nnz):
-                arrays.append(np.ascontiguousarray(a))
-                stride_in.append(nnz)
-            else:
-                raise ValueError(f"input {i} of shape {a.shape}: not {nnz} values or ({n}, {nnz})")
         for i, (a, nnz) in enumerate(zip(outputs, self._nnz_out, strict=True)):
             if a.dtype != np.float64 or not a.flags.c_contiguous or a.shape != (n, nnz):
                 raise ValueError(f"output {i} must be a C-contiguous float64 ({n}, {nnz}) array")
-        if start == stop:
-            return
-        args = (c_double_p * n_in)(*[a.ctypes.data_as(c_double_p) for a in arrays])
-        ress = (c_double_p * n_out)(*[a.ctypes.data_as(c_double_p) for a in outputs])
-        flag = self._c(
-            ctypes.c_longlong(start),
-            ctypes.c_longlong(stop),
-            args,
-            (ctypes.c_longlong * n_in)(*stride_in),
-            ress,
-            (ctypes.c_longlong * n_out)(*self._nnz_out),
-        )
-        if flag:
-            raise RuntimeError(f"{self.name} batch failed (flag {flag})")
+        arrays, strides = _strided(inputs, self._nnz_in, n, lambda i: True)
+        if start < stop:
+            _call(self._c, (start, stop), arrays, strides, outputs, self._nnz_out, self.name)
 
 
 _VECTOR_HEADER = """
