@@ -64,14 +64,17 @@ def test_lockstep_one_step_per_command(run):
 def test_realtime_follows_the_wall_clock(run):
     run.reset()
     rt = Realtime(run, max_catch_up=10)
-    assert rt.advance(100.0) == (0, 0)  # anchors the schedule
-    assert rt.advance(100.0035) == (3, 0)
-    assert rt.advance(100.0036) == (0, 0)
+    assert rt.advance(100.0) == (0, 0, False)  # anchors the schedule
+    assert rt.advance(100.0035) == (3, 0, False)
+    assert rt.advance(100.0036) == (0, 0, False)
     assert run.steps == 3 and np.array_equal(run.effort, np.zeros(7))  # zero until a command
     rt.command(np.ones(7))
-    assert rt.advance(100.0051) == (2, 0) and np.array_equal(run.effort, np.ones(7))
-    assert rt.advance(100.1) == (10, 84)  # 94 due: 10 taken, the rest dropped, re-anchored
-    assert rt.advance(100.1011) == (1, 0)
+    assert rt.advance(100.0051) == (2, 0, True) and np.array_equal(run.effort, np.ones(7))
+    # 94 due: 10 taken, the rest dropped, re-anchored; the command was used up before
+    assert rt.advance(100.1) == (10, 84, False)
+    rt.command(np.ones(7))
+    assert rt.advance(100.1005) == (0, 0, True)  # nothing due yet: the command stays fresh
+    assert rt.advance(100.1011) == (1, 0, True)
 
 
 def test_loop_stats_measure_periods_late_and_held_steps():

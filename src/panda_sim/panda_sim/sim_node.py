@@ -119,14 +119,12 @@ class SimNode(Node):
 
     def tick(self) -> None:
         now = time.monotonic()
-        fresh = self.stepper.fresh
-        stepped, dropped = self.stepper.advance(now)
+        stepped, dropped, fresh = self.stepper.advance(now)
         if dropped:
             self.get_logger().warning(
                 f"realtime overrun: {dropped} steps dropped", throttle_duration_sec=1.0
             )
         if stepped:
-            self.stepper.fresh = False
             self.stats.stepped(now, stepped, fresh)
             self.offer()
 

@@ -134,8 +134,9 @@ class Realtime:
         """Re-anchor the schedule (after a reset)."""
         self._origin_s = None
 
-    def advance(self, now_s: float) -> tuple[int, int]:
-        """Step as many times as wall time asks; (steps taken, steps dropped by overrun)."""
+    def advance(self, now_s: float) -> tuple[int, int, bool]:
+        """Step as many times as wall time asks; (steps taken, steps dropped by overrun,
+        whether a command came since the previous steps)."""
         if self._origin_s is None:
             self._origin_s, self._origin_steps = now_s, self.run.steps
         due = int((now_s - self._origin_s) / TIMESTEP) + self._origin_steps - self.run.steps
@@ -144,9 +145,11 @@ class Realtime:
             dropped = due - self.max_catch_up
             due = self.max_catch_up
             self._origin_s, self._origin_steps = now_s, self.run.steps + due
+        fresh = self.fresh
         for _ in range(max(due, 0)):
             self.run.step(self.tau)
-        return max(due, 0), dropped
+            self.fresh = False
+        return max(due, 0), dropped, fresh
 
 
 class LoopStats:

@@ -120,8 +120,8 @@ class TorqueController:
         )
         self.nq = loop.nq
         self.tau_max = self.dynamics.robot.tau_max
-        self.configure(self.config)
         self.run: Run | None = None  # running, or holding its final reference
+        self.configure(self.config)
         self.last_stamp_ns: int | None = None
         self.answered_ns: int | None = None  # stamp of the last state given a command
         self.last_q: np.ndarray | None = None  # last valid joint positions
@@ -129,7 +129,7 @@ class TorqueController:
     def configure(self, config: ControllerConfig) -> None:
         """Use `config` from the next state on (gains, p_c and periods are inputs of the
         compiled law: nothing is rebuilt). ValueError while a trajectory runs."""
-        if getattr(self, "run", None) is not None and self.run.status == RUNNING:
+        if self.run is not None and self.run.status == RUNNING:
             raise ValueError("cannot reconfigure while a trajectory runs")
         self.config = config
         # Constant inputs of the law, converted once.

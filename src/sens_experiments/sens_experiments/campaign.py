@@ -412,12 +412,9 @@ def _run_ros(client, jobs, plans, samples, bags, seed):
     results: dict[tuple, list[RunResult]] = {key: [] for key in plans}
     failures: list[dict] = []
     start = time.perf_counter()
-    configured = None
     try:
         for done, (u, c, i) in enumerate(jobs, 1):
-            if configured != (c.integral, c.extra_time):
-                client.configure(c.integral, c.extra_time)
-                configured = (c.integral, c.extra_time)
+            client.configure(c.integral, c.extra_time)
             traj, bag = plans[u, c.name][0], bags[u, c.name, i]
             try:
                 results[u, c.name].append(ros_run(client, c, traj, i, samples[i], bag, seed))

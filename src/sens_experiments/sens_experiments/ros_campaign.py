@@ -99,6 +99,7 @@ class CampaignClient:
         self.sim_params = node.create_client(GetParameters, f"{SIM}/get_parameters")
         self.controller_params = node.create_client(SetParameters, f"{CONTROLLER}/set_parameters")
         self.action = ActionClient(node, ExecuteTrajectory, bringup.EXECUTE_ACTION)
+        self._configured: tuple[bool, float] | None = None  # (integral, extra_time) last set
         self._wait_ready(ready_timeout)
 
     def close(self) -> None:
@@ -139,7 +140,10 @@ class CampaignClient:
         return [parameter_value_to_python(v) for v in response.values]
 
     def configure(self, integral: bool, extra_time: float) -> None:
-        """Controller parameters of a case; hold_when_idle off: the sim waits between runs."""
+        """Controller parameters of a case; hold_when_idle off: the sim waits between runs.
+        Set only when they change."""
+        if self._configured == (integral, extra_time):
+            return
         values = {"integral_action": integral, "extra_time": extra_time, "hold_when_idle": False}
         request = SetParameters.Request(
             parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
@@ -150,6 +154,7 @@ class CampaignClient:
         refused = [r.reason for r in response.results if not r.successful]
         if refused:
             raise StackError(f"the controller refused its parameters: {'; '.join(refused)}")
+        self._configured = (integral, extra_time)
 
     # ---- planning --------------------------------------------------------------------------
     def plan(self, spec: TrajectorySpec, q0, method: str, integral: bool, solver: str):

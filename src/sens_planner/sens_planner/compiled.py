@@ -94,10 +94,7 @@ class Accumulator:
     ):
         library = _library(function, reverse, flags, quiet, accumulate=True)
         self.function = cs.external(function.name(), str(library))
-        self._nnz_in = [function.nnz_in(i) for i in range(function.n_in())]
-        self._nnz_out = [function.nnz_out(i) for i in range(function.n_out())]
-        self._c = getattr(ctypes.CDLL(str(library)), f"{function.name()}_accumulate")
-        self._c.restype = ctypes.c_int
+        self._c, self._nnz_in, self._nnz_out = _driver(function, library, "accumulate")
 
     def run(self, n: int, n_accum: int, inputs: list[np.ndarray], outputs: list[np.ndarray]):
         if any(self._nnz_in[i] != self._nnz_out[i] for i in range(n_accum)):
@@ -107,6 +104,16 @@ class Accumulator:
                 raise ValueError(f"output {i} must be a C-contiguous float64 array of {n} x {nnz}")
         arrays, strides = _strided(inputs, self._nnz_in, n, lambda i: i >= n_accum)
         _call(self._c, (n, n_accum), arrays, strides, outputs, self._nnz_out, self.function.name())
+
+
+def _driver(function: cs.Function, library: Path, kind: str):
+    """The C driver `<name>_<kind>` in library, and the function's nonzeros per input and
+    per output."""
+    c_function = getattr(ctypes.CDLL(str(library)), f"{function.name()}_{kind}")
+    c_function.restype = ctypes.c_int
+    nnz_in = [function.nnz_in(i) for i in range(function.n_in())]
+    nnz_out = [function.nnz_out(i) for i in range(function.n_out())]
+    return c_function, nnz_in, nnz_out
 
 
 def _strided(inputs, nnz_in: list[int], n: int, rows_allowed) -> tuple[list, list[int]]:
@@ -166,10 +173,7 @@ class Batch:
     ):
         library = _library(function, False, flags, quiet, batch_lanes=lanes)
         self.lanes = lanes
-        self._nnz_in = [function.nnz_in(i) for i in range(function.n_in())]
-        self._nnz_out = [function.nnz_out(i) for i in range(function.n_out())]
-        self._c = getattr(ctypes.CDLL(str(library)), f"{function.name()}_batch")
-        self._c.restype = ctypes.c_int
+        self._c, self._nnz_in, self._nnz_out = _driver(function, library, "batch")
         self.name = function.name()
 
     def run(self, inputs, outputs, start: int = 0, stop: int | None = None):
