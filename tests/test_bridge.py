@@ -321,7 +321,10 @@ def test_node_with_controller_holds_then_watchdog_stops(dynamics, log_dir):
     with processes(_DOMAINS[1], log_dir, bridge, controller) as (bridge_proc, controller_proc):
         client = Client(_DOMAINS[1])
         try:
+            # Discovery of each pair of participants can take one more announcement (~3 s):
+            # wait for both streams, not just the controller's.
             client.spin_until(lambda: len(client.commands) > 0, DISCOVERY_S, "the controller")
+            client.spin_until(lambda: len(client.states) > 0, DISCOVERY_S, "the bridge")
             n0, t0 = len(client.states), time.monotonic()
             client.spin_until(lambda: time.monotonic() - t0 > 2.0, 5.0, "2 s of holding")
             held = client.states[n0:]
