@@ -67,7 +67,57 @@ class Rollout:
 
 _SHARED: weakref.WeakKeyDictionary[Dynamics, dict] = weakref.WeakKeyDictionary()
 _SHARED_LOCK = threading.RLock()
-_POOL = ThreadPoolExecutor(1, thread_name_prefix="sensitivity")  # the second core's half
+_POOL = ThreadPoolExecutor(1, thread_name_prefix="sensitivity")  # the second core's worker
+_CHUNKS = 10  # pipeline chunks of a long `simulate` (measured: 8-12 best, 16 slower)
+_MIN_CHUNK = 128  # steps: a chunk's three calls and hand-offs cost ~0.1 ms
+
+
+def _pipelined(n_chunks: int, nominal, jacobians, recursion) -> None:
+    """nominal(c), jacobians(c), recursion(c) for c < n_chunks, on this thread and (if more
+    than one chunk) one of _POOL. jacobians(c) needs nominal(c); nominal(c) and recursion(c)
+    need their own c-1, recursion(c) also jacobians(c). A free thread takes the first ready
+    of nominal, recursion, jacobians: the sequential passes are the critical path."""
+    passes = (nominal, recursion, jacobians)
+    started = [0, 0, 0]
+    done = [[False] * n_chunks for _ in passes]
+    failed = False
+    cond = threading.Condition()
+
+    def ready(i: int) -> bool:  # the next chunk of pass i
+        c = started[i]
+        if failed or c == n_chunks:
+            return False
+        if i == 2:
+            return done[0][c]
+        return (c == 0 or done[i][c - 1]) and (i == 0 or done[2][c])
+
+    def work():
+        nonlocal failed
+        while True:
+            with cond:
+                while (i := next((i for i in range(3) if ready(i)), None)) is None:
+                    if failed or sum(started) == 3 * n_chunks:
+                        return
+                    cond.wait()
+                c = started[i]
+                started[i] += 1
+            try:
+                passes[i](c)
+            except BaseException:
+                with cond:
+                    failed = True  # the other thread stops instead of waiting for chunk c
+                    cond.notify_all()
+                raise
+            with cond:
+                done[i][c] = True
+                cond.notify_all()
+
+    other = _POOL.submit(work) if n_chunks > 1 else None
+    try:
+        work()
+    finally:
+        if other is not None and not other.cancel():  # _POOL busy elsewhere: we did it all
+            other.result()  # its exception, if any, and no writes after we return
 
 
 def _per_dynamics(build):
@@ -376,30 +426,44 @@ class ClosedLoop:
             xs, us, Xs = (o.full() for o in out)
             return Rollout(t, np.vstack([x0, xs.T]), us.T, Xs.T)
         # Three C loops write straight into numpy arrays: the nominal states (sequential,
-        # a tenth of the work), the Jacobians at every state (independent: SIMD lanes and
-        # both halves of the steps on two threads), and the cheap recursion of Π. Step k's
-        # column-major (rows x 10) blocks are the C-order (10, rows) slices [k].
+        # an eighth of the work), the Jacobians at every state (independent: SIMD lanes), and
+        # the cheap recursion of Π. Pipelined over chunks of steps on two threads: chunk c's
+        # Jacobians need only its states, its recursion only its Jacobians and Π at its start.
+        # Step k's column-major (rows x 10) blocks are the C-order (10, rows) slices [k].
         nx, nq, nz = self.nx, self.nq, self.nx - 2 * self.nq
         x = np.empty((N + 1, nx))
         x[0] = x0
         fixed = [R_ref, p_c, gains, self.dt]
-        self._nominal_accumulator.run(N, 1, [x0, refs, *fixed], [x[1:]])
         jac = self._jacobians_batch
         u, X = np.empty((N, nq)), np.empty((N, EE_STATE_DIM))
         J = [np.empty((N, r * c)) for r, c in [(2 * nq, nq), (2 * nq, nq), (2 * nq, nz)]]
         J += [np.empty((N, r * c)) for r, c in [(nq, N_PARAMS), (nz, nq), (6, nq), (6, nq)]]
-        args, outs = [x[:N], refs, *fixed], [u, X, *J]
-        half = jac.lanes * ((N // 2 + jac.lanes - 1) // jac.lanes)
-        if N > 4 * jac.lanes:
-            other = _POOL.submit(jac.run, args, outs, half, N)
-            jac.run(args, outs, 0, half)
-            other.result()
-        else:
-            jac.run(args, outs)
         Pi = np.empty((N + 1, N_PARAMS, nx))
         Pi[0] = 0.0
         Theta, XPi = np.empty((N, N_PARAMS, nq)), np.empty((N, N_PARAMS, EE_STATE_DIM))
-        self._recursion_accumulator.run(N, 1, [Pi[0], *J, self.dt], [Pi[1:], Theta, XPi])
+        steps = max(-(-N // _CHUNKS), _MIN_CHUNK)
+        size = jac.lanes * -(-steps // jac.lanes)  # whole SIMD blocks of the Batch
+        bounds = [*range(0, N, size), N]
+
+        def nominal(c):
+            c0, c1 = bounds[c], bounds[c + 1]
+            self._nominal_accumulator.run(
+                c1 - c0, 1, [x[c0], refs[c0:c1], *fixed], [x[c0 + 1 : c1 + 1]]
+            )
+
+        def jacobians(c):
+            jac.run([x[:N], refs, *fixed], [u, X, *J], bounds[c], bounds[c + 1])
+
+        def recursion(c):
+            c0, c1 = bounds[c], bounds[c + 1]
+            self._recursion_accumulator.run(
+                c1 - c0,
+                1,
+                [Pi[c0].ravel(), *(j[c0:c1] for j in J), self.dt],  # ravel: Π's memory order
+                [Pi[c0 + 1 : c1 + 1], Theta[c0:c1], XPi[c0:c1]],
+            )
+
+        _pipelined(len(bounds) - 1, nominal, jacobians, recursion)
         return Rollout(
             t=t,
             x=x,
