@@ -7,8 +7,8 @@ makes it last ~`--duration` s of sim time (lockstep) / wall time (realtime). The
 the sim's own (`/diagnostics`, `panda_sim.stepping.LoopStats`: wall-clock period between
 published steps since the reset), so no third 1 kHz process loads the 2 cores. Real-time
 mode runs the controller with `stale_timeout:=0.05` (the default 5 ms aborts on Python
-stalls); `--sim-priority 50` puts the sim under SCHED_FIFO. Writes `bench/results/loop.json`
-and prints a table; nothing is asserted.
+stalls) and the sim under SCHED_FIFO 50 (`--sim-priority`, 0: normal scheduling). Writes
+`bench/results/loop.json` and prints a table; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -210,8 +210,9 @@ def main() -> int:
     parser.add_argument(
         "--sim-priority",
         type=int,
-        default=0,
-        help="real time: the sim's thread_priority (SCHED_FIFO; 0 = normal, the default)",
+        default=50,
+        help="real time: the sim's thread_priority (SCHED_FIFO, as ros2_control's loop; "
+        "default 50, 0 = normal scheduling)",
     )
     args = parser.parse_args()
     results = {}

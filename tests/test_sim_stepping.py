@@ -70,11 +70,15 @@ def test_realtime_follows_the_wall_clock(run):
     assert run.steps == 3 and np.array_equal(run.effort, np.zeros(7))  # zero until a command
     rt.command(np.ones(7))
     assert rt.advance(100.0051) == (2, 0, True) and np.array_equal(run.effort, np.ones(7))
-    # 94 due: 10 taken, the rest dropped, re-anchored; the command was used up before
-    assert rt.advance(100.1) == (10, 84, False)
+    # 95 due: 10 taken, the rest dropped, re-anchored; the command was used up before
+    assert rt.advance(100.1) == (10, 85, False)
     rt.command(np.ones(7))
     assert rt.advance(100.1005) == (0, 0, True)  # nothing due yet: the command stays fresh
     assert rt.advance(100.1011) == (1, 0, True)
+    # The spin loop's deadlines: stepping exactly at each takes exactly one step.
+    for _ in range(1000):
+        assert rt.advance(rt.next_due_s(0.0)) == (1, 0, False)
+    assert abs(rt.next_due_s(0.0) - (100.1 + 1002e-3)) < 1e-9
 
 
 def test_loop_stats_measure_periods_late_and_held_steps():

@@ -29,7 +29,7 @@ from sens_planner.payload import NOMINAL
 from sens_planner.robot import READY_JOINTS
 from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
-from .mujoco_model import TIMESTEP, PandaSim
+from .mujoco_model import PandaSim
 from .stepping import (
     DEFAULT_CAMPAIGN_SIZE,
     Lockstep,
@@ -44,10 +44,9 @@ QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # Joint states keep 1 s of samples for late acknowledgements, so a recorder that falls behind
 # for a moment loses none (the controller's own subscription keeps only the newest).
 STATE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-# mode: (stepper, timer period in s, timer callback): lockstep checks for unanswered states,
-# realtime steps on the wall clock.
 DIAGNOSTICS_PERIOD_S = 1.0
-MODES = {"lockstep": (Lockstep, 0.02, "reoffer"), "realtime": (Realtime, TIMESTEP, "tick")}
+REOFFER_CHECK_S = 0.02  # lockstep: how often unanswered states are looked for
+MODES = {"lockstep": Lockstep, "realtime": Realtime}
 
 
 class SimNode(Node):
@@ -75,9 +74,9 @@ class SimNode(Node):
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, QOS)
         self.create_service(SetPayload, "~/set_payload", self.on_set_payload)
         self.create_service(Trigger, "~/reset", self.on_reset)
-        stepper, period, callback = MODES[mode]
-        self.mode, self.stepper, self.stats = mode, stepper(self.run), LoopStats()
-        self.create_timer(period, getattr(self, callback))
+        self.mode, self.stepper, self.stats = mode, MODES[mode](self.run), LoopStats()
+        if mode == "lockstep":
+            self.create_timer(REOFFER_CHECK_S, self.reoffer)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
         self.get_logger().info(f"{mode} sim, payload {np.array2string(applied, precision=5)}")
@@ -117,7 +116,11 @@ class SimNode(Node):
             self.stats.reoffered()
             self.offer()
 
-    def tick(self) -> None:
+    # Real time: the spin loop (sens_planner.spinning) calls on_deadline at each step's time.
+    def next_deadline(self) -> float | None:
+        return self.stepper.next_due_s(time.monotonic()) if self.mode == "realtime" else None
+
+    def on_deadline(self) -> None:
         now = time.monotonic()
         stepped, dropped, fresh = self.stepper.advance(now)
         if dropped:

@@ -134,12 +134,19 @@ class Realtime:
         """Re-anchor the schedule (after a reset)."""
         self._origin_s = None
 
+    def next_due_s(self, now_s: float) -> float:
+        """Wall time the next step is due (the schedule starts at the first call)."""
+        if self._origin_s is None:
+            self._origin_s, self._origin_steps = now_s, self.run.steps
+        return self._origin_s + (self.run.steps + 1 - self._origin_steps) * TIMESTEP
+
     def advance(self, now_s: float) -> tuple[int, int, bool]:
         """Step as many times as wall time asks; (steps taken, steps dropped by overrun,
         whether a command came since the previous steps)."""
         if self._origin_s is None:
             self._origin_s, self._origin_steps = now_s, self.run.steps
-        due = int((now_s - self._origin_s) / TIMESTEP) + self._origin_steps - self.run.steps
+        elapsed = (now_s - self._origin_s) / TIMESTEP + 1e-9  # exactly on a deadline: due
+        due = int(elapsed) + self._origin_steps - self.run.steps
         dropped = 0
         if due > self.max_catch_up:  # far behind: do not fast-forward, re-anchor the clock
             dropped = due - self.max_catch_up

@@ -5,6 +5,11 @@ SingleThreadedExecutor, which matters when every 1 ms step is a few messages. It
 delivers nothing in rclpy 7.1, so it is driven with spin_once. Ctrl-C / SIGTERM only raise a
 flag, checked between spin_once calls: an exception would land inside whichever callback
 runs, and rclpy's own handler would invalidate the context under it.
+
+A node with a wall-clock schedule (the real-time sim) defines `next_deadline()` (monotonic s
+of its next tick, or None) and `on_deadline()`: the loop then waits for events only until
+shortly before the deadline and polls the clock for the rest. rclpy timers cannot hold 1 kHz
+to a tenth of a millisecond here: each wake-up through the executor comes 0.1-0.3 ms late.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import gc
 import os
 import signal
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -20,6 +26,9 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+# Before a deadline, events are waited for until this much is left (spin_once returns up to
+# ~0.3 ms after its timeout on this VM), then the clock is polled.
+POLL_BEFORE_DEADLINE_S = 3.5e-4
 PRIORITY_PARAMETER = "thread_priority"
 PRIORITY_HELP = (
     "> 0: run every thread of the node under SCHED_FIFO at this priority (1-99; needs the "
@@ -62,11 +71,28 @@ def spin_node(make_node: Callable[[], Node], args=None) -> None:
                 node.get_logger().warning(problem)
         executor = EventsExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not stop:
-            executor.spin_once(timeout_sec=0.05)
+        _spin(executor, node, stop)
     except ExternalShutdownException:
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _spin(executor, node: Node, stop: list) -> None:
+    next_deadline = getattr(node, "next_deadline", lambda: None)
+    spun = True  # events were taken since the last deadline (at least once per deadline,
+    # so a node that falls behind still gets its commands, services and shutdown)
+    while rclpy.ok() and not stop:
+        due = next_deadline()
+        if due is None:
+            executor.spin_once(timeout_sec=0.05)
+            continue
+        wait = due - time.monotonic()
+        if wait <= 0 and spun:
+            node.on_deadline()
+            spun = False
+        elif wait > POLL_BEFORE_DEADLINE_S or not spun:
+            executor.spin_once(timeout_sec=max(wait - POLL_BEFORE_DEADLINE_S, 0.0))
+            spun = True
