@@ -103,8 +103,10 @@ def test_mujoco_runs_the_planners_closed_loop(
 
     q_nom, pos_nom = run(p_c)
     assert np.abs(q_nom - nominal.x[-1, :7]).max() <= 1e-9
-    # The 1 kHz loop tracks the reference up to its own discretisation (tens of µm).
-    assert np.linalg.norm(pos_nom - traj.spec.target) <= 5e-5
+    # The nominal payload lands on the target; on the way the 1 kHz loop follows the
+    # reference up to the O(dt²) terms of its Euler steps through the nonlinear kinematics.
+    assert np.linalg.norm(pos_nom - traj.spec.target) <= (2e-6 if integral else 1e-6)
+    assert np.linalg.norm(nominal.X[:, :3] - refs[:, :3], axis=1).max() <= 2e-5
     XPi_final = loop.simulate(
         x0_of(loop, READY_JOINTS), np.vstack([refs, refs[-1]]), R, p_c, gains
     ).XPi[-1]

@@ -94,7 +94,7 @@ def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir):
     N = round(traj.duration / DT)
     loop = ClosedLoop(dynamics, DT)
     gains = Gains.paper().vector()
-    refs = traj.sample(DT * np.arange(N))
+    refs = traj.references(DT)[:N]
     x0 = np.r_[q_rec[0], by_stamp[moving[0]][2], np.zeros(6)]  # at rest, held before the goal
     nominal = loop.simulate(x0, refs, traj.reference_orientation, NOMINAL, gains, p=NOMINAL)
     # The run starts at the first state after acceptance, which this test does not see: try

@@ -238,7 +238,7 @@ class TorqueController:
         k = round(t / self.config.control_period)
         if k < len(run.refs) and abs(t - k * self.config.control_period) < _ON_GRID_S:
             return run.refs[k]
-        return run.traj.sample([t])[0]
+        return run.traj.at([t], self.config.control_period)[0]
 
     def _track(self, run: Run, stamp_ns: int, q: np.ndarray, v: np.ndarray):
         cfg = self.config
