@@ -34,7 +34,8 @@ def x0_of(loop, q0):
 
 @pytest.mark.parametrize("integral", [False, True])
 def test_law_linearizes_the_task_exactly(dynamics, loop, uncertain_payload, rng, integral):
-    """With the plant at p_c: J_s q̈ + J̇_s q̇ = s̈_d + D ė + K e + K_I z, where q̈ = FD(u)."""
+    """With the plant at p_c: J_s q̈ + J̇_s q̇ = s̈_d + D ė + K e + K_I z, where q̈ = FD(u) and
+    ė = ṡ_d - (J_s q̇ - dt/2·J̇_s q̇), the task velocity of the half step before."""
     gains = Gains.paper(integral)
     p_c = uncertain_payload.nominal
     for _ in range(10):
@@ -45,10 +46,11 @@ def test_law_linearizes_the_task_exactly(dynamics, loop, uncertain_payload, rng,
         tau, z_next, s = (np.asarray(o).ravel() for o in out)
         qdd = np.asarray(dynamics.forward_dynamics(q, v, tau, p_c)).ravel()
         _, J, Jdot_v = (np.asarray(o) for o in dynamics.task(q, v, R_ref))
-        expected = (
-            ref[12:] + gains.D_s * (ref[6:12] - J @ v) + gains.K_s * (ref[:6] - s) + gains.K_I * z
-        )
-        task_acc = J @ qdd + Jdot_v.ravel()
+        Jdot_v = Jdot_v.ravel()
+        ds = J @ v - DT / 2 * Jdot_v
+        expected = ref[12:] + gains.D_s * (ref[6:12] - ds) + gains.K_s * (ref[:6] - s)
+        expected += gains.K_I * z
+        task_acc = J @ qdd + Jdot_v
         assert np.abs(task_acc - expected).max() <= 1e-8 * max(1, np.abs(expected).max())
         assert np.allclose(z_next, z + DT * (ref[:6] - s), atol=1e-15)
 
@@ -103,10 +105,9 @@ def test_mujoco_runs_the_planners_closed_loop(
 
     q_nom, pos_nom = run(p_c)
     assert np.abs(q_nom - nominal.x[-1, :7]).max() <= 1e-9
-    # The nominal payload lands on the target; on the way the 1 kHz loop follows the
-    # reference up to the O(dt²) terms of its Euler steps through the nonlinear kinematics.
-    assert np.linalg.norm(pos_nom - traj.spec.target) <= (2e-6 if integral else 1e-6)
-    assert np.linalg.norm(nominal.X[:, :3] - refs[:, :3], axis=1).max() <= 2e-5
+    # The nominal payload tracks the reference all the way and lands on the target.
+    assert np.linalg.norm(nominal.X[:, :3] - refs[:, :3], axis=1).max() <= 1e-6
+    assert np.linalg.norm(pos_nom - traj.spec.target) <= 1e-6
     XPi_final = loop.simulate(
         x0_of(loop, READY_JOINTS), np.vstack([refs, refs[-1]]), R, p_c, gains
     ).XPi[-1]

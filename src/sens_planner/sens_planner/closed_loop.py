@@ -177,7 +177,7 @@ class ClosedLoop:
         p = cs.SX.sym("p", N_PARAMS)
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, _ = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains)
+        u, s, _ = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, dt)
         qdd = self.dynamics.forward_dynamics_sx(q, v, u, p)
         x_next = self._advance(x, qdd, s, ref, dt)
         return cs.Function(
@@ -198,7 +198,7 @@ class ClosedLoop:
         Pi = cs.SX.sym("Pi", self.nx, N_PARAMS)
         dyn, n = self.dynamics, self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains)
+        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
         x_next = self._advance(x, qdd, s, ref, h)
         # (∂/∂x) Π for y = (u, q̈_c), as ∂y/∂q Π_q + ∂y/∂q̇ Π_v + ∂y/∂z Π_z: 7 + 7 cheap + 6
         # trivial directions cost about half of 10 directional derivatives over all of x.
@@ -239,7 +239,7 @@ class ClosedLoop:
         b = cs.SX.sym("b", N_PARAMS)
         dyn, n = self.dynamics, self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains)
+        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
         x_next = self._advance(x, qdd, s, ref, h)
         pi_q0, pi_v0, pi_z0 = pi[:n], pi[n : 2 * n], pi[2 * n :]
         dqdd = cs.jtimes(qdd, x, pi)
@@ -264,7 +264,7 @@ class ClosedLoop:
         (p = p_c), the same expression as sensitivity_step's x_next."""
         x, ref, R_ref, p_c, gains, h = self._symbols()
         n = self.nq
-        u, s, qdd = self.law.torque_sx(x[:n], x[n : 2 * n], x[2 * n :], ref, R_ref, p_c, gains)
+        u, s, qdd = self.law.torque_sx(x[:n], x[n : 2 * n], x[2 * n :], ref, R_ref, p_c, gains, h)
         return cs.Function(
             "nominal_step",
             [x, ref, R_ref, p_c, gains, h],
@@ -283,7 +283,7 @@ class ClosedLoop:
         x, ref, R_ref, p_c, gains, h = self._symbols()
         dyn, n = self.dynamics, self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains)
+        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
         y = cs.vertcat(u, qdd)
         p = cs.SX.sym("p", N_PARAMS)
         dID_dp = cs.substitute(cs.jacobian(dyn.rnea_sx(q, v, qdd, p), p), p, p_c)

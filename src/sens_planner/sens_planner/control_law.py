@@ -101,11 +101,16 @@ class ControlLaw:
     def __init__(self, dynamics: Dynamics):
         self.dynamics = dynamics
 
-    def torque_sx(self, q, v, z, ref, R_ref, p_c, gains):
+    def torque_sx(self, q, v, z, ref, R_ref, p_c, gains, dt):
         """(u, s, q̈_c): torque of (6), task s(q), and q̈_c = B⁻¹(u - C q̇ - g) at p_c.
 
         z = ∫(s_d - s)dt is the integral state of (7). q̈_c is the joint acceleration the
         nominal model predicts under u (the plant's when p = p_c); the sensitivity uses it.
+        Law (6) at the control period dt, as a semi-implicit Euler plant steps (MuJoCo's,
+        the planner's): q_k = q_k-1 + dt·q̇_k, so q̇_k is the velocity of the half step
+        before, and so is the velocity feedback, ṡ = J_s q̇ - dt/2·J̇_s q̇ = (s_k - s_k-1)/dt
+        + O(dt²), against ṡ_d half a step earlier (`Trajectory.at`). Taken at t_k, both
+        O(dt) offsets biased the tracking to 2.5e-5 m on Traj1 at 1 kHz; now 4e-7 m.
         """
         dyn = self.dynamics
         K_s, D_s, K_I, k_d = gains[0:6], gains[6:12], gains[12:18], gains[18]
@@ -118,7 +123,8 @@ class ControlLaw:
         n = dyn.nonlinear_sx(q, v, p_c)  # C(q, q̇, p_c) q̇ + g(q, p_c)
         R_B = cs.chol(B)  # B = R_Bᵀ R_B
         Binv_JT = chol_solve(R_B, J.T)  # B⁻¹ J_sᵀ, so J_s B⁻¹ = Binv_JTᵀ
-        y = dds_d + D_s * (ds_d - Jv) + K_s * (s_d - s) + K_I * z - Jdot_v
+        ds = Jv - dt / 2 * Jdot_v  # the half step's task velocity (see above)
+        y = dds_d + D_s * (ds_d - ds) + K_s * (s_d - s) + K_I * z - Jdot_v
         # (J_s B⁻¹)† y = (J_s B⁻¹)ᵀ (J_s B⁻² J_sᵀ)⁻¹ y  (Moore-Penrose)
         w_task = spd_solve(Binv_JT.T @ Binv_JT, y)
         # P⊥ τ_N with τ_N = -k_d B q̇ and P⊥ = I - J_sᵀ J̄_sᵀ, J̄_s = B⁻¹J_sᵀ Λ, Λ = (J_s B⁻¹ J_sᵀ)⁻¹:
@@ -142,7 +148,7 @@ class ControlLaw:
         R_ref = cs.SX.sym("R_ref", 3, 3)
         p_c, gains = cs.SX.sym("p_c", N_PARAMS), cs.SX.sym("gains", N_GAINS)
         dt = cs.SX.sym("dt")
-        tau, s, _ = self.torque_sx(q, v, z, ref, R_ref, p_c, gains)
+        tau, s, _ = self.torque_sx(q, v, z, ref, R_ref, p_c, gains, dt)
         return cs.Function(
             "control_law",
             [q, v, z, ref, R_ref, p_c, gains, dt],

@@ -160,11 +160,8 @@ class Trajectory:
 
     def at(self, times: np.ndarray, dt: float) -> np.ndarray:
         """(len(times), 18): what a loop stepping every dt tracks at times: s_d and s̈_d at
-        the times, ṡ_d half a step earlier. A semi-implicit Euler step (MuJoCo's and the
-        planner's) moves the position by dt times the velocity it has just updated, so that
-        velocity is the one of the half step before; against ṡ_d(t) itself the velocity
-        error is biased by dt/2·s̈_d, which the loop turns into a tracking error (Traj1 at
-        1 kHz: at most 2.5e-5 m and 8.6e-6 m at t_f, against 1.3e-5 m and 2.2e-7 m)."""
+        the times, ṡ_d half a step earlier, where the velocities of a semi-implicit Euler
+        step live (see `ControlLaw.torque_sx`)."""
         out = self.sample(times)
         earlier = self.sample(np.asarray(times, dtype=float) - dt / 2)
         out[:, TASK_DIM : 2 * TASK_DIM] = earlier[:, TASK_DIM : 2 * TASK_DIM]
