@@ -177,6 +177,19 @@ def test_without_idle_hold_a_run_starts_at_the_offered_state(dynamics):
         core.configure(config)
 
 
+def test_a_reset_sim_is_answered_again_from_its_first_stamp(dynamics):
+    """A lockstep sim reset to time 0 offers stamps the controller answered before the reset
+    (here: held at 0 ms, then told to stop holding at 1 ms): they are new states."""
+    core = TorqueController(ControllerConfig(extra_time=0.0), dynamics=dynamics)
+    q, v = READY_JOINTS.copy(), np.zeros(7)
+    assert core.update(0, q, v) is not None  # holding
+    core.configure(ControllerConfig(hold_when_idle=False, extra_time=0.0))
+    assert core.update(STEP_NS, q, v) is None  # idle and silent: the sim waits at 1 ms
+    run = core.start(_trajectory(dynamics, duration=0.01))
+    assert core.update(0, q, v) is not None and run.t0_ns == 0  # reset: time 0 again
+    assert core.update(0, q, v) is None  # its re-offer
+
+
 def test_config_is_checked():
     with pytest.raises(ValueError, match="stale_timeout"):
         ControllerConfig(stale_timeout=0.0)

@@ -18,7 +18,8 @@ unusable). Gaps count from the first state of a run on (the wait between accepta
 state is not part of the run), and that first state must still be within `start_tolerance`
 of the start joints. A state with the stamp of the last answered one is a re-offer and gets
 no second command (a lockstep simulator would step twice); a re-offered state that was not
-answered (idle, hold_when_idle off) is answered once a run has started.
+answered (idle, hold_when_idle off) is answered once a run has started. Stamps that go back
+(a simulator reset) start over: none of them counts as answered.
 """
 
 from __future__ import annotations
@@ -200,6 +201,8 @@ class TorqueController:
 
     def _answer(self, stamp_ns: int, q, v):
         q, v = np.asarray(q, dtype=float).reshape(-1), np.asarray(v, dtype=float).reshape(-1)
+        if self.last_stamp_ns is not None and stamp_ns < self.last_stamp_ns:
+            self.answered_ns = None  # the sim was reset: its stamps start over
         if stamp_ns == self.answered_ns:
             return None
         previous, self.last_stamp_ns = self.last_stamp_ns, stamp_ns

@@ -213,11 +213,14 @@ class CampaignClient:
         return self._wait(handle.get_result_async(), timeout, "execution").result
 
     def _drain(self, expected: int, timeout: float = 2.0):
-        """The run's EE states and torques, once all `expected` of each have arrived."""
+        """The run's EE states and torques, once all `expected` of each have arrived; lost
+        when none has come for `timeout` s (a busy recorder may lag seconds behind)."""
         kept = self.recorder.kept
-        deadline = time.monotonic() + timeout
-        while min(len(kept[EE_TOPIC]), len(kept[COMMAND_TOPIC])) < expected:
-            if time.monotonic() > deadline:
+        deadline, seen = time.monotonic() + timeout, -1
+        while (have := min(len(kept[EE_TOPIC]), len(kept[COMMAND_TOPIC]))) < expected:
+            if have > seen:
+                deadline, seen = time.monotonic() + timeout, have
+            elif time.monotonic() > deadline:
                 counts = {t: len(m) for t, m in kept.items()}
                 raise RunFailed(f"lost messages: {counts}, expected {expected} of each")
             self.executor.spin_once(timeout_sec=0.01)
