@@ -102,12 +102,13 @@ def test_a_second_driver_connects_to_a_running_cluster_by_address(ray_pool):
 @pytest.mark.parametrize("which", ["local", "ray"])
 def test_cancel_drops_the_runs_not_finished(which, local_pool, ray_pool):
     pool = {"local": local_pool, "ray": ray_pool}[which]
-    futures = [pool.submit(time.sleep, 2) for _ in range(6)]
-    time.sleep(0.5)
+    futures = [pool.submit(time.sleep, 1) for _ in range(12)]
+    time.sleep(0.3)
     t = time.perf_counter()
     pool.cancel()
-    # 2 workers: locally, the 2 running and 1 queued in a worker's pipe run to the end.
-    assert sum(f.cancelled() for f in futures) >= {"local": 3, "ray": 6}[which]
+    # 2 workers: locally the 2 running and the 3 that ProcessPoolExecutor has moved to its
+    # call queue (workers + 1) run to the end; Ray drops or interrupts them all.
+    assert sum(f.cancelled() for f in futures) >= {"local": 7, "ray": 12}[which]
     for f in futures:
         if f.cancelled():
             with pytest.raises(CancelledError):
