@@ -134,17 +134,20 @@ class Realtime:
         """Re-anchor the schedule (after a reset)."""
         self._origin_s = None
 
-    def next_due_s(self, now_s: float) -> float:
-        """Wall time the next step is due (the schedule starts at the first call)."""
+    def _anchor(self, now_s: float) -> None:
+        """The schedule starts at the first look at the clock (after a restart)."""
         if self._origin_s is None:
             self._origin_s, self._origin_steps = now_s, self.run.steps
+
+    def next_due_s(self, now_s: float) -> float:
+        """Wall time the next step is due."""
+        self._anchor(now_s)
         return self._origin_s + (self.run.steps + 1 - self._origin_steps) * TIMESTEP
 
     def advance(self, now_s: float) -> tuple[int, int, bool]:
         """Step as many times as wall time asks; (steps taken, steps dropped by overrun,
         whether a command came since the previous steps)."""
-        if self._origin_s is None:
-            self._origin_s, self._origin_steps = now_s, self.run.steps
+        self._anchor(now_s)
         elapsed = (now_s - self._origin_s) / TIMESTEP + 1e-9  # exactly on a deadline: due
         due = int(elapsed) + self._origin_steps - self.run.steps
         dropped = 0
