@@ -51,7 +51,7 @@ def test_deadlines_are_kept_and_events_taken_between():
     node, executor = PacedNode(0.005, 40, 0.0005, stop), FakeExecutor()
     spinning._spin(executor, node, stop)
     for k, t in enumerate(node.ticks, start=1):
-        assert 0.0 <= t - (node.origin + k * node.period) < 0.002  # never early
+        assert t >= node.origin + k * node.period  # never early (how late: the loop bench)
     assert min(spins_between(executor, node.ticks)) >= 1
     # waits end POLL_BEFORE_DEADLINE_S before the deadline: the rest is polled
     assert max(timeout for _, timeout in executor.spins) <= node.period
