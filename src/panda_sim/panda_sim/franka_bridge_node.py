@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sens_planner.payload import NOMINAL
+from sens_planner.recording import HISTORY_QOS
 
 from .franka_bridge import (
     DEFAULT_COMMAND_TIMEOUT_S,
@@ -33,7 +34,7 @@ from .franka_bridge import (
     TorqueControlRefused,
     make_backend,
 )
-from .sim_node import QOS, STATE_QOS
+from .sim_node import QOS
 
 POLL_PERIOD_S = 0.001
 
@@ -68,7 +69,7 @@ class FrankaBridgeNode(Node):
             f"control starts with the first command, watchdog {config.command_timeout} s"
         )
         self.last_stamp: int | None = None
-        self.state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
+        self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, QOS)
         self.create_timer(POLL_PERIOD_S, self.on_poll)
 

@@ -26,6 +26,7 @@ from std_srvs.srv import Trigger
 
 from sens_msgs.srv import SetPayload
 from sens_planner.payload import NOMINAL
+from sens_planner.recording import HISTORY_QOS
 from sens_planner.robot import READY_JOINTS
 from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
@@ -41,9 +42,6 @@ from .stepping import (
 )
 
 QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-# Joint states keep 1 s of samples for late acknowledgements, so a recorder that falls behind
-# for a moment loses none (the controller's own subscription keeps only the newest).
-STATE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_PERIOD_S = 1.0
 REOFFER_CHECK_S = 0.02  # lockstep: how often unanswered states are looked for
 MODES = {"lockstep": Lockstep, "realtime": Realtime}
@@ -69,7 +67,7 @@ class SimNode(Node):
         self.sim.set_payload(applied)
         self.run = SimRun(self.sim, joints)
         self.names = list(self.sim.robot.joint_names)
-        self.state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
+        self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
         self.clock_pub = self.create_publisher(Clock, "/clock", QOS) if publish_clock else None
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, QOS)
         self.create_service(SetPayload, "~/set_payload", self.on_set_payload)

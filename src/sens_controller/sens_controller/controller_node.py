@@ -31,14 +31,13 @@ from sens_msgs.action import ExecuteTrajectory
 from sens_planner.control_law import NULL_SPACE_DAMPING, Gains
 from sens_planner.messages import trajectory_from_msg
 from sens_planner.payload import NOMINAL
+from sens_planner.recording import HISTORY_QOS
 from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 from sens_planner.trajectory import Trajectory
 
 from .execution import ControllerConfig, TorqueController
 
 QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-# Published history of 1 s at 1 kHz: a recorder that falls behind for a moment loses nothing.
-HISTORY_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 FEEDBACK_PERIOD_S = 0.05  # ~20 Hz
 NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running goal
 

@@ -212,9 +212,11 @@ class CampaignClient:
             raise StackError("the controller rejected the goal (see its log)")
         return self._wait(handle.get_result_async(), timeout, "execution").result
 
-    def _drain(self, expected: int, timeout: float = 2.0):
+    def _drain(self, expected: int, timeout: float = 10.0):
         """The run's EE states and torques, once all `expected` of each have arrived; lost
-        when none has come for `timeout` s (a busy recorder may lag seconds behind)."""
+        when none has come for `timeout` s. A busy recorder may lag seconds behind, and a
+        sample its transport dropped comes again only after the writer's next heartbeat
+        (Fast DDS: every 3 s), holding back all that follow."""
         kept = self.recorder.kept
         deadline, seen = time.monotonic() + timeout, -1
         while (have := min(len(kept[EE_TOPIC]), len(kept[COMMAND_TOPIC]))) < expected:

@@ -80,6 +80,10 @@ LIVE_OFFER = QoSProfile(
     liveliness_lease_duration=Infinite,
 )
 RECORDER_DEPTH = 10_000  # messages queued per subscription: 10 s of 1 kHz states
+# The live nodes publish RUN_TOPICS keeping as much history as a recorder queues: a reliable
+# writer drops what falls out of its history unacknowledged, and a recorder on a loaded
+# machine can fall seconds behind (with 1000 it lost a fifth of a run under a CPU hog).
+HISTORY_QOS = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class BagError(ValueError):
