@@ -88,22 +88,19 @@ class Accumulator:
     def __init__(
         self,
         function: cs.Function,
-        reverse: bool = False,
         flags: tuple[str, ...] = CFLAGS,
         quiet: bool = False,
     ):
-        library = _library(function, reverse, flags, quiet, accumulate=True)
-        self.function = cs.external(function.name(), str(library))
+        library = _library(function, False, flags, quiet, accumulate=True)
         self._c, self._nnz_in, self._nnz_out = _driver(function, library, "accumulate")
+        self.name = function.name()
 
     def run(self, n: int, n_accum: int, inputs: list[np.ndarray], outputs: list[np.ndarray]):
         if any(self._nnz_in[i] != self._nnz_out[i] for i in range(n_accum)):
             raise ValueError("accumulated inputs and outputs differ in size")
-        for i, (a, nnz) in enumerate(zip(outputs, self._nnz_out, strict=True)):
-            if a.dtype != np.float64 or not a.flags.c_contiguous or a.size != n * nnz:
-                raise ValueError(f"output {i} must be a C-contiguous float64 array of {n} x {nnz}")
+        _check_outputs(outputs, self._nnz_out, n, rows=False)
         arrays, strides = _strided(inputs, self._nnz_in, n, lambda i: i >= n_accum)
-        _call(self._c, (n, n_accum), arrays, strides, outputs, self._nnz_out, self.function.name())
+        _call(self._c, (n, n_accum), arrays, strides, outputs, self._nnz_out, self.name)
 
 
 def _driver(function: cs.Function, library: Path, kind: str):
@@ -135,10 +132,20 @@ def _strided(inputs, nnz_in: list[int], n: int, rows_allowed) -> tuple[list, lis
     return arrays, strides
 
 
-def _call(c_function, counts: tuple[int, int], arrays, strides, outputs, nnz_out, name: str):
-    """c_function(counts..., inputs, their strides, outputs, their strides) on numpy memory."""
+def _check_outputs(outputs, nnz_out: list[int], n: int, rows: bool) -> None:
+    """Each output a C-contiguous float64 array of n blocks of its nnz values: shaped
+    (n, nnz) when `rows`, of any shape with that size otherwise."""
     if len(outputs) != len(nnz_out):
         raise ValueError(f"expected {len(nnz_out)} outputs, got {len(outputs)}")
+    for i, (a, nnz) in enumerate(zip(outputs, nnz_out, strict=True)):
+        fits = a.shape == (n, nnz) if rows else a.size == n * nnz
+        if a.dtype != np.float64 or not a.flags.c_contiguous or not fits:
+            size = f"({n}, {nnz})" if rows else f"{n} x {nnz}"
+            raise ValueError(f"output {i} must be a C-contiguous float64 array of {size}")
+
+
+def _call(c_function, counts: tuple[int, int], arrays, strides, outputs, nnz_out, name: str):
+    """c_function(counts..., inputs, their strides, outputs, their strides) on numpy memory."""
     c_double_p = ctypes.POINTER(ctypes.c_double)
     flag = c_function(
         *(ctypes.c_longlong(c) for c in counts),
@@ -181,9 +188,7 @@ class Batch:
         stop = n if stop is None else stop
         if not 0 <= start <= stop <= n:
             raise ValueError(f"range {start}..{stop} outside 0..{n}")
-        for i, (a, nnz) in enumerate(zip(outputs, self._nnz_out, strict=True)):
-            if a.dtype != np.float64 or not a.flags.c_contiguous or a.shape != (n, nnz):
-                raise ValueError(f"output {i} must be a C-contiguous float64 ({n}, {nnz}) array")
+        _check_outputs(outputs, self._nnz_out, n, rows=True)
         arrays, strides = _strided(inputs, self._nnz_in, n, lambda i: True)
         if start < stop:
             _call(self._c, (start, stop), arrays, strides, outputs, self._nnz_out, self.name)
