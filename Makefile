@@ -41,9 +41,10 @@ test: lint
 	$(BIN)/python -m pytest
 
 # The main job on the embedded simulation: model consistency, then the paper's Traj1
-# campaign (INIT / OPT, with and without integral action, 30 perturbed payloads each).
-# The main job, through the node stack: sim (lockstep), controller and planner as processes;
-# INIT and OPT planned by the service, 30 payloads per case executed by the controller.
+# campaign through the node stack (sim in lockstep, controller and planner as processes):
+# INIT, OPT with the paper's worst case (14) and OPT with the expected error, with and
+# without integral action, planned by the service, 30 payloads per case executed by the
+# controller.
 demo: setup
 	$(BIN)/sens-check
 	$(BIN)/sens-campaign --ros --preset traj1 --runs 30 --out bags/demo

@@ -1,5 +1,9 @@
 """Planner benchmark: sensitivity rollout time, OPT vs INIT on Traj1 and random targets, solvers.
 
+OPT is the whole plan (global search over the final posture, local OPTs on 2 worker
+processes), with the expected objective unless said; "ratio" is the predicted mean final
+error OPT / INIT, "norm_ratio" the paper's norm (14) OPT / INIT.
+
 Run by `make bench` (or `.venv/bin/python bench/plan_bench.py [--targets N] [--cobyla-factor F]`).
 Prints a table and writes bench/results/plan.json. Nothing here is asserted: the figures
 are measurements to compare with the targets of the planner issue and the paper.
@@ -44,27 +48,30 @@ def rollout_time(planner: Planner, traj, repeats: int = 7) -> dict:
 
 
 def plan(planner: Planner, target, solver: str | None = None) -> dict:
+    """One OPT plan (global search included) from the ready pose to target."""
     start_pos, _ = planner.start_pose(READY_JOINTS)
     spec = TrajectorySpec(start_pos, np.asarray(target))
     t0 = time.perf_counter()
-    init = planner.init(spec, READY_JOINTS)
-    ev_init = planner.evaluate(init)
-    t1 = time.perf_counter()
-    opt = planner.optimize(init, solver=solver)
-    t2 = time.perf_counter()
-    ev = planner.evaluate(opt)
+    result = planner.plan(spec, READY_JOINTS, "opt", solver=solver)
+    seconds = time.perf_counter() - t0
+    ev_init, ev = result.init_evaluation, result.evaluation
+    tf = spec.duration
     return {
         "target": list(map(float, target)),
+        "objective": planner.config.objective,
         "solver": solver or planner.config.solver,
         "norm_init": ev_init.norm,
         "norm_opt": ev.norm,
-        "ratio": ev.norm / ev_init.norm,
+        "norm_ratio": ev.norm / ev_init.norm,
+        "expected_error_init": ev_init.mean_error,
+        "expected_error_opt": ev.mean_error,
+        "ratio": ev.mean_error / ev_init.mean_error,
         "tube_init_mm": (1e3 * ev_init.tube_at_tbar[:3]).tolist(),
         "tube_opt_mm": (1e3 * ev.tube_at_tbar[:3]).tolist(),
-        "init_seconds": t1 - t0,
-        "opt_seconds": t2 - t1,
-        "iterations": opt.info.get("iterations"),
-        "constraints_ok": ev.torque_margin >= 0 and ev.joint_margin >= 0,
+        "opt_seconds": seconds,
+        "iterations": result.trajectory.info.get("iterations"),
+        "reorientation_rad": float(np.linalg.norm(result.trajectory.sample([tf])[0, 3:6])),
+        "constraints_ok": ev.constraints_ok,
     }
 
 
@@ -93,6 +100,7 @@ def main() -> int:
     args = parser.parse_args()
 
     planner = Planner(PlannerConfig())
+    worst_case = Planner(PlannerConfig(objective="worst-case"))
     start_pos, _ = planner.start_pose(READY_JOINTS)
     traj1 = planner.init(TrajectorySpec(start_pos, PRESETS["traj1"]["target"]), READY_JOINTS)
     print("sensitivity rollout (2.2 s, 20 states x 10 parameters) ...", flush=True)
@@ -101,10 +109,14 @@ def main() -> int:
         print(f"  {name:8} {r['steps']:5d} steps  median {1e3 * r['median_s']:7.1f} ms")
 
     print("Traj1, gradient solver ...", flush=True)
+    plan(planner, PRESETS["traj1"]["target"])  # the worker processes start and warm up
     t1_grad = plan(planner, PRESETS["traj1"]["target"])
+    print("Traj1, gradient solver, worst case (14) ...", flush=True)
+    plan(worst_case, PRESETS["traj1"]["target"])
+    t1_wc = plan(worst_case, PRESETS["traj1"]["target"])
     budget = args.cobyla_factor * t1_grad["opt_seconds"]
     print(f"Traj1, COBYLA with {budget:.0f} s ...", flush=True)
-    cobyla = Planner(PlannerConfig(time_budget=budget, max_iterations=100000))
+    cobyla = Planner(PlannerConfig(time_budget=budget, max_iterations=100000, workers=0))
     t1_cobyla = plan(cobyla, PRESETS["traj1"]["target"], solver="cobyla")
 
     print(f"{args.targets} random targets ...", flush=True)
@@ -113,11 +125,13 @@ def main() -> int:
         runs.append(plan(planner, target))
         r = runs[-1]
         print(
-            f"  {i + 1:2d} target {np.round(target, 3)}  OPT/INIT {r['ratio']:.3f}  "
-            f"{r['opt_seconds']:5.1f} s",
+            f"  {i + 1:2d} target {np.round(target, 3)}  mean error OPT/INIT {r['ratio']:.3f}"
+            f"  {r['opt_seconds']:5.1f} s",
             flush=True,
         )
 
+    planner.close()
+    worst_case.close()
     memory_mb = peak_memory_of_one_plan()
     ratios = [r["ratio"] for r in runs]
     seconds = [r["opt_seconds"] for r in runs]
@@ -125,6 +139,7 @@ def main() -> int:
         "machine": {"cpu_count": __import__("os").cpu_count(), "python": platform.python_version()},
         "rollout": rollout,
         "traj1_gradient": t1_grad,
+        "traj1_worst_case": t1_wc,
         "traj1_cobyla": t1_cobyla,
         "random": runs,
         "random_ratio_median": statistics.median(ratios),
@@ -135,18 +150,26 @@ def main() -> int:
     (RESULTS / "plan.json").write_text(json.dumps(summary, indent=1) + "\n")
 
     print()
-    print("| case | norm OPT/INIT | tube OPT/INIT x, y, z | OPT time [s] | iterations |")
+    print(
+        "| case | mean error OPT/INIT | norm (14) OPT/INIT | tube OPT/INIT x, y, z | OPT time [s] |"
+    )
     print("|---|---|---|---|---|")
-    for name, r in [("Traj1 gradient", t1_grad), ("Traj1 COBYLA", t1_cobyla)]:
+    cases = [
+        ("Traj1 expected", t1_grad),
+        ("Traj1 worst case", t1_wc),
+        ("Traj1 expected, COBYLA", t1_cobyla),
+    ]
+    for name, r in cases:
         tube = ", ".join(
             f"{o / i:.2f}" for o, i in zip(r["tube_opt_mm"], r["tube_init_mm"], strict=True)
         )
         print(
-            f"| {name} | {r['ratio']:.3f} | {tube} | {r['opt_seconds']:.1f} | {r['iterations']} |"
+            f"| {name} | {r['ratio']:.3f} | {r['norm_ratio']:.3f} | {tube} | "
+            f"{r['opt_seconds']:.1f} |"
         )
     print(
-        f"| {len(runs)} random, median | {statistics.median(ratios):.3f} | | "
-        f"{statistics.median(seconds):.1f} | |"
+        f"| {len(runs)} random, median | {statistics.median(ratios):.3f} | | | "
+        f"{statistics.median(seconds):.1f} |"
     )
     print(
         f"sensitivity rollout at 1 kHz: {1e3 * rollout['1kHz']['median_s']:.0f} ms (target 20 ms); "

@@ -1,8 +1,13 @@
 """The in-process campaign: runs equal the planner's closed loop, and the report is written."""
 
 import json
+from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
 
 from sens_experiments.campaign import CASES, build_parser, run_campaign, simulate_run
 from sens_experiments.tubes import compare
@@ -12,6 +17,8 @@ from sens_planner.control_law import Gains
 from sens_planner.payload import UncertainPayload
 from sens_planner.recording import read_run
 from sens_planner.trajectory import Trajectory
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(dynamics, tmp_path):
@@ -105,3 +112,45 @@ def test_random_targets_give_one_campaign_each_and_an_aggregate(tmp_path):
     expected = [100 * (o / i - 1) for o, i in zip(opt, init, strict=True)]
     assert np.allclose(aggregate["changes"]["opt_vs_init"]["percent"], expected)
     assert "opt vs init" in (tmp_path / "report.md").read_text()
+
+
+def _outside_final_error(bag) -> float:
+    """‖r_e(t̄) − target‖ of a recorded run, by readers that are not the project's: `mcap` for
+    the sensplan metadata record, `rosbags` for /joint_states, plain Pinocchio on the URDF
+    the record names for the forward kinematics."""
+    with open(bag, "rb") as f:
+        meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "sensplan")
+    with AnyReader([bag]) as reader:
+        connections = [c for c in reader.connections if c.topic == "/joint_states"]
+        states = [
+            (stamp, reader.deserialize(raw, c.msgtype))
+            for c, stamp, raw in reader.messages(connections=connections)
+        ]
+    t0 = states[0][1].header.stamp.sec * 10**9 + states[0][1].header.stamp.nanosec
+    tbar_ns = round(float(meta["tbar"]) * 1e9)
+
+    def stamp(msg):
+        return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec - t0
+
+    _, msg = min(states, key=lambda s: abs(stamp(s[1]) - tbar_ns))
+    model = pin.buildModelFromUrdf(str(REPO / meta["urdf"]))
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, np.asarray(msg.position))
+    ee = data.oMf[model.getFrameId(meta["ee_frame"])].translation
+    return float(np.linalg.norm(ee - np.array(meta["target"].split(), dtype=float)))
+
+
+def test_recorded_bags_show_the_improvement_to_an_outside_reader(tmp_path):
+    """`sens-campaign --target ... --cases init,opt --objective expected` records bags whose
+    final errors, recomputed from /joint_states and the metadata alone, show OPT's gain."""
+    argv = ["--target", "0.45", "0.25", "0.35", "--cases", "init,opt", "--objective"]
+    argv += ["expected", "--runs", "6", "--seed", "3", "--out", str(tmp_path)]
+    summary = run_campaign(build_parser().parse_args(argv), lambda *a: None)
+    mean = {}
+    for case in ("init", "opt"):
+        errors = [_outside_final_error(b) for b in sorted((tmp_path / case).glob("*.mcap"))]
+        assert len(errors) == 6
+        mean[case] = np.mean(errors)
+        reported = next(c for c in summary["cases"] if c["case"] == case)
+        assert mean[case] == pytest.approx(reported["position_error_mean"], rel=1e-6)
+    assert mean["opt"] <= 0.8 * mean["init"]

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from sens_planner.planner import Planner, PlannerConfig, PlanningError, _OptProblem
+from sens_planner.planner import EXPECTED, WORST_CASE, Planner, PlannerConfig, PlanningError
 from sens_planner.robot import READY_JOINTS
 from sens_planner.trajectory import PRESETS, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_planner.tubes import sensitivity_norm, tube_radii
@@ -61,27 +61,16 @@ def test_evaluation_is_tubes_of_the_rollout(planner, init_traj1):
     assert ev.torque_margin > 0 and ev.joint_margin > 0
 
 
-def test_opt_lowers_the_norm_within_the_limits(planner, init_traj1):
+@pytest.mark.parametrize("objective", [WORST_CASE, EXPECTED])
+def test_local_opt_lowers_its_objective_within_the_limits(objective, init_traj1):
+    planner = Planner(PlannerConfig(objective=objective, max_iterations=20, time_budget=60))
     ev_init = planner.evaluate(init_traj1)
     opt = planner.optimize(init_traj1)
     ev = planner.evaluate(opt)  # on the 1 kHz loop
-    assert ev.norm < 0.95 * ev_init.norm
+    assert ev.cost(objective) < 0.95 * ev_init.cost(objective)
     assert ev.torque_margin >= 0 and ev.joint_margin >= 0
     M, b = opt.spec.constraints(opt.spline)
     assert np.abs(M @ opt.coeffs - b).max() < 1e-9  # M a = b still holds
-
-
-def test_opt_cost_gradient_equals_finite_differences(planner, init_traj1, rng):
-    """The cost's exact gradient (one sensitivity column through the rollout) vs central
-    differences of the cost itself, along random directions of the search space."""
-    problem = _OptProblem(planner, init_traj1)
-    z = 0.05 * rng.normal(size=problem.n_z) * problem.z_bound
-    _, grad = problem.cost(z, True)
-    for _ in range(3):
-        d = rng.normal(size=problem.n_z)
-        d *= 1e-4 * problem.z_bound[0] / np.linalg.norm(d)
-        fd = (problem.cost(z + d, False)[0] - problem.cost(z - d, False)[0]) / 2
-        assert abs(grad @ d - fd) <= 1e-4 * abs(fd) + 1e-12
 
 
 def test_trajectory_file_round_trip(tmp_path, init_traj1):

@@ -265,11 +265,12 @@ class TorqueController:
                 run.finish(SUCCEEDED, self._outcome(run))
         return np.clip(tau, -self.tau_max, self.tau_max), np.r_[t, ref], np.r_[t, X]
 
-    @staticmethod
-    def _outcome(run: Run) -> Outcome:
+    def _outcome(self, run: Run) -> Outcome:
         _, X, t_near = run.nearest_tbar
         tbar = run.traj.spec.tbar
-        desired = run.traj.sample([tbar])[0]
+        # v_e of a state is the velocity of the half step before it (semi-implicit Euler),
+        # what the law tracks: compare it with ṡ_d half a step earlier, as `Trajectory.at`.
+        desired = run.traj.at([tbar], self.config.control_period)[0]
         dr, dv = X[:3] - desired[:3], X[3:] - desired[TASK_DIM : TASK_DIM + 3]
         return Outcome(
             True,

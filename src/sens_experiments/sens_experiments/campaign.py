@@ -20,7 +20,7 @@ import sys
 import time
 from concurrent.futures import as_completed
 from contextlib import ExitStack
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import cache
 from pathlib import Path
 
@@ -30,13 +30,20 @@ from panda_sim.mujoco_model import PandaSim
 from sens_controller.execution import RUNNING, ControllerConfig, TorqueController
 from sens_planner.control_law import Gains
 from sens_planner.payload import UncertainPayload
-from sens_planner.planner import Planner, PlannerConfig, PlanningError
+from sens_planner.planner import (
+    EXPECTED,
+    OBJECTIVES,
+    WORST_CASE,
+    Planner,
+    PlannerConfig,
+    PlanningError,
+)
 from sens_planner.recording import run_metadata, write_run
 from sens_planner.robot import READY_JOINTS
 from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
 
 from .executors import open_pool
-from .report import write_report
+from .report import PAIRS, write_report
 from .tubes import coverage, predicted_tubes
 
 STEP_NS = 1_000_000
@@ -49,6 +56,8 @@ class Case:
     method: str  # "init" | "opt"
     integral: bool
     extra_time: float = 0.0  # s tracked after t_f
+    # OPT's objective; None: the campaign's --objective (default expected)
+    objective: str | None = None
 
     def metadata(self, traj: Trajectory, payload, sample: int, seed: int, **extra) -> dict:
         """The `sensplan` record of one run of this case."""
@@ -62,22 +71,37 @@ class Case:
             method=self.method,
             integral=self.integral,
             extra_time=self.extra_time,
+            **({"objective": self.objective} if self.method == "opt" else {}),
             **extra,
         )
 
 
+# `opt*`: OPT with the campaign's objective (--objective, default expected); `opt_wc*`: OPT
+# with the paper's worst case (14), as the paper planned.
 CASES = {
     c.name: c
     for c in [
         Case("init", "init", False),
+        Case("opt_wc", "opt", False, objective=WORST_CASE),
         Case("opt", "opt", False),
         Case("init_i", "init", True),
+        Case("opt_wc_i", "opt", True, objective=WORST_CASE),
         Case("opt_i", "opt", True),
         Case("init_i_5s", "init", True, 5.0),
+        Case("opt_wc_i_5s", "opt", True, 5.0, objective=WORST_CASE),
         Case("opt_i_5s", "opt", True, 5.0),
     ]
 }
-DEFAULT_CASES = ("init", "opt", "init_i", "opt_i")
+DEFAULT_CASES = ("init", "opt_wc", "opt", "init_i", "opt_wc_i", "opt_i")
+
+
+def resolve_cases(names: list[str], objective: str = EXPECTED) -> list[Case]:
+    """The named cases, OPT's objective filled in where the case leaves it to the campaign."""
+    cases = [CASES[name] for name in names]
+    return [
+        replace(c, objective=objective) if c.method == "opt" and c.objective is None else c
+        for c in cases
+    ]
 
 
 class RunFailed(RuntimeError):
@@ -91,12 +115,13 @@ class RunResult:
     payload: list
     position_error: list  # r_e - r_d at t̄, m, base frame
     velocity_error: list  # v_e - v_d at t̄, m/s
+    closest_error: float  # min over the run of ‖r_e - r_d(t̄)‖, m (the paper's Fig. 3)
     t: np.ndarray  # saved times, s
     ee: np.ndarray  # (n, 6) r_e, v_e
     tau: np.ndarray  # (n, 7)
 
     @classmethod
-    def of(cls, case: Case, sample: int, payload, dr, dv, ees, taus) -> RunResult:
+    def of(cls, case: Case, sample: int, payload, dr, dv, ees, taus, target) -> RunResult:
         """From a run's errors at t̄ and its rows [t, r_e, v_e] and torques, one per state."""
         ees, taus = np.asarray(ees), np.asarray(taus)
         return cls(
@@ -105,6 +130,7 @@ class RunResult:
             np.asarray(payload).tolist(),
             np.asarray(dr).tolist(),
             np.asarray(dv).tolist(),
+            float(np.linalg.norm(ees[:, 1:4] - target, axis=1).min()),
             ees[::SAVE_EVERY, 0],
             ees[::SAVE_EVERY, 1:],
             taus[::SAVE_EVERY],
@@ -112,30 +138,40 @@ class RunResult:
 
 
 @cache
-def _planner(integral: bool) -> Planner:
-    return Planner(PlannerConfig(gains=Gains.paper(integral)))
+def _planner(integral: bool, objective: str = EXPECTED) -> Planner:
+    # workers=0: the campaign's own workers plan the cases side by side.
+    return Planner(PlannerConfig(gains=Gains.paper(integral), objective=objective, workers=0))
+
+
+def _plan_line(case: Case, init_error: float, error: float, seconds: float) -> str:
+    what = f"OPT ({case.objective})" if case.method == "opt" else "INIT"
+    return (
+        f"  {case.name}: {what}, predicted mean error {1e3 * error:.3f} mm "
+        f"(INIT {1e3 * init_error:.3f}), {seconds:.1f} s"
+    )
 
 
 def plan_case(case: Case, spec: TrajectorySpec, q0, solver: str) -> tuple[Trajectory, dict, str]:
     """The case's trajectory, planned for its gains, its predicted tubes (1 kHz), a summary."""
-    result = _planner(case.integral).plan(spec, q0, case.method, solver)
+    planner = _planner(case.integral, case.objective or EXPECTED)
+    result = planner.plan(spec, q0, case.method, solver)
     ev = result.evaluation
-    line = (
-        f"  {case.name}: norm {ev.norm:.3e} (INIT {result.init_evaluation.norm:.3e}), "
-        f"{result.solve_seconds:.1f} s"
-    )
+    line = _plan_line(case, result.init_evaluation.mean_error, ev.mean_error, result.solve_seconds)
     return result.trajectory, predicted_tubes(ev, spec), line
 
 
 def plan_case_ros(client, case: Case, spec: TrajectorySpec, q0, solver: str, log):
     """plan_case through the planner service; the tubes are evaluated here from the answer."""
-    traj, response = client.plan(spec, q0, case.method, case.integral, solver)
+    objective = case.objective or EXPECTED
+    traj, response = client.plan(spec, q0, case.method, case.integral, solver, objective)
     traj.method = case.method
     log(
-        f"  {case.name} (service): norm {response.norm_opt:.3e} (INIT {response.norm_init:.3e}), "
-        f"{response.solve_seconds:.1f} s"
+        _plan_line(
+            case, response.expected_error_init, response.expected_error_opt, response.solve_seconds
+        )
+        + " (service)"
     )
-    return traj, predicted_tubes(_planner(case.integral).evaluate(traj), traj.spec)
+    return traj, predicted_tubes(_planner(case.integral, objective).evaluate(traj), traj.spec)
 
 
 @cache
@@ -188,7 +224,14 @@ def simulate_run(
         t = np.arange(len(qs)) * STEP_NS * 1e-9
         write_run(bag, t, np.array(qs), np.array(vs), taus, np.array(refs), ees, meta)
     return RunResult.of(
-        case, sample, payload, outcome.position_error, outcome.velocity_error, ees, taus
+        case,
+        sample,
+        payload,
+        outcome.position_error,
+        outcome.velocity_error,
+        ees,
+        taus,
+        traj.spec.target,
     )
 
 
@@ -196,7 +239,8 @@ def ros_run(client, case: Case, traj: Trajectory, sample: int, payload, bag, see
     """simulate_run through the nodes: the sim node carries `payload`, the controller runs."""
     result, ees, taus = client.run(case, traj, sample, payload, bag, seed)
     dr, dv = result.final_position_error, result.velocity_error
-    return RunResult.of(case, sample, payload, [dr.x, dr.y, dr.z], [dv.x, dv.y, dv.z], ees, taus)
+    dr, dv = [dr.x, dr.y, dr.z], [dv.x, dv.y, dv.z]
+    return RunResult.of(case, sample, payload, dr, dv, ees, taus, traj.spec.target)
 
 
 def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
@@ -206,14 +250,19 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
     return {
         "case": case.name,
         "method": case.method,
+        "objective": case.objective if case.method == "opt" else None,
         "integral": case.integral,
         "extra_time": case.extra_time,
         "runs": len(runs),
         "position_error_mean": float(pos.mean()),
         "position_error_std": float(pos.std()),
         "position_error_max": float(pos.max()),
+        # first-order prediction of the mean over the payload ellipsoid (planner)
+        "predicted_position_error_mean": tubes["mean_error"],
         "velocity_error_mean": float(vel.mean()),
         "velocity_error_max": float(vel.max()),
+        "predicted_velocity_error_mean": tubes["mean_velocity_error"],
+        "closest_error_mean": float(np.mean([r.closest_error for r in runs])),
         "norm": tubes["norm"],
         "tube_radius_tbar": tubes["tube_at_tbar"][:3].tolist(),
         "tube_coverage_xyz": fraction.tolist(),
@@ -228,25 +277,27 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
 def _specs(args) -> tuple[list[tuple[Path, TrajectorySpec]], np.ndarray]:
     """(output folder, spec) of every target of the campaign, and the start joints."""
     out, q0 = Path(args.out), np.asarray(READY_JOINTS)
+    tilt = {} if args.max_tilt is None else {"max_tilt": np.radians(args.max_tilt)}
     if args.trajectory:
         base = Trajectory.load(args.trajectory)
-        return [(out, base.spec)], base.start_joints
+        return [(out, replace(base.spec, **tilt))], base.start_joints
     start, _ = _planner(False).start_pose(q0)
     if args.random_targets:
         targets = _planner(False).random_targets(args.random_targets, args.target_seed, q0)
         return [
-            (out / f"target_{k:02d}", TrajectorySpec(start, t)) for k, t in enumerate(targets, 1)
+            (out / f"target_{k:02d}", TrajectorySpec(start, t, **tilt))
+            for k, t in enumerate(targets, 1)
         ], q0
     if args.target is not None:
-        return [(out, TrajectorySpec(start, args.target))], q0
-    return [(out, TrajectorySpec.preset(args.preset, start))], q0
+        return [(out, TrajectorySpec(start, args.target, **tilt))], q0
+    return [(out, TrajectorySpec.preset(args.preset, start, **tilt))], q0
 
 
 def run_campaign(args, log=print) -> dict:
     """Plan every case of every target, run them all, write summaries, reports and bags.
 
     Returns the summary (of the one target, or the aggregate over several)."""
-    cases = [CASES[name] for name in args.cases]
+    cases = resolve_cases(args.cases, args.objective)
     units, q0 = _specs(args)  # unit u: one target's campaign, in its own folder
     samples = UncertainPayload().sample(args.runs, np.random.default_rng(args.seed))
     keys = [(u, c) for u in range(len(units)) for c in cases]
@@ -334,12 +385,19 @@ def aggregate_summaries(summaries: list[dict], case_names: list[str]) -> dict:
         if rows:
             cases[name] = {
                 "targets": len(rows),
-                "position_error_mean": float(np.mean([r["position_error_mean"] for r in rows])),
-                "velocity_error_mean": float(np.mean([r["velocity_error_mean"] for r in rows])),
+                **{
+                    key: float(np.mean([r[key] for r in rows]))
+                    for key in (
+                        "position_error_mean",
+                        "predicted_position_error_mean",
+                        "velocity_error_mean",
+                        "closest_error_mean",
+                    )
+                },
                 "tube_coverage_min": float(min(min(r["tube_coverage_xyz"]) for r in rows)),
             }
     changes = {}
-    for opt, init in (("opt", "init"), ("opt_i", "init_i"), ("opt_i_5s", "init_i_5s")):
+    for init, opt in PAIRS:
         pairs = [(t[opt], t[init]) for t in by_target if opt in t and init in t]
         if pairs:
             pct = [
@@ -362,13 +420,14 @@ def aggregate_report(aggregate: dict) -> str:
         f"{len(aggregate['targets'])} targets, {aggregate['runs_per_case']} runs per case and "
         f"target, seed {aggregate['seed']} (one folder per target: target_NN/)",
         "",
-        "| case | mean final position error [mm] | mean velocity error [mm/s] | "
-        "smallest tube coverage |",
-        "|---|---|---|---|",
+        "| case | mean final position error [mm] | predicted [mm] | mean velocity error "
+        "[mm/s] | smallest tube coverage |",
+        "|---|---|---|---|---|",
     ]
     for name, c in aggregate["cases"].items():
         lines.append(
             f"| {name} | {1e3 * c['position_error_mean']:.3f} | "
+            f"{1e3 * c['predicted_position_error_mean']:.3f} | "
             f"{1e3 * c['velocity_error_mean']:.3f} | {100 * c['tube_coverage_min']:.1f} % |"
         )
     lines.append("")
@@ -468,10 +527,23 @@ def build_parser() -> argparse.ArgumentParser:
         default=list(DEFAULT_CASES),
         help=f"comma-separated, of {', '.join(CASES)} (default {','.join(DEFAULT_CASES)})",
     )
+    p.add_argument(
+        "--max-tilt",
+        type=float,
+        metavar="DEG",
+        help="keep the EE z-axis within DEG of its start direction (default: free)",
+    )
     p.add_argument("--runs", type=int, default=30, help="perturbed runs per case (default 30)")
     p.add_argument("--seed", type=int, default=0, help="seed of the payload draws")
     p.add_argument("--target-seed", type=int, default=1, help="seed of --random-targets")
     p.add_argument("--solver", default="gradient")
+    p.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default=EXPECTED,
+        help="OPT objective of the opt* cases (opt_wc* always use the paper's worst case) "
+        f"(default {EXPECTED})",
+    )
     p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
     p.add_argument(
         "--ray",
@@ -511,6 +583,8 @@ def main(argv=None) -> int:
         parser.error("--runs and --workers must be at least 1")
     if args.random_targets is not None and args.random_targets < 1:
         parser.error("--random-targets must be at least 1")
+    if args.max_tilt is not None and not 0 <= args.max_tilt <= 180:
+        parser.error(f"--max-tilt must be in [0, 180] degrees, got {args.max_tilt}")
     if args.attach and not args.ros:
         parser.error("--attach needs --ros")
     if args.ray and args.ros:

@@ -10,22 +10,34 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-# The paper's simulation figures (brief), mean final position error in m, by case.
+# The paper's simulation figures (brief), mean final position error in m, by case; its OPT
+# minimised the worst case (14), our opt_wc cases.
 PAPER = {
     ("tf", "init"): "0.012 (Traj1), 0.010 (Traj2)",
-    ("tf", "opt"): "0.008 (Traj1), 0.006 (Traj2)",
+    ("tf", "opt_wc"): "0.008 (Traj1), 0.006 (Traj2)",
     ("tf", "init_i"): "0.013 (10 random targets)",
-    ("tf", "opt_i"): "0.008 (10 random targets)",
+    ("tf", "opt_wc_i"): "0.008 (10 random targets)",
     ("tw", "init_i"): "0.014 m / 0.031 m/s",
-    ("tw", "opt_i"): "0.012 m / 0.023 m/s",
+    ("tw", "opt_wc_i"): "0.012 m / 0.023 m/s",
 }
-PAIRS = [("init", "opt"), ("init_i", "opt_i"), ("init_i_5s", "opt_i_5s")]
+# OPT cases against the INIT of the same gains
+PAIRS = [
+    ("init", "opt_wc"),
+    ("init", "opt"),
+    ("init_i", "opt_wc_i"),
+    ("init_i", "opt_i"),
+    ("init_i_5s", "opt_wc_i_5s"),
+    ("init_i_5s", "opt_i_5s"),
+]
 COLORS = {
     "init": "tab:blue",
+    "opt_wc": "tab:orange",
     "opt": "tab:red",
     "init_i": "tab:green",
+    "opt_wc_i": "tab:brown",
     "opt_i": "tab:purple",
     "init_i_5s": "tab:olive",
+    "opt_wc_i_5s": "tab:gray",
     "opt_i_5s": "tab:pink",
 }
 
@@ -37,9 +49,10 @@ def markdown(summary: dict) -> str:
         f"{summary['runs_per_case']} runs per case, seed {summary['seed']}"
         + (" (interrupted)" if summary["interrupted"] else ""),
         "",
-        "| case | runs | final position error mean ± std [mm] | max [mm] | velocity error "
-        "mean [mm/s] | tube radius at t̄ x, y, z [mm] | runs inside tube x, y, z | paper (sim) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | objective | runs | final position error mean ± std [mm] | predicted "
+        "[mm] | closest point [mm] | max [mm] | velocity error mean (predicted) [mm/s] | "
+        "tube radius at t̄ x, y, z [mm] | runs inside tube x, y, z | paper (sim) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     by_name = {c["case"]: c for c in summary["cases"]}
     for c in summary["cases"]:
@@ -47,9 +60,12 @@ def markdown(summary: dict) -> str:
         cover = ", ".join(f"{100 * f:.0f} %" for f in c["tube_coverage_xyz"])
         paper = PAPER.get((kind, c["case"]), "")
         rows.append(
-            f"| {c['case']} | {c['runs']} | {1e3 * c['position_error_mean']:.3f} ± "
-            f"{1e3 * c['position_error_std']:.3f} | {1e3 * c['position_error_max']:.3f} | "
-            f"{1e3 * c['velocity_error_mean']:.3f} | {tube} | {cover} | {paper} |"
+            f"| {c['case']} | {c.get('objective') or '—'} | {c['runs']} | "
+            f"{1e3 * c['position_error_mean']:.3f} ± {1e3 * c['position_error_std']:.3f} | "
+            f"{1e3 * c['predicted_position_error_mean']:.3f} | "
+            f"{1e3 * c['closest_error_mean']:.3f} | {1e3 * c['position_error_max']:.3f} | "
+            f"{1e3 * c['velocity_error_mean']:.3f} "
+            f"({1e3 * c['predicted_velocity_error_mean']:.3f}) | {tube} | {cover} | {paper} |"
         )
     rows.append("")
     for a, b in PAIRS:

@@ -157,7 +157,7 @@ class CampaignClient:
         self._configured = (integral, extra_time)
 
     # ---- planning --------------------------------------------------------------------------
-    def plan(self, spec: TrajectorySpec, q0, method: str, integral: bool, solver: str):
+    def plan(self, spec: TrajectorySpec, q0, method: str, integral: bool, solver: str, objective):
         """(trajectory, response) from /sens_planner/plan."""
         request = PlanTrajectory.Request(
             start_joints=np.asarray(q0, float).tolist(),
@@ -165,7 +165,10 @@ class CampaignClient:
             integral=integral,
             method=method,
             solver=solver,
+            objective=objective,
         )
+        if spec.max_tilt is not None:
+            request.limit_tilt, request.max_tilt = True, spec.max_tilt
         request.target.x, request.target.y, request.target.z = map(float, spec.target)
         if spec.tbar_kind == TBAR_WAYPOINT:
             request.tbar_kind = PlanTrajectory.Request.TBAR_WAYPOINT

@@ -32,6 +32,8 @@ def predicted_tubes(ev: Evaluation, spec: TrajectorySpec) -> dict:
         "tau_nominal": ev.rollout.u,
         "tau_radius": ev.torque_tube,
         "norm": ev.norm,
+        "mean_error": ev.mean_error,
+        "mean_velocity_error": ev.mean_velocity_error,
         "tube_at_tbar": ev.tube_at_tbar,
         "tbar": spec.tbar,
     }

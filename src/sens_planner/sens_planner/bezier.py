@@ -258,6 +258,14 @@ class PiecewiseBezier:
         M = np.kron(beta, np.eye(self.dim)[list(dims)])
         return M, np.broadcast_to(values.reshape(-1), (len(dims),)).copy()
 
+    def hold_zero(self, dims) -> tuple[np.ndarray, np.ndarray]:
+        """(M, b): s_k(t) = 0 at all times for k in dims (every control point of k is 0)."""
+        dims = sorted({int(k) for k in dims})
+        if not dims or dims[0] < 0 or dims[-1] >= self.dim:
+            raise ValueError(f"dims must be a non-empty subset of 0..{self.dim - 1}, got {dims}")
+        M = np.kron(np.eye(self.n_points), np.eye(self.dim)[dims])
+        return M, np.zeros(M.shape[0])
+
     def _cost_null_space(self, order: int) -> np.ndarray:
         """Orthonormal basis of {a : aᵀ H a = 0}: piecewise polynomials of degree < order."""
         d = self.degree

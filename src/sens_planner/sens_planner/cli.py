@@ -14,7 +14,7 @@ import numpy as np
 
 from .control_law import Gains
 from .payload import InvalidPayload, UncertainPayload
-from .planner import SOLVERS, Planner, PlannerConfig, PlanningError, Progress
+from .planner import OBJECTIVES, SOLVERS, Planner, PlannerConfig, PlanningError, Progress
 from .robot import READY_JOINTS
 from .trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
@@ -58,6 +58,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["init", "opt"], default="opt")
     p.add_argument("--solver", choices=sorted(SOLVERS), default="gradient")
     p.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default=PlannerConfig.objective,
+        help="OPT minimises the expected (mean) error at t̄, or the paper's worst case (14) "
+        f"(default {PlannerConfig.objective})",
+    )
+    p.add_argument(
+        "--max-tilt",
+        type=float,
+        metavar="DEG",
+        help="keep the EE z-axis within DEG of its start direction all along (default: free)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=PlannerConfig.workers,
+        help=f"processes for OPT's local searches (0: none; default {PlannerConfig.workers})",
+    )
+    p.add_argument(
         "--time-budget",
         type=float,
         default=PlannerConfig.time_budget,
@@ -99,34 +118,48 @@ def spec_from_args(args, start_position: np.ndarray) -> TrajectorySpec:
         velocity=velocity if kind == TBAR_WAYPOINT else None,
         segments=args.segments,
         degree=args.degree,
+        max_tilt=None if args.max_tilt is None else np.radians(args.max_tilt),
     )
 
 
 def run(args) -> dict:
     if not (np.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
+    if args.max_tilt is not None and not (0 <= args.max_tilt <= 180):
+        raise UsageError(f"--max-tilt must be in [0, 180] degrees, got {args.max_tilt}")
+    if not 0 <= args.workers <= 64:
+        raise UsageError(f"--workers must be in [0, 64], got {args.workers}")
     config = PlannerConfig(
         gains=Gains.paper(integral=args.integral),
         payload=UncertainPayload(),
         solver=args.solver,
+        objective=args.objective,
         time_budget=args.time_budget,
         max_iterations=args.max_iterations,
+        workers=args.workers,
     )
-    planner = Planner(config)
+    with Planner(config) as planner:
+        return _plan(args, planner)
+
+
+def _plan(args, planner: Planner) -> dict:
     q0 = np.asarray(args.start_joints if args.start_joints else READY_JOINTS, dtype=float)
     start_position, _ = planner.start_pose(q0)
     spec = spec_from_args(args, start_position)
     log = (lambda *a: None) if (args.quiet or args.json) else _stderr
     log(
-        f"planning {args.method.upper()} ({args.solver}, at most {args.max_iterations} "
-        f"iterations, {args.time_budget:g} s) ..."
+        f"planning OPT ({args.objective} objective, {args.solver}, at most "
+        f"{args.max_iterations} iterations per local search, {args.time_budget:g} s) ..."
         if args.method == "opt"
         else "planning INIT ..."
     )
 
     def progress(p: Progress):
+        if p.stage == "search":
+            log(f"  searched final postures: best start {p.cost:.4f} of INIT  {p.elapsed:6.1f} s")
+            return
         log(
-            f"  iteration {p.iteration:3d}  norm/INIT {p.cost:.4f}  "
+            f"  iteration {p.iteration:3d}  {args.objective}/INIT {p.cost:.4f}  "
             f"worst constraint {p.worst_constraint:+.3f}  {p.elapsed:6.1f} s"
         )
 
@@ -136,11 +169,18 @@ def run(args) -> dict:
     opt = args.method == "opt"
     return {
         "method": args.method,
+        "objective": args.objective,
+        "max_tilt_deg": args.max_tilt,
         "tbar": spec.tbar_kind,
         "t_bar": spec.tbar,
         "target": spec.target.tolist(),
         "norm_init": init_ev.norm,
         "norm_opt": ev.norm if opt else None,
+        "expected_error_init": init_ev.mean_error,
+        "expected_error_opt": ev.mean_error if opt else None,
+        "expected_velocity_error_init": init_ev.mean_velocity_error,
+        "expected_velocity_error_opt": ev.mean_velocity_error if opt else None,
+        "tilt_deg": float(np.degrees(ev.tilt)),
         "tube_radius_init": init_ev.tube_at_tbar[:3].tolist(),
         "tube_radius_opt": ev.tube_at_tbar[:3].tolist() if opt else None,
         "torque_margin": ev.torque_margin,
@@ -155,17 +195,25 @@ def run(args) -> dict:
 def print_table(r: dict) -> None:
     mm = lambda v: "  ".join(f"{1e3 * x:7.3f}" for x in v)  # noqa: E731
     print(f"t̄ = {r['tbar']} ({r['t_bar']:.3f} s), target {r['target']} m")
-    print(f"{'':10} {'norm (14)':>12}   tube radius at t̄ x, y, z [mm]")
-    print(f"{'INIT':10} {r['norm_init']:12.4e}   {mm(r['tube_radius_init'])}")
+    print(f"{'':10} {'mean error':>10} {'norm (14)':>12}   tube radius at t̄ x, y, z [mm]")
+    print(
+        f"{'INIT':10} {1e3 * r['expected_error_init']:7.3f} mm {r['norm_init']:12.4e}   "
+        f"{mm(r['tube_radius_init'])}"
+    )
     if r["norm_opt"] is not None:
-        print(f"{'OPT':10} {r['norm_opt']:12.4e}   {mm(r['tube_radius_opt'])}")
         print(
-            f"{'OPT/INIT':10} {r['norm_opt'] / r['norm_init']:12.3f}   "
+            f"{'OPT':10} {1e3 * r['expected_error_opt']:7.3f} mm {r['norm_opt']:12.4e}   "
+            f"{mm(r['tube_radius_opt'])}"
+        )
+        print(
+            f"{'OPT/INIT':10} {r['expected_error_opt'] / r['expected_error_init']:10.3f} "
+            f"{r['norm_opt'] / r['norm_init']:12.3f}   "
             + "  ".join(
                 f"{o / i:7.3f}"
                 for o, i in zip(r["tube_radius_opt"], r["tube_radius_init"], strict=True)
             )
         )
+    print("mean error: first-order prediction over the payload ellipsoid (uniform draws)")
     print(
         f"solve time {r['solve_seconds']:.1f} s; worst margins: torque {r['torque_margin']:.1%} "
         f"of the limit, joints {r['joint_margin']:.3f} rad; constraints "

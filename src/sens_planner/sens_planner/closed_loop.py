@@ -402,6 +402,17 @@ class ClosedLoop:
         ins[n_accum] = refs
         return cs.Function(f"rollout_{n_steps}", ins, accum(*mapped))
 
+    def nominal_states(self, x0, refs, R_ref, p_c, gains) -> np.ndarray:
+        """(N+1, nx) states of the nominal run (p = p_c) over refs (N, 18) from x0: the first
+        of `simulate`'s passes alone, ~1/8 of its work (the planner's screening)."""
+        refs = np.ascontiguousarray(refs, dtype=float)
+        x = np.empty((refs.shape[0] + 1, self.nx))
+        x[0] = x0
+        self._nominal_accumulator.run(
+            len(refs), 1, [x[0], refs, R_ref, p_c, gains, self.dt], [x[1:]]
+        )
+        return x
+
     def simulate(
         self,
         x0: np.ndarray,

@@ -1,26 +1,45 @@
 """INIT (17) and OPT (16): plan a Bézier reference whose closed-loop sensitivity is minimal at t̄.
 
-OPT searches the trajectories that satisfy M a = b, a = a_INIT + N z (N: orthonormal basis
-of the null space of M), for the smallest norm (14) of ᵡΠ_p(t̄), subject to the input tubes
-inside the torque limits and the joint tubes inside the joint limits at every time step.
-The constraints are aggregated into one smooth maximum (Kreisselmeier-Steinhauser), an
+Two objectives of ᵡΠ_p(t̄) (README, "Which objective"):
+  * "worst-case", the paper's norm (14): λmax(ᵡΠ W ᵡΠᵀ), the worst direction of the error
+    ellipsoid. At t_f that is the payload mass's vertical gravity, which no trajectory removes.
+  * "expected" (the default): the first-order expected squared error under the uniform
+    sampling of the ellipsoid that campaigns use, tr(ᵡΠ W ᵡΠᵀ) / (n_p + 2), on the position
+    (t_f), or on position and velocity·τ (t_w, τ = `velocity_time_scale` s). It is what users
+    measure, and the final posture can lower it by a third.
+
+A local solver started from INIT does not find a reorientation of a radian, so OPT is a global
+search (`search_starts`): final orientations are screened by the static offset their min-snap
+reference ends in, the best re-ranked on the sensitivity rollout, and local OPT runs from the
+best few, in worker processes. Local OPT searches the trajectories that satisfy M a = b,
+a = a_start + N z (N: orthonormal basis of the null space of M), for the smallest objective
+of ᵡΠ_p(t̄), subject to the input tubes inside the torque limits, the joint tubes inside the
+joint limits and the EE tilt within `max_tilt` at every time step. The constraints are
+aggregated into one smooth maximum (Kreisselmeier-Steinhauser), an
 upper bound of the true worst margin, so a feasible OPT is feasible step by step. Exact
 gradients come from reverse-mode AD through the whole rollout; for λmax with eigenvector v,
 ∂λ = vᵀ (∂A) v, which is the gradient of vᵀ ᵡΠ b for a fixed parameter direction b, so the
 cost's sweep runs through one sensitivity column (the closed loop's direction step) instead
-of all ten. Optimization rollouts use `plan_dt` (5 ms by default); every reported figure is
+of all ten; the trace is the sum of such terms over the rows (one sweep per row).
+Optimization rollouts use `plan_dt` (5 ms by default); every reported figure is
 re-evaluated on the 1 kHz loop that the controller runs.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import queue
+import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import casadi as cs
 import nlopt
 import numpy as np
+from scipy.stats import qmc
 
 from .bezier import affine_parametrization
 from .closed_loop import ClosedLoop, Rollout
@@ -28,8 +47,8 @@ from .control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
 from .dynamics import Dynamics
 from .payload import N_PARAMS, UncertainPayload
 from .robot import REACH_M, READY_JOINTS, SHOULDER_M
-from .trajectory import TBAR_FINAL, Trajectory, TrajectorySpec
-from .tubes import sensitivity_norm, tube_radii
+from .trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
+from .tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
 
 SOLVERS = {
     "gradient": nlopt.LD_SLSQP,
@@ -37,6 +56,8 @@ SOLVERS = {
     "ccsaq": nlopt.LD_CCSAQ,
     "cobyla": nlopt.LN_COBYLA,
 }
+WORST_CASE, EXPECTED = "worst-case", "expected"
+OBJECTIVES = (EXPECTED, WORST_CASE)
 
 
 # Where random targets are drawn (m, base frame): in front of the robot, table height and up.
@@ -51,6 +72,12 @@ def _algorithm(solver: str) -> int:
     return SOLVERS[solver]
 
 
+def _objective(objective: str) -> str:
+    if objective not in OBJECTIVES:
+        raise PlanningError(f"unknown objective {objective!r}; choose from {', '.join(OBJECTIVES)}")
+    return objective
+
+
 def norm_rows(spec: TrajectorySpec) -> slice:
     """Rows of X = [r_e, v_e] whose sensitivity the norm (14) measures at t̄.
 
@@ -60,6 +87,26 @@ def norm_rows(spec: TrajectorySpec) -> slice:
     return slice(0, 3) if spec.tbar_kind == TBAR_FINAL else slice(0, 6)
 
 
+def objective_weights(spec: TrajectorySpec, objective: str, time_scale: float) -> np.ndarray:
+    """Weights of the rows `norm_rows(spec)` of ᵡΠ(t̄) in the objective.
+
+    The expected error at t_w is E(‖Δr‖² + τ²‖Δv‖²): velocity rows weighted by τ (s). The
+    paper's worst case takes position and velocity as they are.
+    """
+    n = norm_rows(spec).stop
+    w = np.ones(n)
+    if objective == EXPECTED and n > 3:
+        w[3:] = time_scale
+    return w
+
+
+def objective_value(S: np.ndarray, W: np.ndarray, objective: str) -> float:
+    """The objective of a (weighted) sensitivity S (rows x 10)."""
+    if objective == WORST_CASE:
+        return float(sensitivity_norm(S, W))
+    return float(expected_squared_error(S, W))
+
+
 class PlanningError(ValueError):
     """A request the planner cannot satisfy (unreachable, infeasible limits, ...)."""
 
@@ -67,9 +114,10 @@ class PlanningError(ValueError):
 @dataclass(frozen=True)
 class Progress:
     iteration: int
-    cost: float  # norm at t̄ relative to INIT's
+    cost: float  # objective at t̄ relative to INIT's
     worst_constraint: float  # smooth max of the normalized constraints (<= 0: feasible)
     elapsed: float
+    stage: str = "opt"  # "search": screening final postures; "opt": local OPT
 
 
 @dataclass(frozen=True)
@@ -78,16 +126,26 @@ class PlannerConfig:
     payload: UncertainPayload = field(default_factory=UncertainPayload)
     exec_dt: float = CONTROL_PERIOD_S
     plan_dt: float = 5e-3
+    objective: str = EXPECTED
+    velocity_time_scale: float = 3.0  # s: τ of the expected objective at t_w (README)
     solver: str = "gradient"
-    max_iterations: int = 200
+    max_iterations: int = 30
     time_budget: float = 60.0  # s
     ftol_rel: float = 1e-5  # stop when an iteration improves the norm by less than this
     ks_rho: float = 200.0
     joint_margin: float = 0.05  # rad kept from each joint limit
-    # OPT's snap cost (17) may grow to this many times INIT's: without a bound the optimizer
-    # buys sensitivity with high-frequency references (snap x1000) that the 5 ms planning
-    # loop does not resolve and a real arm would not follow.
+    # OPT's snap cost (17) may grow to this many times its start's: without a bound the
+    # optimizer buys sensitivity with high-frequency references (snap x1000) that the 5 ms
+    # planning loop does not resolve and a real arm would not follow.
     max_snap_ratio: float = 25.0
+    # Global search: final orientations screened (quasi-random, up to max_rotation rad from
+    # the start's), re-ranked on the sensitivity rollout, local OPT starts (INIT among them
+    # when it ranks), and the worker processes that run them (0: in this process).
+    search_orientations: int = 256
+    search_rollouts: int = 12
+    search_starts: int = 2
+    max_rotation: float = 1.6
+    workers: int = 2
 
 
 @dataclass
@@ -97,11 +155,16 @@ class Evaluation:
     rollout: Rollout
     tbar_index: int
     norm: float  # (14) at t̄
+    expected: float  # E‖ΔX(t̄)‖² of the expected objective (weighted rows), m²
+    mean_error: float  # first-order E‖Δr(t̄)‖ over the ellipsoid, m
+    mean_velocity_error: float  # first-order E‖Δv(t̄)‖, m/s
     ee_tube: np.ndarray  # (N, 6) radii of [r_e, v_e]
     torque_tube: np.ndarray  # (N, 7)
     joint_tube: np.ndarray  # (N+1, 7)
     torque_margin: float  # min over t, i of (U_i - |u_i| - r_i) / U_i
     joint_margin: float  # min over t, i of the distance of q_i ± r_i to its limits, rad
+    tilt: float  # largest tilt of the reference's EE z-axis from its start direction, rad
+    tilt_ok: bool = True
 
     @property
     def tube_at_tbar(self) -> np.ndarray:
@@ -109,7 +172,10 @@ class Evaluation:
 
     @property
     def constraints_ok(self) -> bool:
-        return self.torque_margin >= 0 and self.joint_margin >= 0
+        return self.torque_margin >= 0 and self.joint_margin >= 0 and self.tilt_ok
+
+    def cost(self, objective: str) -> float:
+        return self.norm if objective == WORST_CASE else self.expected
 
 
 @dataclass
@@ -123,15 +189,37 @@ class PlanResult:
     solve_seconds: float
 
 
+# The tilt limit's check on the 1 kHz reference allows this much over the planned bound
+# (rad): the optimizer keeps it on the 5 ms samples of the reference.
+TILT_TOLERANCE = 1e-3
+
+
 class Planner:
-    """Frozen models + configuration; `init`, `evaluate` and `optimize` are the operations."""
+    """Frozen models + configuration; `init`, `evaluate` and `optimize` are the operations.
+
+    With `config.workers` > 0 the planner owns a pool of worker processes for the local
+    OPTs of the global search, started at the first OPT: `close()` (or `with`) stops it.
+    """
 
     def __init__(self, config: PlannerConfig | None = None, dynamics: Dynamics | None = None):
         self.config = config or PlannerConfig()
+        _objective(self.config.objective)
         self.dynamics = dynamics or Dynamics(payload_placement=self.config.payload.placement)
         self.robot = self.dynamics.robot
         self.exec_loop = ClosedLoop(self.dynamics, self.config.exec_dt)
         self.plan_loop = ClosedLoop(self.dynamics, self.config.plan_dt)
+        self._workers: _Workers | None = None
+
+    def close(self) -> None:
+        if self._workers is not None:
+            self._workers.close()
+            self._workers = None
+
+    def __enter__(self) -> Planner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # ---- problem set-up ------------------------------------------------------------------
     def start_pose(self, start_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -169,16 +257,21 @@ class Planner:
                 targets.append(target)
         return targets
 
-    def init(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
-        """INIT (17): minimum snap subject to M a = b, nominal torques checked on the 1 kHz loop."""
-        q0 = self.check(spec, start_joints)
-        _, R_ref = self.start_pose(q0)
+    def min_snap(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
+        """The minimum-snap reference of spec (17), unchecked; PlanningError if none."""
+        _, R_ref = self.start_pose(start_joints)
         spline = spec.spline()
         try:
             coeffs = spline.min_cost(*spec.constraints(spline))
         except ValueError as err:
             raise PlanningError(f"boundary conditions: {err}") from err
-        traj = Trajectory(spline, coeffs, q0, R_ref, spec, self.config.gains.integral, "init")
+        return Trajectory(
+            spline, coeffs, start_joints, R_ref, spec, self.config.gains.integral, "init"
+        )
+
+    def init(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
+        """INIT (17): minimum snap subject to M a = b, nominal torques checked on the 1 kHz loop."""
+        traj = self.min_snap(spec, self.check(spec, start_joints))
         ev = self.evaluate(traj)
         worst = np.abs(ev.rollout.u).max(axis=0) / self.robot.tau_max
         if worst.max() > 1.0:
@@ -192,17 +285,22 @@ class Planner:
     def evaluate(self, traj: Trajectory, dt: float | None = None) -> Evaluation:
         """Nominal closed loop of traj at dt (default: the 1 kHz execution loop) and its tubes."""
         loop = self.exec_loop if dt is None else ClosedLoop(self.dynamics, dt)
+        return self._evaluate_on(traj, loop)
+
+    def _evaluate_on(self, traj: Trajectory, loop: ClosedLoop) -> Evaluation:
         refs = traj.references(loop.dt)
         x0 = np.r_[traj.start_joints, np.zeros(loop.nx - self.robot.nq)]
         ro = loop.simulate(x0, refs, traj.reference_orientation, *self._law_inputs())
-        return self._evaluation(ro, int(round(traj.spec.tbar / loop.dt)), norm_rows(traj.spec))
+        if not (np.all(np.isfinite(ro.x)) and np.all(np.isfinite(ro.Pi))):
+            raise PlanningError("the nominal closed loop diverges on this reference")
+        return self._evaluation(ro, int(round(traj.spec.tbar / loop.dt)), traj)
 
     def _law_inputs(self):
         return self.config.payload.nominal, self.config.gains.vector()
 
-    def _evaluation(self, ro: Rollout, k_bar: int, rows: slice) -> Evaluation:
+    def _evaluation(self, ro: Rollout, k_bar: int, traj: Trajectory) -> Evaluation:
         W = self.config.payload.W
-        robot = self.robot
+        robot, spec = self.robot, traj.spec
         torque_tube = tube_radii(ro.Theta, W)
         joint_tube = tube_radii(ro.Pi[:, : robot.nq], W)
         torque_margin = np.min((robot.tau_max - np.abs(ro.u) - torque_tube) / robot.tau_max)
@@ -210,15 +308,24 @@ class Planner:
         joint_margin = np.min(
             np.minimum(q - joint_tube - robot.q_min, robot.q_max - q - joint_tube)
         )
+        rows = norm_rows(spec)
+        S = ro.XPi[k_bar]
+        weights = objective_weights(spec, EXPECTED, self.config.velocity_time_scale)
+        tilt = traj.max_tilt(ro.t[1] - ro.t[0])
         return Evaluation(
             rollout=ro,
             tbar_index=k_bar,
-            norm=float(sensitivity_norm(ro.XPi[k_bar, rows], W)),
+            norm=float(sensitivity_norm(S[rows], W)),
+            expected=float(expected_squared_error(weights[:, None] * S[rows], W)),
+            mean_error=mean_error(S[:3], W),
+            mean_velocity_error=mean_error(S[3:6], W),
             ee_tube=tube_radii(ro.XPi, W),
             torque_tube=torque_tube,
             joint_tube=joint_tube,
             torque_margin=float(torque_margin),
             joint_margin=float(joint_margin),
+            tilt=tilt,
+            tilt_ok=spec.max_tilt is None or tilt <= spec.max_tilt + TILT_TOLERANCE,
         )
 
     def plan(
@@ -238,21 +345,196 @@ class Planner:
         init_ev = self.evaluate(init)
         if init_ev.joint_margin < 0:
             raise PlanningError("INIT leaves the joint limits: choose another target or start")
+        if not init_ev.tilt_ok:  # max_tilt > 0 with a fixed final orientation beyond it
+            raise PlanningError(
+                f"INIT tilts the EE by {np.degrees(init_ev.tilt):.1f}° > max_tilt "
+                f"{np.degrees(spec.max_tilt):.1f}°: a final orientation within the limit"
+            )
         traj, ev = init, init_ev
         if method == "opt":
-            traj = self.optimize(init, solver, progress, should_stop, time_budget)
-            ev = self.evaluate(traj)
+            traj, ev = self.search(init, init_ev, solver, progress, should_stop, time_budget)
         solve_seconds = time.perf_counter() - start
+        objective = self.config.objective
         traj.info.update(
+            objective=objective,
             norm_init=init_ev.norm,
             norm=ev.norm,
+            cost_init=init_ev.cost(objective),
+            cost=ev.cost(objective),
+            expected_error_init=init_ev.mean_error,
+            expected_error=ev.mean_error,
             tube_radius=ev.tube_at_tbar[:3].tolist(),
             solve_seconds=solve_seconds,
             constraints_ok=ev.constraints_ok,
         )
         return PlanResult(init, traj, init_ev, ev, solve_seconds)
 
-    # ---- OPT -----------------------------------------------------------------------------
+    # ---- global search -------------------------------------------------------------------
+    def search(
+        self,
+        init: Trajectory,
+        init_ev: Evaluation | None = None,
+        solver: str | None = None,
+        progress: Callable[[Progress], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        time_budget: float | None = None,
+    ) -> tuple[Trajectory, Evaluation]:
+        """OPT: local OPT from the best starts (`starts`), the best result on the 1 kHz loop.
+
+        The result is the feasible trajectory of lowest objective among the local OPTs and
+        INIT (INIT when nothing is better), with its 1 kHz evaluation.
+        """
+        cfg = self.config
+        budget = cfg.time_budget if time_budget is None else time_budget
+        if not (np.isfinite(budget) and budget > 0):
+            raise PlanningError(f"time budget must be a positive number of s, got {budget}")
+        solver = solver or cfg.solver
+        _algorithm(solver)
+        start = time.perf_counter()
+        workers = self._worker_pool() if cfg.workers > 0 and cfg.search_starts > 1 else None
+        starts = self.starts(init, should_stop)
+        if progress is not None:
+            progress(Progress(0, starts[0][1], 1.0, time.perf_counter() - start, "search"))
+        remaining = max(budget - (time.perf_counter() - start), 1e-3)
+        if workers is not None:
+            results = workers.optimize(starts, solver, progress, should_stop, remaining, start)
+        else:
+            results = []
+            for k, (traj, scale) in enumerate(starts):
+                if should_stop is not None and should_stop():
+                    break
+                share = max(budget - (time.perf_counter() - start), 1e-3) / (len(starts) - k)
+                report = _scaled_progress(progress, scale, start)
+                results.append(self.optimize(traj, solver, report, should_stop, share))
+        init_ev = init_ev or self.evaluate(init)
+        best, best_ev = init, init_ev
+        objective = cfg.objective
+        for traj in results:
+            ev = self.evaluate(traj)
+            if ev.constraints_ok and ev.cost(objective) < best_ev.cost(objective):
+                best, best_ev = traj, ev
+        best.info.update(search_starts=len(starts))
+        return best, best_ev
+
+    def starts(
+        self, init: Trajectory, should_stop: Callable[[], bool] | None = None
+    ) -> list[tuple[Trajectory, float]]:
+        """The local OPTs' starts, best first, with their objective relative to INIT's.
+
+        Candidates: INIT, and the min-snap references to quasi-random final orientations
+        within `max_rotation` of the start's (about the z-axis only with max_tilt = 0). Stage
+        1 ranks them by the static offset K_s e = J_s B⁻¹ Δg where their nominal run stops
+        (at t̄), which needs only the nominal loop; stage 2 re-ranks the best on the
+        sensitivity rollout (plan_dt), keeping those that meet the constraints there.
+        A spec with a fixed final orientation leaves INIT as the only start.
+        """
+        cfg, spec = self.config, init.spec
+        if spec.final_orientation is not None or cfg.search_starts <= 1:
+            return [(init, 1.0)]
+        loop = self.plan_loop
+        q0, R_ref = init.start_joints, init.reference_orientation
+        # The min-snap reference is affine in the final orientation φ (b of M a = b is), and
+        # so are its samples: a(φ) = a_0 + Σ_k φ_k G_k, refs(φ) likewise, from 4 solves.
+        axes = [2] if spec.max_tilt == 0 else [0, 1, 2]
+        zero = self.min_snap(replace(spec, final_orientation=np.zeros(3)), q0)
+        G = np.array(
+            [
+                self.min_snap(replace(spec, final_orientation=np.eye(3)[k]), q0).coeffs
+                - zero.coeffs
+                for k in axes
+            ]
+        )
+
+        def samples(coeffs):
+            return replace(zero, coeffs=coeffs).references(loop.dt, until=spec.tbar)
+
+        refs_0, refs_G = samples(zero.coeffs), np.array([samples(g) for g in G])
+        c_max = -1.0 if spec.max_tilt is None else np.cos(spec.max_tilt)
+        candidates, refs = [init], [init.references(loop.dt, until=spec.tbar)]
+        for phi in self._orientations(spec):
+            r = refs_0 + np.tensordot(phi[axes], refs_G, 1)
+            if c_max > -1.0 and tilt_cosine(r[:, 3:6].T).min() < c_max - 1e-9:
+                continue
+            coeffs = zero.coeffs + phi[axes] @ G
+            phi_spec = replace(spec, final_orientation=phi)
+            candidates.append(replace(zero, coeffs=coeffs, spec=phi_spec, info={}))
+            refs.append(r)
+        # Stage 1: where each nominal run is at t̄, and the static offset's objective there.
+        x0 = np.r_[q0, np.zeros(loop.nx - self.robot.nq)]
+        p_c, gains = self._law_inputs()
+        q_bar = []
+        for r in refs:
+            if should_stop is not None and should_stop():
+                raise PlanningError("stopped")
+            q_bar.append(loop.nominal_states(x0, r[:-1], R_ref, p_c, gains)[-1, : self.robot.nq])
+        S = self._static_offsets(np.array(q_bar), R_ref)
+        W = cfg.payload.W
+        finite = np.all(np.isfinite(S), axis=(1, 2))  # a nominal run that diverged: no
+        static = np.array(
+            [
+                objective_value(s, W, cfg.objective) if f else np.inf
+                for s, f in zip(S, finite, strict=True)
+            ]
+        )
+        best = list(np.argsort(static)[: cfg.search_rollouts])
+        ranked = [candidates[i] for i in (best if 0 in best else [0, *best])]
+        # Stage 2: the objective on the sensitivity rollout, feasible candidates only.
+        scored = []
+        weights = objective_weights(spec, cfg.objective, cfg.velocity_time_scale)
+        for traj in ranked:
+            try:
+                ev = self._evaluate_on(traj, loop)
+            except PlanningError:  # diverges
+                continue
+            S_bar = weights[:, None] * ev.rollout.XPi[ev.tbar_index, norm_rows(spec)]
+            if traj is init or ev.constraints_ok:
+                scored.append((objective_value(S_bar, W, cfg.objective), traj))
+        init_value = next((v for v, t in scored if t is init), None)
+        if init_value is None:  # INIT diverges at plan_dt: nothing to rank against
+            return [(init, 1.0)]
+        scored.sort(key=lambda vt: vt[0])
+        return [(t, v / init_value) for v, t in scored[: cfg.search_starts]]
+
+    def _orientations(self, spec: TrajectorySpec) -> np.ndarray:
+        """Final rotation vectors to screen: a scrambled Sobol set in the ball |φ| ≤
+        max_rotation, or on the z-axis segment with max_tilt = 0 (same set every call)."""
+        n, r = self.config.search_orientations, self.config.max_rotation
+        u = qmc.Sobol(3, seed=0).random(n)
+        if spec.max_tilt == 0:
+            return np.c_[np.zeros((n, 2)), r * (2 * u[:, 0] - 1)]
+        direction = qmc.MultivariateNormalQMC(np.zeros(3), seed=0).random(n)
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        return direction * (r * np.cbrt(u[:, :1]))
+
+    @cached_property
+    def _static_offset_function(self) -> cs.Function:
+        """(q, R_ref, p_c, K_s) -> ∂e/∂p (3 x 10) of the static offset K_s e = J_s B⁻¹ Δg at q.
+
+        At rest the law (6) with the nominal p_c balances the true gravity when
+        (J_s B_c⁻¹)† K_s e = ... i.e. K_s e = J_s B_c⁻¹ (g(q, p) - g(q, p_c)) (BRIEF)."""
+        dyn, nq = self.dynamics, self.robot.nq
+        q, p = cs.SX.sym("q", nq), cs.SX.sym("p", N_PARAMS)
+        R_ref, K_s = cs.SX.sym("R_ref", 3, 3), cs.SX.sym("K_s", TASK_DIM)
+        J = dyn.task_jacobian_sx(q, R_ref)
+        dg = cs.jacobian(dyn.gravity_sx(q, p), p)
+        e = cs.solve(dyn.mass_matrix_sx(q, p), dg)
+        S = (J @ e)[:3, :] / K_s[:3]
+        return cs.Function("static_offset", [q, R_ref, p, K_s], [S])
+
+    def _static_offsets(self, q: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+        """Static-offset sensitivities (n, 3, 10) at the configurations q (n, nq)."""
+        n = len(q)
+        f = self._static_offset_function.map(n)
+        p_c, K_s = self.config.payload.nominal, self.config.gains.K_s
+        out = np.asarray(f(q.T, R_ref, p_c, K_s))  # (3, 10 n)
+        return out.reshape(3, n, N_PARAMS).transpose(1, 0, 2)
+
+    def _worker_pool(self) -> _Workers:
+        if self._workers is None:
+            self._workers = _Workers(self.config)
+        return self._workers
+
+    # ---- local OPT -----------------------------------------------------------------------
     def optimize(
         self,
         init: Trajectory,
@@ -261,7 +543,8 @@ class Planner:
         should_stop: Callable[[], bool] | None = None,
         time_budget: float | None = None,
     ) -> Trajectory:
-        """OPT (16) from INIT; returns the best feasible trajectory found (INIT if none better)."""
+        """Local OPT (16) from `init` (any start meeting its spec); the best feasible
+        trajectory found, or the start when nothing feasible is better."""
         cfg = self.config
         solver = solver or cfg.solver
         time_budget = cfg.time_budget if time_budget is None else time_budget
@@ -316,7 +599,8 @@ class Planner:
             opt.optimize(z0)
         except (nlopt.ForcedStop, nlopt.RoundoffLimited, RuntimeError):
             pass  # keep the best feasible point found so far
-        opt_traj = Trajectory(
+        final = init.spec.final_orientation
+        return Trajectory(
             init.spline,
             problem.coeffs(best["z"]),
             init.start_joints,
@@ -324,13 +608,32 @@ class Planner:
             init.spec,
             init.integral,
             "opt",
-            {"iterations": iteration, "solver": solver},
+            {
+                "iterations": iteration,
+                "solver": solver,
+                "final_orientation": None if final is None else final.tolist(),
+            },
         )
-        return opt_traj
+
+
+def _scaled_progress(progress, scale: float, start: float):
+    """progress of a local OPT whose start's objective is `scale` times INIT's: costs
+    reported relative to INIT, times from `start`."""
+    if progress is None:
+        return None
+    offset = time.perf_counter() - start
+
+    def report(p: Progress):
+        progress(Progress(p.iteration, p.cost * scale, p.worst_constraint, p.elapsed + offset))
+
+    return report
 
 
 class _OptProblem:
-    """The CasADi graph of OPT for one INIT: z -> (ᵡΠ_p(t̄), aggregated constraint)."""
+    """The CasADi graph of local OPT from one start: z -> (ᵡΠ_p(t̄), aggregated constraint).
+
+    The start is the min-snap reference of its spec (INIT, or a reoriented one of the search).
+    """
 
     def __init__(self, planner: Planner, init: Trajectory):
         cfg, robot = planner.config, planner.robot
@@ -340,9 +643,9 @@ class _OptProblem:
         M, b = spec.constraints(spline)
         _, N = affine_parametrization(M, b)
         # Decision variables w, whitened by the snap cost (17): with S = NᵀHN = V Λ Vᵀ and
-        # a = a_INIT + N V Λ^(-1/2) w, the snap cost is J_INIT + |w|² (INIT is its minimum),
-        # so a unit step in w is the same snap increase in every direction, and the bound
-        # J ≤ max_snap_ratio · J_INIT is the ball |w|² ≤ (max_snap_ratio - 1) J_INIT.
+        # a = a_start + N V Λ^(-1/2) w, the snap cost is J_start + |w|² (the start is its
+        # minimum), so a unit step in w is the same snap increase in every direction, and the
+        # bound J ≤ max_snap_ratio · J_start is the ball |w|² ≤ (max_snap_ratio - 1) J_start.
         H = spline.cost_matrix(4)
         lam, V = np.linalg.eigh(N.T @ H @ N)
         if lam[0] <= 1e-12 * lam[-1]:
@@ -388,7 +691,13 @@ class _OptProblem:
         q_hi = cs.DM(robot.q_max - cfg.joint_margin)
         q_lo = cs.DM(robot.q_min + cfg.joint_margin)
         g_joint = cs.vertcat((q + r_q - q_hi) / span, (q_lo - q + r_q) / span)
-        G = cs.vertcat(cs.vec(g_torque), cs.vec(g_joint))
+        G = [cs.vec(g_torque), cs.vec(g_joint)]
+        if spec.max_tilt is not None and 0 < spec.max_tilt < np.pi:
+            # The reference's tilt on every sample; the loop tracks it to 1e-6 (README).
+            c_max = np.cos(spec.max_tilt)
+            c = tilt_cosine(refs[3:6, :], cs)
+            G.append(cs.vec((c_max - c) / (1 - c_max)))
+        G = cs.vertcat(*G)
         g_max = cs.mmax(G)
         rho = cfg.ks_rho
         ks = g_max + cs.log(cs.sum1(cs.exp(rho * (G - g_max)))) / rho
@@ -414,8 +723,10 @@ class _OptProblem:
             "opt_cost_gradient", [z, v_sym, b_sym], [cs.gradient(value, z)]
         )
         self.W = cfg.payload.W
+        self.objective = cfg.objective
+        self.weights = objective_weights(spec, cfg.objective, cfg.velocity_time_scale)
         self._cache: dict = {}
-        self.norm_init = float(sensitivity_norm(self._eval(np.zeros(self.n_z))[0], self.W))
+        self.cost_start = self._value(self._eval(np.zeros(self.n_z))[0])
 
     def coeffs(self, z: np.ndarray) -> np.ndarray:
         return self.a_init + self.N @ z
@@ -427,20 +738,34 @@ class _OptProblem:
             self._cache = {key: (XPi, ks.item())}
         return self._cache[key]
 
+    def _value(self, XPi: np.ndarray) -> float:
+        return objective_value(self.weights[:, None] * XPi, self.W, self.objective)
+
     def cost(self, z: np.ndarray, with_grad: bool):
-        """Norm (14) at t̄ relative to INIT's, and its gradient."""
+        """The objective at t̄ relative to the start's, and its gradient.
+
+        Both are sums of terms vᵀ X b with X = diag(weights) ᵡΠ(t̄): λmax = vᵀ X W Xᵀ v
+        (∂λ = 2 vᵀ ∂X W Xᵀ v, v its eigenvector), tr(X W Xᵀ) = Σ_i e_iᵀ X W Xᵀ e_i.
+        """
         XPi, ks = self._eval(z)
         if not np.all(np.isfinite(XPi)):  # the loop diverged: far outside the feasible set
             return 1e6, (np.zeros(self.n_z) if with_grad else None)
-        A = XPi @ self.W @ XPi.T
-        lam, vecs = np.linalg.eigh(A)
-        cost = lam[-1] / self.norm_init
+        X = self.weights[:, None] * XPi
+        cost = self._value(XPi) / self.cost_start
         if not with_grad:
             return cost, None
-        v = vecs[:, -1]
-        b = 2.0 * self.W @ XPi.T @ v / self.norm_init  # ∂λ = 2 vᵀ ∂XΠ W XΠᵀ v
-        grad = self._cost_gradient(z, v, b)
-        return cost, np.asarray(grad).ravel()
+        if self.objective == WORST_CASE:
+            lam, vecs = np.linalg.eigh(X @ self.W @ X.T)
+            rows = vecs[:, -1:].T  # v
+            scale = 1.0
+        else:
+            rows = np.eye(X.shape[0])  # e_i
+            scale = 1.0 / (N_PARAMS + 2)
+        grad = np.zeros(self.n_z)
+        for v in rows:
+            b = 2.0 * scale * self.W @ X.T @ v / self.cost_start
+            grad += np.asarray(self._cost_gradient(z, self.weights * v, b)).ravel()
+        return cost, grad
 
     def smoothness(self, z: np.ndarray, with_grad: bool):
         """|w|² / radius² - 1 (<= 0: snap cost within max_snap_ratio of INIT's), gradient."""
@@ -463,3 +788,66 @@ class _OptProblem:
             self._reverse = self._forward.reverse(1)
         grad = self._reverse(z, XPi, ks, np.zeros_like(XPi), 1.0)
         return ks, np.asarray(grad).ravel()
+
+
+# ---- worker processes of the global search ---------------------------------------------------
+_worker_state: dict = {}
+
+
+def _worker_init(config: PlannerConfig, stop, progress) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
+    planner = Planner(replace(config, workers=0))
+    # Load the compiled code now (~3 s), while the parent screens the candidates: one
+    # problem's graph, built on Traj1 from the ready pose and dropped.
+    start, _ = planner.start_pose(READY_JOINTS)
+    _OptProblem(planner, planner.min_snap(TrajectorySpec.preset("traj1", start), READY_JOINTS))
+    _worker_state.update(planner=planner, stop=stop, progress=progress)
+
+
+def _worker_optimize(job: int, traj: Trajectory, solver: str, budget: float) -> Trajectory:
+    planner, stop, out = (_worker_state[k] for k in ("planner", "stop", "progress"))
+    return planner.optimize(traj, solver, lambda p: out.put((job, p)), stop.is_set, budget)
+
+
+class _Workers:
+    """Worker processes (spawned: no fork of a process with threads) that run local OPTs
+    for one PlannerConfig. A stop event and a progress queue reach them from the parent."""
+
+    def __init__(self, config: PlannerConfig):
+        ctx = multiprocessing.get_context("spawn")
+        self._stop, self._progress = ctx.Event(), ctx.Queue()
+        self._pool = ProcessPoolExecutor(
+            config.workers,
+            mp_context=ctx,
+            initializer=_worker_init,
+            initargs=(config, self._stop, self._progress),
+        )
+        for _ in range(config.workers):  # start loading the models now, not at the first OPT
+            self._pool.submit(int)
+
+    def optimize(self, starts, solver, progress, should_stop, budget, t0) -> list[Trajectory]:
+        self._stop.clear()
+        futures = [
+            self._pool.submit(_worker_optimize, k, traj, solver, budget)
+            for k, (traj, _) in enumerate(starts)
+        ]
+        reports = [_scaled_progress(progress, scale, t0) for _, scale in starts]
+        iterations = 0
+        while True:
+            running = not all(f.done() for f in futures)
+            if should_stop is not None and should_stop():
+                self._stop.set()
+            try:
+                job, p = self._progress.get(timeout=0.05 if running else 0)
+            except queue.Empty:
+                if running:
+                    continue
+                break  # all done and every report read
+            iterations += 1
+            if reports[job] is not None:
+                reports[job](replace(p, iteration=iterations))
+        return [f.result() for f in futures]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._pool.shutdown(wait=True, cancel_futures=True)

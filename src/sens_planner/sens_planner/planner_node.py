@@ -23,7 +23,7 @@ from sens_msgs.srv import PlanTrajectory
 from .control_law import NULL_SPACE_DAMPING, Gains
 from .messages import payload_from_msg, trajectory_to_msg, tube_to_msg
 from .payload import InvalidPayload, UncertainPayload
-from .planner import Planner, PlannerConfig, PlanningError, Progress
+from .planner import OBJECTIVES, Planner, PlannerConfig, PlanningError, Progress
 from .robot import READY_JOINTS
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
@@ -37,6 +37,8 @@ class PlannerNode(Node):
         self.declare_parameter("segments", 4)
         self.declare_parameter("degree", 7)
         self.declare_parameter("solver", "gradient")
+        self.declare_parameter("objective", PlannerConfig.objective)
+        self.declare_parameter("workers", PlannerConfig.workers)
         self.declare_parameter("time_budget", PlannerConfig.time_budget)
         self.declare_parameter("max_iterations", PlannerConfig.max_iterations)
         self.declare_parameter("plan_dt", PlannerConfig.plan_dt)
@@ -53,18 +55,25 @@ class PlannerNode(Node):
     def stop_solves(self):
         self._stopping.set()
 
+    def close(self):
+        """Stop the planners' worker processes."""
+        for planner in self._planners.values():
+            planner.close()
+
     def _param(self, name):
         return self.get_parameter(name).value
 
-    def _planner(self, integral: bool, payload: UncertainPayload) -> Planner:
-        """One Planner per (integral, payload) configuration, built on first use."""
-        key = (integral, payload.nominal.tobytes(), payload.delta.tobytes())
+    def _planner(self, integral: bool, payload: UncertainPayload, objective: str) -> Planner:
+        """One Planner per (integral, payload, objective) configuration, built on first use."""
+        key = (integral, payload.nominal.tobytes(), payload.delta.tobytes(), objective)
         if key not in self._planners:
             config = PlannerConfig(
                 gains=Gains.paper(integral, k_d=self._param("k_d")),
                 payload=payload,
                 plan_dt=self._param("plan_dt"),
+                objective=objective,
                 max_iterations=self._param("max_iterations"),
+                workers=self._param("workers"),
             )
             self._planners[key] = Planner(config)
         return self._planners[key]
@@ -83,7 +92,12 @@ class PlannerNode(Node):
             payload = UncertainPayload(nominal=nominal, delta=delta)
         else:
             payload = UncertainPayload()
-        planner = self._planner(request.integral, payload)
+        objective = request.objective or self._param("objective")
+        if objective not in OBJECTIVES:
+            raise PlanningError(
+                f"objective {objective!r} is unknown; choose from {', '.join(OBJECTIVES)}"
+            )
+        planner = self._planner(request.integral, payload, objective)
         q0 = np.asarray(request.start_joints if len(request.start_joints) else READY_JOINTS)
         start, _ = planner.start_pose(q0)
         waypoint = request.tbar_kind == PlanTrajectory.Request.TBAR_WAYPOINT
@@ -97,6 +111,7 @@ class PlannerNode(Node):
             velocity=[velocity.x, velocity.y, velocity.z] if waypoint else None,
             segments=self._param("segments"),
             degree=self._param("degree"),
+            max_tilt=request.max_tilt if request.limit_tilt else None,
         )
         method = request.method or "opt"
         solver = request.solver or self._param("solver")
@@ -113,6 +128,8 @@ class PlannerNode(Node):
         response.trajectory = trajectory_to_msg(result.trajectory, self.get_clock().now().to_msg())
         response.norm_init = result.init_evaluation.norm
         response.norm_opt = ev.norm
+        response.expected_error_init = result.init_evaluation.mean_error
+        response.expected_error_opt = ev.mean_error
         t = ev.rollout.t[: ev.ee_tube.shape[0]]
         response.ee_tube = tube_to_msg(EE_COMPONENTS, t, ev.rollout.X, ev.ee_tube)
         names = planner.robot.joint_names
@@ -125,7 +142,7 @@ class PlannerNode(Node):
             cost=p.cost,
             worst_constraint=p.worst_constraint,
             elapsed=p.elapsed,
-            stage="opt",
+            stage=p.stage,
         )
         self._progress.publish(msg)
 
@@ -142,6 +159,7 @@ def main(args=None):
     finally:
         node.stop_solves()
         executor.shutdown(timeout_sec=5.0)
+        node.close()
         node.destroy_node()
         rclpy.try_shutdown()
 

@@ -8,6 +8,8 @@ conditions:
   * t̄ = t_w < t_f: through the target with a velocity, r(t_w) = target, ṙ(t_w) = v_w,
     then stop anywhere, ṡ(t_f) = s̈(t_f) = 0;
   * final orientation free (the paper's choice) or fixed;
+  * with max_tilt = 0, the EE z-axis never tilts: only rotations about it (the others are
+    held at 0); a max_tilt > 0 is an inequality that the optimizer keeps (planner.py);
   * continuity of derivatives 0..4 (up to snap) at the segment junctions.
 """
 
@@ -42,6 +44,18 @@ PRESETS = {
 }
 
 
+def tilt_cosine(phi, lib=np):
+    """cos of the EE z-axis tilt from its start direction, for rotation vectors φ (3, N).
+
+    R_e = R_ref exp(φ), so the tilt is the angle between exp(φ) e_z and e_z:
+    cos = cos θ + (1 - cos θ) φ_z² / θ², written smooth at θ = 0 (θ² offset by 1e-12) so
+    that CasADi (lib=casadi) can differentiate it.
+    """
+    theta = lib.sqrt(phi[0, :] ** 2 + phi[1, :] ** 2 + phi[2, :] ** 2 + 1e-12)
+    sinc_half = lib.sin(theta / 2) / (theta / 2)
+    return lib.cos(theta) + 0.5 * sinc_half**2 * phi[2, :] ** 2
+
+
 @dataclass(frozen=True)
 class TrajectorySpec:
     """What a trajectory must do; `constraints()` turns it into M a = b."""
@@ -53,6 +67,8 @@ class TrajectorySpec:
     t_w: float | None = None  # s, with TBAR_WAYPOINT
     velocity: np.ndarray | None = None  # v_d(t_w), m/s, with TBAR_WAYPOINT
     final_orientation: np.ndarray | None = None  # rotation vector at t_f; None = free
+    # Largest angle (rad) of the EE z-axis from its start direction at any time; None = free.
+    max_tilt: float | None = None
     segments: int = 4
     degree: int = 7
 
@@ -80,6 +96,13 @@ class TrajectorySpec:
             if phi.shape != (3,) or not np.all(np.isfinite(phi)) or np.linalg.norm(phi) >= np.pi:
                 raise ValueError("final orientation must be a rotation vector of angle < π")
             object.__setattr__(self, "final_orientation", phi)
+        if self.max_tilt is not None:
+            if not (np.isfinite(self.max_tilt) and 0 <= self.max_tilt <= np.pi):
+                raise ValueError(f"max_tilt must be in [0, π] rad, got {self.max_tilt}")
+            object.__setattr__(self, "max_tilt", float(self.max_tilt))
+            if self.max_tilt == 0 and self.final_orientation is not None:
+                if np.linalg.norm(self.final_orientation[:2]) > 0:
+                    raise ValueError("a final orientation that tilts the EE with max_tilt = 0")
         if self.segments < 1 or self.degree < 5:
             raise ValueError("need at least 1 segment of degree >= 5 (continuity up to snap)")
 
@@ -123,7 +146,11 @@ class TrajectorySpec:
         else:
             rows.append(sp.fix(self.t_w, 0, self.target, dims=pos))
             rows.append(sp.fix(self.t_w, 1, self.velocity, dims=pos))
-        if self.final_orientation is not None:
+        if self.max_tilt == 0:
+            rows.append(sp.hold_zero(rot[:2]))
+            if self.final_orientation is not None:
+                rows.append(sp.fix(tf, 0, self.final_orientation[2], dims=rot[2:]))
+        elif self.final_orientation is not None:
             rows.append(sp.fix(tf, 0, self.final_orientation, dims=rot))
         return stack(*rows)
 
@@ -157,6 +184,12 @@ class Trajectory:
         """(N+1, 18): `at` t_k = k·dt for t_k in [0, until] (default t_f), both ends in."""
         until = self.duration if until is None else until
         return self.at(dt * np.arange(int(round(until / dt)) + 1), dt)
+
+    def max_tilt(self, dt: float = 1e-3) -> float:
+        """Largest tilt (rad) of the reference's EE z-axis from its start direction."""
+        times = np.arange(int(round(self.duration / dt)) + 1) * dt
+        phi = self.spline.evaluate(self.coeffs, times)[:, 3:6].T
+        return float(np.arccos(np.clip(tilt_cosine(phi), -1.0, 1.0)).max())
 
     def at(self, times: np.ndarray, dt: float) -> np.ndarray:
         """(len(times), 18): what a loop stepping every dt tracks at times: s_d and s̈_d at

@@ -1,4 +1,4 @@
-"""Ellipsoids (12)-(13), the sensitivity norm (14) and tube radii (15).
+"""Ellipsoids (12)-(13), the sensitivity norm (14), tube radii (15) and expected errors.
 
 A sensitivity S = ∂y/∂p (m x 10) maps the parameter ellipsoid Δpᵀ W⁻¹ Δp ≤ 1 onto the
 ellipsoid Δyᵀ (S W Sᵀ)⁻¹ Δy ≤ 1; its extent along component i is the tube radius
@@ -6,6 +6,8 @@ r_i = sqrt((S W Sᵀ)_ii), the largest |Δy_i| over the parameter ellipsoid (to 
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 
@@ -23,3 +25,31 @@ def sensitivity_norm(S: np.ndarray, W: np.ndarray) -> np.ndarray:
 def tube_radii(S: np.ndarray, W: np.ndarray) -> np.ndarray:
     """Tube radius of every component of y, (15): shape S.shape[:-1]."""
     return np.sqrt(np.einsum("...ij,jk,...ik->...i", S, W, S))
+
+
+def expected_squared_error(S: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """E‖S Δp‖² for Δp uniform inside the ellipsoid (11): tr(S W Sᵀ) / (n_p + 2).
+
+    A point u uniform in the unit ball of R^n has E[u uᵀ] = I / (n + 2), and the campaigns'
+    Δp = diag(δ_p) u, so E[Δp Δpᵀ] = W / (n_p + 2).
+    """
+    return np.trace(ellipsoid_matrix(S, W), axis1=-2, axis2=-1) / (S.shape[-1] + 2)
+
+
+@lru_cache(maxsize=4)
+def _unit_ball(n: int, dim: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal((n, dim))
+    u *= (rng.random((n, 1)) ** (1.0 / dim)) / np.linalg.norm(u, axis=1, keepdims=True)
+    u.flags.writeable = False
+    return u
+
+
+def mean_error(S: np.ndarray, W: np.ndarray, n_samples: int = 20000) -> float:
+    """First-order E‖S Δp‖ for Δp uniform inside the ellipsoid (11), W diagonal.
+
+    No closed form: a Monte Carlo mean over fixed draws of the unit ball (the same on every
+    call, so plans compare without noise; ~0.3 % standard error at 20 000 draws).
+    """
+    u = _unit_ball(n_samples, S.shape[-1])
+    return float(np.linalg.norm((u * np.sqrt(np.diag(W))) @ S.T, axis=1).mean())
