@@ -1,8 +1,12 @@
 """Compile CasADi Functions to C once and cache the shared objects on disk.
 
-The cache key is a hash of the serialized Function, so any change of the model, law, gains
-layout or code that builds it gives a new build, and an unchanged one is loaded in
-milliseconds. The cache lives in $SENSPLAN_CACHE (default ~/.cache/sensplan).
+The cache key is a hash of the serialized Function and of what the code is built for (the
+compiler, its version, and the target `-march=native` resolves to: the CPU and every
+instruction-set switch), so any change of the model, law, gains layout, code that builds it,
+compiler or CPU gives a new build, and an unchanged one is loaded in milliseconds. A cache
+shared between machines (a network home, a container image) never loads code built for
+another CPU. The cache lives in $SENSPLAN_CACHE (default ~/.cache/sensplan), read when a
+library is first looked up.
 
 `Accumulator` runs a compiled Function over N steps from C (as `mapaccum` does) reading and
 writing numpy arrays in place: a long run's outputs then cost no conversion from CasADi
@@ -12,6 +16,7 @@ than the run).
 `Batch` evaluates a compiled Function for many independent inputs, several at a time: the
 generated code is rewritten to GCC vector types (one SIMD lane per input, `LANES` of them),
 and a C driver gathers each block of inputs from numpy arrays and scatters its outputs.
+The number of lanes is the width of the CPU's vectors (`native_lanes`).
 """
 
 from __future__ import annotations
@@ -25,13 +30,39 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import cache
 from pathlib import Path
 
 import casadi as cs
 import numpy as np
 
-CACHE_DIR = Path(os.environ.get("SENSPLAN_CACHE", Path.home() / ".cache" / "sensplan"))
 CFLAGS = ("-O1", "-march=native")
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("SENSPLAN_CACHE", Path.home() / ".cache" / "sensplan"))
+
+
+@cache
+def build_target(flags: tuple[str, ...] = CFLAGS) -> str:
+    """What gcc builds for with `flags`: its version and machine, then every target option
+    as the flags resolve it (`-march=native` becomes this CPU's name and switches)."""
+    version = "".join(
+        subprocess.run(["gcc", arg], capture_output=True, text=True, check=True).stdout
+        for arg in ("--version", "-dumpmachine")
+    )
+    options = subprocess.run(
+        ["gcc", *flags, "-Q", "--help=target"], capture_output=True, text=True, check=True
+    ).stdout
+    return version + options
+
+
+def native_lanes(flags: tuple[str, ...] = CFLAGS) -> int:
+    """Doubles per SIMD lane group of `Batch` on the target: 4 with AVX (256-bit vectors),
+    else 2 (SSE2, every x86-64). Not 8 on AVX-512: the 1 kHz rollout took 2.2x as long with
+    8 lanes as with 4 on a Skylake-AVX512 (128 vs 59 ms, same load; register pressure)."""
+    enabled = set(re.findall(r"^\s+(-m[\w-]+)\s+\[enabled\]", build_target(flags), re.M))
+    return 4 if "-mavx" in enabled else 2
 
 
 # Step k of `<name>_accumulate`: inputs i < n_accum are the outputs i of step k-1 (arg0 at
@@ -158,9 +189,6 @@ def _call(c_function, counts: tuple[int, int], arrays, strides, outputs, nnz_out
         raise RuntimeError(f"{name} failed (flag {flag})")
 
 
-LANES = 4  # AVX2: four doubles a vector
-
-
 class Batch:
     """`function` evaluated for n independent inputs, `lanes` at a time in SIMD (see the top).
 
@@ -174,10 +202,11 @@ class Batch:
     def __init__(
         self,
         function: cs.Function,
-        lanes: int = LANES,
+        lanes: int | None = None,
         flags: tuple[str, ...] = CFLAGS,
         quiet: bool = False,
     ):
+        lanes = native_lanes(flags) if lanes is None else lanes
         library = _library(function, False, flags, quiet, batch_lanes=lanes)
         self.lanes = lanes
         self._c, self._nnz_in, self._nnz_out = _driver(function, library, "batch")
@@ -387,21 +416,20 @@ def _library(
     batch_lanes: int = 0,
 ) -> Path:
     """The shared object of function (built once, then found by content hash)."""
-    salt = f"{' '.join(flags)} reverse={reverse}"
+    salt = f"{' '.join(flags)} reverse={reverse} {build_target(flags)}"
     if accumulate:
         salt += _ACCUMULATE_C
     if batch_lanes:
         salt += f" batch={batch_lanes} " + _BATCH_SALT
     key = hashlib.sha256((function.serialize() + salt).encode()).hexdigest()[:16]
     name = function.name()
-    library = CACHE_DIR / f"{name}-{key}.so"
+    folder = cache_dir()
+    library = folder / f"{name}-{key}.so"
     if not library.exists():
-        CACHE_DIR.mkdir(parents=True, exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
         if not quiet:
-            print(
-                f"compiling {name} (once; cached in {CACHE_DIR}) ...", file=sys.stderr, flush=True
-            )
+            print(f"compiling {name} (once; cached in {folder}) ...", file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory() as tmp:
             source = Path(tmp) / f"{name}.c"
             generator = cs.CodeGenerator(source.name, {"with_header": False})
@@ -414,7 +442,7 @@ def _library(
                     out.write(_ACCUMULATE_C.replace("NAME", name))
             if batch_lanes:
                 source.write_text(_vectorize(source.read_text(), function, batch_lanes))
-            partial = CACHE_DIR / f".{library.name}.{os.getpid()}.tmp"
+            partial = folder / f".{library.name}.{os.getpid()}.tmp"
             subprocess.run(
                 ["gcc", *flags, "-shared", "-fPIC", "-o", str(partial), str(source), "-lm"],
                 check=True,

@@ -1,0 +1,105 @@
+"""Code generation: cache keys that name what the code was built for, the vector width of
+the CPU, and the rewrite of generated C to vector types on the shapes CasADi emits."""
+
+import casadi as cs
+import numpy as np
+import pytest
+
+from sens_planner import compiled
+from sens_planner.compiled import Batch, _split, _vector_expression, _vectorize, native_lanes
+
+
+def _probe():
+    x = cs.SX.sym("x", 2)
+    return cs.Function("cache_probe", [x], [cs.sin(x[0]) * x[1]])
+
+
+def test_cache_key_names_the_build_target(tmp_path, monkeypatch):
+    """The same function built for another compiler or CPU is another library, in the cache
+    folder $SENSPLAN_CACHE names when the library is looked up (not at import)."""
+    monkeypatch.setenv("SENSPLAN_CACHE", str(tmp_path))
+    here = compiled._library(_probe(), False, compiled.CFLAGS, quiet=True)
+    assert here.parent == tmp_path and here.exists()
+    assert compiled._library(_probe(), False, compiled.CFLAGS, quiet=True) == here  # cached
+    monkeypatch.setattr(compiled, "build_target", lambda flags: "gcc 99 -march=elsewhere")
+    there = compiled._library(_probe(), False, compiled.CFLAGS, quiet=True)
+    assert there != here and there.exists()
+
+
+@pytest.mark.parametrize(
+    "switches, lanes",
+    [
+        ({"-mavx512f": "enabled", "-mavx": "enabled"}, 4),  # 8 lanes measured slower
+        ({"-mavx512f": "disabled", "-mavx": "enabled"}, 4),
+        ({"-mavx512f": "disabled", "-mavx": "disabled", "-msse2": "enabled"}, 2),
+    ],
+)
+def test_vector_width_comes_from_the_target(monkeypatch, switches, lanes):
+    text = "gcc 12\nThe following options are target specific:\n" + "".join(
+        f"  {switch:28s}\t\t[{state}]\n" for switch, state in switches.items()
+    )
+    monkeypatch.setattr(compiled, "build_target", lambda flags: text)
+    assert native_lanes() == lanes
+
+
+def test_this_machines_target_is_resolved():
+    target = compiled.build_target()
+    assert "gcc" in target and "-march=" in target
+    assert native_lanes() in (2, 4)
+
+
+def test_batch_of_code_split_into_pieces_equals_the_scalar_code(rng):
+    """A body longer than one piece (locals carried between the C functions through w),
+    against CasADi's own evaluation; lanes of 2 and 8 whatever this CPU has."""
+    x = cs.SX.sym("x", 4)
+    y, acc = [], x[0]
+    for k in range(int(1.3 * compiled._PIECE)):
+        acc = cs.sin(acc) * x[k % 4] + 0.25 * x[(k + 1) % 4]
+        if k % 500 == 0:
+            y.append(acc)  # outputs written from several pieces
+    y.append(acc + x[0])  # x[0] read in the first and the last piece
+    f = cs.Function("batch_pieces", [x], [cs.vertcat(*y)])
+    n = 9
+    xs = rng.normal(size=(n, 4))
+    for lanes in (2, 8):
+        out = [np.empty((n, len(y)))]
+        Batch(f, lanes=lanes, quiet=True).run([xs], out)
+        for k in range(n):
+            assert np.array_equal(out[0][k], np.asarray(f(xs[k])).ravel())
+
+
+@pytest.mark.parametrize(
+    "rhs",
+    [
+        "casadi_sign(a1)",  # a helper the rewrite does not know
+        "erf(a2)",
+        "(a1?a2:a3)",  # a ternary with a nonzero else
+        "arg[0]? arg[1][2] : 0",  # another input's entry behind the guard
+        "(2.*a1+a2)",  # a compound expression
+        "a1[3]",
+    ],
+)
+def test_rewrite_refuses_forms_it_does_not_know(rhs):
+    with pytest.raises(NotImplementedError):
+        _vector_expression(rhs, 4, "probe")
+
+
+def test_rewrite_accepts_the_forms_casadi_emits():
+    assert (
+        _vector_expression("arg[1]? arg[1][3] : 0", 2, "p")
+        == "((vreal){arg[0][1][3], arg[1][1][3]})"
+    )
+    assert _vector_expression("-2.5e-03", 4, "p") == "VS(-2.5e-03)"
+    assert _vector_expression("(a1*a2)", 4, "p") == "(a1*a2)"
+    assert _vector_expression("(a1?a2:0)", 4, "p") == "vifz(a1,a2)"
+    assert _vector_expression("(a1<=a2)", 4, "p") == "vle(a1,a2)"
+    assert _vector_expression("casadi_sq(a3)", 4, "p") == "vsq(a3)"
+    assert _vector_expression("atan2(a1,a2)", 4, "p") == "vatan2(a1,a2)"
+
+
+def test_rewrite_refuses_code_it_cannot_map():
+    f = _probe()
+    with pytest.raises(NotImplementedError, match="one generated body"):
+        _vectorize("static int casadi_f1(...)\n", f, 4)
+    with pytest.raises(NotImplementedError, match="read before written"):
+        _split([("a1=(a2*a3);", "a1")])
