@@ -44,6 +44,10 @@ def test_plan_then_execute_lands_on_target(log_dir):
                 PlanTrajectory, "/sens_planner/plan", plan_request([0.4, float("nan"), 0.3])
             )
             assert not nan.success and nan.message
+            bogus = client.call(
+                PlanTrajectory, "/sens_planner/plan", plan_request(TARGET, objective="bogus")
+            )
+            assert not bogus.success and "objective" in bogus.message
             # A long solve does not block the node: a bad request is answered meanwhile.
             service = client.node.create_client(PlanTrajectory, "/sens_planner/plan")
             solving = service.call_async(plan_request(TARGET, "opt", time_budget=5.0))
@@ -60,7 +64,7 @@ def test_plan_then_execute_lands_on_target(log_dir):
             assert not solving.done() and answered_s < 2.0
             resp = client.future(solving, 120.0, "the OPT response")
             assert resp.success, resp.message
-            assert resp.norm_opt <= resp.norm_init
+            assert 0 < resp.expected_error_opt <= resp.expected_error_init
             names, times, nominal, radius = tube_from_msg(resp.ee_tube)
             assert names[:3] == ["x", "y", "z"] and radius.shape == (len(times), 6)
             assert np.allclose(nominal[-1, :3], TARGET, atol=1e-3)

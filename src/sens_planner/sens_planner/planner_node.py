@@ -23,7 +23,7 @@ from sens_msgs.srv import PlanTrajectory
 from .control_law import NULL_SPACE_DAMPING, Gains
 from .messages import payload_from_msg, trajectory_to_msg, tube_to_msg
 from .payload import InvalidPayload, UncertainPayload
-from .planner import OBJECTIVES, Planner, PlannerConfig, PlanningError, Progress
+from .planner import Planner, PlannerConfig, PlanningError, Progress
 from .robot import READY_JOINTS
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
@@ -92,11 +92,7 @@ class PlannerNode(Node):
             payload = UncertainPayload(nominal=nominal, delta=delta)
         else:
             payload = UncertainPayload()
-        objective = request.objective or self._param("objective")
-        if objective not in OBJECTIVES:
-            raise PlanningError(
-                f"objective {objective!r} is unknown; choose from {', '.join(OBJECTIVES)}"
-            )
+        objective = request.objective or self._param("objective")  # Planner checks it
         planner = self._planner(request.integral, payload, objective)
         q0 = np.asarray(request.start_joints if len(request.start_joints) else READY_JOINTS)
         start, _ = planner.start_pose(q0)
