@@ -21,9 +21,11 @@ def loop(dynamics):
     return ClosedLoop(dynamics, DT)
 
 
-def make_trajectory(dynamics, offset=(0.1, 0.25, -0.15), duration=2.2):
+def make_trajectory(dynamics, offset=(0.1, 0.25, -0.15), duration=2.2, segments=4):
     pos, R = (np.asarray(o) for o in dynamics.ee_pose(READY_JOINTS))
-    spec = TrajectorySpec(pos.ravel(), pos.ravel() + np.asarray(offset), duration)
+    spec = TrajectorySpec(
+        pos.ravel(), pos.ravel() + np.asarray(offset), duration, segments=segments
+    )
     spline = spec.spline()
     return Trajectory(spline, spline.min_cost(*spec.constraints(spline)), READY_JOINTS, R, spec)
 
@@ -144,7 +146,7 @@ def test_simulate_equals_casadis_own_rollout(dynamics, uncertain_payload):
     """simulate's three C passes (nominal states, SIMD-batched Jacobians on two threads, Π
     recursion) give what CasADi's mapaccum of the compiled sensitivity step gives."""
     loop = ClosedLoop(dynamics, DT)
-    traj = make_trajectory(dynamics, duration=0.3)
+    traj = make_trajectory(dynamics, duration=0.3, segments=2)
     refs = traj.references(DT)
     gains = Gains.paper(True).vector()
     p_c, R = uncertain_payload.nominal, traj.reference_orientation

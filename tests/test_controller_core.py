@@ -158,20 +158,20 @@ def test_without_idle_hold_a_run_starts_at_the_offered_state(dynamics):
     unanswered state, offered again with its stamp, starts the run; after the run, silence."""
     config = ControllerConfig(hold_when_idle=False, extra_time=0.0)
     core = TorqueController(config, dynamics=dynamics)
-    traj = _trajectory(dynamics, duration=0.01)
+    traj = _trajectory(dynamics, duration=0.2, segments=1)
     q, v = READY_JOINTS.copy(), np.zeros(7)
     assert core.update(0, q, v) is None  # idle: silent, but the state is known
     run = core.start(traj)
     tau, ref, _ = core.update(0, q, v)  # the re-offer of the same stamp starts the run
     assert ref[0] == 0.0 and run.t0_ns == 0
     assert core.update(0, q, v) is None  # now it was answered: no second command
-    for k in range(1, 11):
+    for k in range(1, 201):
         assert core.update(k * STEP_NS, q, v) is not None
     assert run.status == SUCCEEDED
-    assert core.update(11 * STEP_NS, q, v) is None  # finished: silent again
+    assert core.update(201 * STEP_NS, q, v) is None  # finished: silent again
     # Reconfiguring works between runs, not during one.
     core.configure(ControllerConfig(gains=Gains.paper(True), hold_when_idle=True))
-    assert core.update(12 * STEP_NS, q, v) is not None  # holds the final reference now
+    assert core.update(202 * STEP_NS, q, v) is not None  # holds the final reference now
     core.start(traj)
     with pytest.raises(ValueError, match="while a trajectory runs"):
         core.configure(config)
@@ -185,7 +185,7 @@ def test_a_reset_sim_is_answered_again_from_its_first_stamp(dynamics):
     assert core.update(0, q, v) is not None  # holding
     core.configure(ControllerConfig(hold_when_idle=False, extra_time=0.0))
     assert core.update(STEP_NS, q, v) is None  # idle and silent: the sim waits at 1 ms
-    run = core.start(_trajectory(dynamics, duration=0.01))
+    run = core.start(_trajectory(dynamics, duration=0.2, segments=1))
     assert core.update(0, q, v) is not None and run.t0_ns == 0  # reset: time 0 again
     assert core.update(0, q, v) is None  # its re-offer
 

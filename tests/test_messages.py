@@ -79,7 +79,7 @@ def _broken(traj, **changes) -> BezierTrajectory:
         ({"segment_durations": [], "control_points": []}, "empty"),
         ({"dimension": 3}, "dimension"),
         ({"degree": 4}, "degree"),
-        ({"segment_durations": [0.55, 0.55, 0.55, -0.55]}, "> 0"),
+        ({"segment_durations": [0.55, 0.55, 0.55, -0.55]}, r"outside \(0.1, 60\] s"),
         ({"segment_durations": [0.55, 0.55, math.nan, 0.55]}, "finite"),
         ({"control_points": [0.0] * 191}, "192"),
         ({"start_positions": [0.0] * 6}, "7 values"),

@@ -32,8 +32,10 @@ def test_select_payload():
     assert np.array_equal(select_payload(NOMINAL, 4, 11, n_samples=10), draws10[4])
     with pytest.raises(ValueError, match="outside"):
         select_payload(NOMINAL, 30, 11)
-    with pytest.raises(InvalidPayload, match="mass"):
+    with pytest.raises(ValueError, match=r"payload m = -1 kg is outside"):
         select_payload(np.r_[-1.0, NOMINAL[1:]])
+    with pytest.raises(InvalidPayload, match="triangle"):
+        select_payload(np.r_[NOMINAL[:4], 1e-3, 0, 0, 1e-3, 0, 0.1])
 
 
 def test_parse_command():

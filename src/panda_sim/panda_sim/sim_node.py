@@ -28,7 +28,7 @@ from sens_msgs.srv import SetPayload
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import HISTORY_QOS
 from sens_planner.robot import READY_JOINTS
-from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
+from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, answer, spin_node
 
 from .mujoco_model import PandaSim
 from .stepping import (
@@ -146,27 +146,27 @@ class SimNode(Node):
         self.diagnostics_pub.publish(msg)
 
     def on_set_payload(self, request, response):
-        try:
-            joints = self.sim.robot.check_joints(
-                request.reset_joints if len(request.reset_joints) else READY_JOINTS
-            )
-            payload = select_payload(
-                request.values, request.sample, request.seed, request.n_samples or self.n_samples
-            )
-            self.sim.set_payload(payload)
-            if request.reset:
-                self._reset(joints)
-        except ValueError as err:
-            response.success, response.message = False, str(err)
-            return response
+        return answer(self, "set_payload", response, lambda: self._set_payload(request, response))
+
+    def _set_payload(self, request, response) -> None:
+        joints = self.sim.robot.check_joints(
+            request.reset_joints if len(request.reset_joints) else READY_JOINTS
+        )
+        payload = select_payload(
+            request.values, request.sample, request.seed, request.n_samples or self.n_samples
+        )
+        self.sim.set_payload(payload)
+        if request.reset:
+            self._reset(joints)
         response.success, response.applied = True, payload.tolist()
         response.message = f"payload m = {payload[0]:.4f} kg" + (", reset" if request.reset else "")
-        return response
 
     def on_reset(self, request, response):
-        self._reset(None)
-        response.success, response.message = True, "reset to initial_joints, time 0"
-        return response
+        def work():
+            self._reset(None)
+            response.success, response.message = True, "reset to initial_joints, time 0"
+
+        return answer(self, "reset", response, work)
 
     def _reset(self, joints) -> None:
         self.run.reset(joints)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sens_planner.limits import N_SAMPLES, check_integer, check_payload
 from sens_planner.payload import UncertainPayload, check_physical
 
 from .mujoco_model import TIMESTEP, PandaSim
@@ -31,11 +32,12 @@ def select_payload(
 
     The campaign's draws are `UncertainPayload().sample(n_samples, default_rng(seed))`; the
     index depends on n_samples (the generator fills directions for all n first). Raises
-    ValueError (InvalidPayload) naming what is wrong.
+    ValueError (InvalidInput, InvalidPayload) naming what is wrong; n_samples is bounded
+    (limits.N_SAMPLES) before anything is drawn.
     """
     if sample < 0:
-        return check_physical(values)
-    n = n_samples or DEFAULT_CAMPAIGN_SIZE
+        return check_physical(check_payload(values)[0])
+    n = check_integer("n_samples", n_samples or DEFAULT_CAMPAIGN_SIZE, N_SAMPLES)
     if sample >= n:
         raise ValueError(f"sample index {sample} is outside the campaign's {n} draws")
     return UncertainPayload().sample(n, np.random.default_rng(seed))[sample]

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import limits
 from .control_law import Gains
 from .payload import InvalidPayload, UncertainPayload
 from .planner import SOLVERS, Planner, PlannerConfig, PlanningError, Progress
@@ -103,8 +104,8 @@ def spec_from_args(args, start_position: np.ndarray) -> TrajectorySpec:
 
 
 def run(args) -> dict:
-    if not (np.isfinite(args.duration) and args.duration > 0):
-        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
+    limits.TIME_BUDGET_S.check("--time-budget", args.time_budget)
+    limits.check_integer("--max-iterations", args.max_iterations, limits.MAX_ITERATIONS)
     config = PlannerConfig(
         gains=Gains.paper(integral=args.integral),
         payload=UncertainPayload(),

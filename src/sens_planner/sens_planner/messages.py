@@ -19,9 +19,10 @@ import pinocchio as pin
 
 from sens_msgs.msg import BezierTrajectory, PayloadParameters, Tube
 
+from . import limits
 from .bezier import PiecewiseBezier
 from .control_law import TASK_DIM
-from .payload import N_PARAMS, default_delta
+from .payload import default_delta
 from .robot import BASE_FRAME, EE_FRAME, Robot
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 
@@ -29,22 +30,13 @@ _TBAR_TO_MSG = {
     TBAR_FINAL: BezierTrajectory.TBAR_FINAL,
     TBAR_WAYPOINT: BezierTrajectory.TBAR_WAYPOINT,
 }
-_TBAR_FROM_MSG = {v: k for k, v in _TBAR_TO_MSG.items()}
+TBAR_FROM_MSG = {v: k for k, v in _TBAR_TO_MSG.items()}  # the defined tbar_kind values
 _TIME_TOL_S = 1e-6  # t̄ of a TBAR_FINAL message must equal t_f to this
 
 
 @lru_cache(maxsize=1)
 def _joint_names() -> tuple[str, ...]:
     return Robot().joint_names
-
-
-def _finite(name: str, values, size: int | None = None) -> np.ndarray:
-    arr = np.asarray(values, dtype=float).reshape(-1)
-    if size is not None and arr.size != size:
-        raise ValueError(f"{name}: expected {size} values, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: values must be finite (NaN or inf found)")
-    return arr
 
 
 def trajectory_to_msg(traj: Trajectory, stamp=None) -> BezierTrajectory:
@@ -84,17 +76,15 @@ def trajectory_from_msg(
         raise ValueError(f"trajectory EE frame must be {EE_FRAME!r}, got {msg.ee_frame!r}")
     if len(msg.segment_durations) == 0 or len(msg.control_points) == 0:
         raise ValueError("trajectory is empty (no segments or no control points)")
-    if msg.dimension != TASK_DIM:
-        raise ValueError(f"dimension must be {TASK_DIM} (position + rotation vector)")
-    durations = _finite("segment_durations", msg.segment_durations)
-    if np.any(durations <= 0):
-        raise ValueError("segment_durations must be > 0")
-    if msg.degree < 5:
-        raise ValueError(f"degree must be >= 5 (continuity up to snap), got {msg.degree}")
-    spline = PiecewiseBezier(int(msg.degree), tuple(durations), TASK_DIM)
-    coeffs = _finite("control_points", msg.control_points, spline.n_coeffs)
+    dimension = limits.check_choice("dimension", msg.dimension, {TASK_DIM: TASK_DIM})
+    durations = limits.check_segment_durations("segment_durations", msg.segment_durations)
+    degree = limits.check_integer("degree", msg.degree, limits.DEGREE)
+    spline = PiecewiseBezier(degree, durations, dimension)
+    coeffs = limits.check_vector(
+        "control_points", msg.control_points, spline.n_coeffs, limits.CONTROL_POINT
+    )
 
-    start = _finite("start_positions", msg.start_positions, len(names))
+    start = limits.check_vector("start_positions", msg.start_positions, len(names))
     if len(msg.joint_names):
         if sorted(msg.joint_names) != sorted(names):
             raise ValueError(f"joint_names must be {list(names)}, got {list(msg.joint_names)}")
@@ -102,19 +92,12 @@ def trajectory_from_msg(
         start = start[order]
 
     o = msg.reference_orientation
-    quat = _finite("reference_orientation", [o.x, o.y, o.z, o.w], 4)
-    if abs(np.linalg.norm(quat) - 1.0) > 1e-3:
-        raise ValueError(
-            f"reference_orientation must be a unit quaternion (|q| = {np.linalg.norm(quat):.4g})"
-        )
-    R_ref = pin.Quaternion(quat / np.linalg.norm(quat)).toRotationMatrix()
+    quat = limits.check_unit_quaternion("reference_orientation", [o.x, o.y, o.z, o.w])
+    R_ref = pin.Quaternion(quat).toRotationMatrix()
 
-    if msg.tbar_kind not in _TBAR_FROM_MSG:
-        raise ValueError(
-            f"tbar_kind must be TBAR_FINAL (0) or TBAR_WAYPOINT (1), got {msg.tbar_kind}"
-        )
-    kind, tf = _TBAR_FROM_MSG[msg.tbar_kind], spline.t_final
-    tbar = _finite("tbar", [msg.tbar], 1)[0]
+    kind = limits.check_choice("tbar_kind", msg.tbar_kind, TBAR_FROM_MSG)
+    tf = spline.t_final
+    tbar = limits.check_vector("tbar", [msg.tbar], 1)[0]
     if kind == TBAR_FINAL and abs(tbar - tf) > _TIME_TOL_S:
         raise ValueError(f"tbar ({tbar} s) of a TBAR_FINAL trajectory must be its duration {tf} s")
     tbar = tf if kind == TBAR_FINAL else tbar
@@ -141,20 +124,32 @@ def payload_to_msg(
     values: np.ndarray, delta: np.ndarray | None = None, frame_id: str = EE_FRAME
 ) -> PayloadParameters:
     """PayloadParameters of p (layout of payload.py); delta defaults to (10)'s half-widths."""
-    values = _finite("payload values", values, N_PARAMS)
-    delta = default_delta(values) if delta is None else _finite("payload delta", delta, N_PARAMS)
+    values, delta = limits.check_payload(values, delta)
+    delta = default_delta(values) if delta is None else delta
     return PayloadParameters(frame_id=frame_id, values=values.tolist(), delta=delta.tolist())
 
 
 def payload_from_msg(msg: PayloadParameters) -> tuple[np.ndarray, np.ndarray]:
-    """(values, delta) of a PayloadParameters; ValueError if not finite or delta < 0."""
+    """(values, delta) of a PayloadParameters, inside `limits.check_payload`'s ranges."""
     if msg.frame_id not in ("", EE_FRAME):
         raise ValueError(f"payload frame must be {EE_FRAME!r}, got {msg.frame_id!r}")
-    values = _finite("payload values", msg.values, N_PARAMS)
-    delta = _finite("payload delta", msg.delta, N_PARAMS)
-    if np.any(delta < 0):
-        raise ValueError("payload delta must be >= 0")
-    return values, delta
+    return limits.check_payload(msg.values, msg.delta)
+
+
+def plan_request_kind(request) -> str:
+    """The t̄ kind of a PlanTrajectory request, after checking every number it carries is
+    finite (used or not: NaN in an unused field is a malformed request) and the optional
+    duration and time budget (0 = the node's default) are inside their ranges."""
+    kind = limits.check_choice("tbar_kind", request.tbar_kind, TBAR_FROM_MSG)
+    limits.check_vector("start_joints", request.start_joints, len(request.start_joints))
+    t, v = request.target, request.velocity
+    limits.check_vector("target", [t.x, t.y, t.z], 3)
+    limits.check_vector("velocity", [v.x, v.y, v.z], 3)
+    limits.check_vector("t_w", [request.t_w], 1)
+    for name, allowed in (("duration", limits.DURATION_S), ("time_budget", limits.TIME_BUDGET_S)):
+        if getattr(request, name) != 0:
+            allowed.check(name, getattr(request, name))
+    return kind
 
 
 def tube_to_msg(names, times, nominal, radius) -> Tube:

@@ -21,10 +21,12 @@ from sens_msgs.msg import PlanProgress
 from sens_msgs.srv import PlanTrajectory
 
 from .control_law import NULL_SPACE_DAMPING, Gains
-from .messages import payload_from_msg, trajectory_to_msg, tube_to_msg
-from .payload import InvalidPayload, UncertainPayload
-from .planner import Planner, PlannerConfig, PlanningError, Progress
+from .limits import TIME_BUDGET_S
+from .messages import payload_from_msg, plan_request_kind, trajectory_to_msg, tube_to_msg
+from .payload import UncertainPayload
+from .planner import Planner, PlannerConfig, Progress
 from .robot import READY_JOINTS
+from .spinning import answer
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 EE_COMPONENTS = ("x", "y", "z", "vx", "vy", "vz")
@@ -70,15 +72,11 @@ class PlannerNode(Node):
         return self._planners[key]
 
     def _on_plan(self, request, response):
-        try:
-            self._solve(request, response)
-        except (PlanningError, InvalidPayload, ValueError) as err:
-            response.success, response.message = False, str(err)
-            self.get_logger().warning(f"plan refused: {err}")
-        return response
+        return answer(self, "plan", response, lambda: self._solve(request, response))
 
     def _solve(self, request, response):
-        if np.any(np.asarray(request.payload.values)):
+        kind = plan_request_kind(request)
+        if np.any(request.payload.values) or np.any(request.payload.delta):
             nominal, delta = payload_from_msg(request.payload)
             payload = UncertainPayload(nominal=nominal, delta=delta)
         else:
@@ -86,7 +84,7 @@ class PlannerNode(Node):
         planner = self._planner(request.integral, payload)
         q0 = np.asarray(request.start_joints if len(request.start_joints) else READY_JOINTS)
         start, _ = planner.start_pose(q0)
-        waypoint = request.tbar_kind == PlanTrajectory.Request.TBAR_WAYPOINT
+        waypoint = kind == TBAR_WAYPOINT
         velocity = request.velocity
         spec = TrajectorySpec(
             start_position=start,
@@ -100,7 +98,9 @@ class PlannerNode(Node):
         )
         method = request.method or "opt"
         solver = request.solver or self._param("solver")
-        budget = request.time_budget or self._param("time_budget")
+        budget = TIME_BUDGET_S.check(
+            "time_budget", request.time_budget or self._param("time_budget")
+        )
         planner.check(spec, q0, method, solver)  # refuse bad requests now, not after a solve
         with self._solve_lock:
             self.get_logger().info(f"planning {method} to {spec.target.tolist()} ({solver})")

@@ -18,6 +18,7 @@ import gc
 import os
 import signal
 import time
+import traceback
 from collections.abc import Callable
 
 import rclpy
@@ -96,3 +97,18 @@ def _spin(executor, node: Node, stop: list) -> None:
         elif wait > POLL_BEFORE_DEADLINE_S or not spun:
             executor.spin_once(timeout_sec=max(wait - POLL_BEFORE_DEADLINE_S, 0.0))
             spun = True
+
+
+def answer(node: Node, what: str, response, work: Callable[[], None]):
+    """`response` after `work()` fills it; no exception leaves a callback. A ValueError (a
+    refused request) answers success = false with its message; any other exception (a bug)
+    answers the same with its repr, and its traceback goes to the node's log."""
+    try:
+        work()
+    except ValueError as err:
+        response.success, response.message = False, str(err)
+        node.get_logger().warning(f"{what} refused: {err}")
+    except Exception as err:  # noqa: BLE001 - the node keeps serving
+        response.success, response.message = False, f"{what} failed: {err!r}"
+        node.get_logger().error(f"{what} failed:\n{traceback.format_exc()}")
+    return response

@@ -14,14 +14,19 @@ conditions:
 from __future__ import annotations
 
 import json
+import os
+import stat
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pinocchio as pin
 
+from . import limits
 from .bezier import PiecewiseBezier, stack
 from .control_law import TASK_DIM
+from .robot import READY_JOINTS
 
 FORMAT = "sensplan-trajectory"
 FORMAT_VERSION = 1
@@ -57,31 +62,32 @@ class TrajectorySpec:
     degree: int = 7
 
     def __post_init__(self):
-        for name in ("start_position", "target"):
-            value = np.asarray(getattr(self, name), dtype=float).reshape(-1)
-            if value.shape != (3,) or not np.all(np.isfinite(value)):
-                raise ValueError(f"{name} must be 3 finite numbers (m)")
-            object.__setattr__(self, name, value)
-        if not (np.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be a positive number of seconds, got {self.duration}")
-        if self.tbar_kind not in (TBAR_FINAL, TBAR_WAYPOINT):
-            raise ValueError(f"t̄ must be {TBAR_FINAL!r} or {TBAR_WAYPOINT!r}")
+        """Every field inside its range of `limits` (InvalidInput naming it otherwise)."""
+        start = limits.check_vector("start_position", self.start_position, 3)
+        object.__setattr__(self, "start_position", start)
+        object.__setattr__(self, "target", limits.check_target("target", self.target))
+        duration = limits.DURATION_S.check("duration", self.duration)
+        object.__setattr__(self, "duration", duration)
+        limits.check_choice("tbar_kind", self.tbar_kind, {TBAR_FINAL: 0, TBAR_WAYPOINT: 1})
+        segments = limits.check_integer("segments", self.segments, limits.SEGMENTS)
+        object.__setattr__(self, "segments", segments)
+        object.__setattr__(
+            self, "degree", limits.check_integer("degree", self.degree, limits.DEGREE)
+        )
+        limits.SEGMENT_DURATION_S.check("duration / segments", duration / segments)
         if self.tbar_kind == TBAR_WAYPOINT:
-            if self.t_w is None or not (0 < self.t_w < self.duration):
-                raise ValueError(f"t_w must lie strictly inside (0, {self.duration}) s")
-            velocity = np.asarray(
-                self.velocity if self.velocity is not None else np.zeros(3), float
-            ).reshape(-1)
-            if velocity.shape != (3,) or not np.all(np.isfinite(velocity)):
-                raise ValueError("velocity must be 3 finite numbers (m/s)")
-            object.__setattr__(self, "velocity", velocity)
+            t_w = limits.Range(0.0, duration, "s", low_open=True, high_open=True).check(
+                "t_w", self.t_w
+            )
+            velocity = np.zeros(3) if self.velocity is None else self.velocity
+            object.__setattr__(self, "t_w", t_w)
+            object.__setattr__(self, "velocity", limits.check_speed("velocity", velocity))
         if self.final_orientation is not None:
-            phi = np.asarray(self.final_orientation, dtype=float).reshape(-1)
-            if phi.shape != (3,) or not np.all(np.isfinite(phi)) or np.linalg.norm(phi) >= np.pi:
-                raise ValueError("final orientation must be a rotation vector of angle < π")
+            phi = limits.check_vector("final_orientation", self.final_orientation, 3)
+            limits.Range(0.0, np.pi, "rad", high_open=True).check(
+                "final_orientation angle", np.linalg.norm(phi)
+            )
             object.__setattr__(self, "final_orientation", phi)
-        if self.segments < 1 or self.degree < 5:
-            raise ValueError("need at least 1 segment of degree >= 5 (continuity up to snap)")
 
     @classmethod
     def preset(cls, name: str, start_position, **overrides) -> TrajectorySpec:
@@ -188,26 +194,39 @@ class Trajectory:
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> Trajectory:
-        if data.get("format") != FORMAT:
-            raise ValueError(f"not a {FORMAT} file")
-        if data.get("version") != FORMAT_VERSION:
-            raise ValueError(f"unsupported {FORMAT} version {data.get('version')}")
+    def from_dict(cls, data) -> Trajectory:
+        """The trajectory a decoded file describes; InvalidInput (a ValueError) naming the
+        field otherwise: the structure against FILE_SCHEMA, every value against `limits`."""
+        error = next(iter(_FILE_VALIDATOR.iter_errors(data)), None)
+        if error is not None:
+            where = error.json_path.removeprefix("$").lstrip(".") or "the file"
+            raise limits.InvalidInput(f"{FORMAT} file: {where}: {error.message}")
+        dimension = limits.check_choice("dimension", data["dimension"], {TASK_DIM: TASK_DIM})
+        durations = limits.check_segment_durations("segment_durations", data["segment_durations"])
         spline = PiecewiseBezier(
-            int(data["degree"]), tuple(data["segment_durations"]), int(data["dimension"])
+            limits.check_integer("degree", data["degree"], limits.DEGREE), durations, dimension
         )
-        coeffs = np.asarray(data["control_points"], dtype=float).reshape(-1)
-        if coeffs.size != spline.n_coeffs or not np.all(np.isfinite(coeffs)):
-            raise ValueError("control points do not match degree, segments and dimension")
-        quat = pin.Quaternion(np.asarray(data["reference_orientation_xyzw"], dtype=float))
-        quat.normalize()
+        coeffs = limits.check_vector(
+            "control_points", data["control_points"], spline.n_coeffs, limits.CONTROL_POINT
+        )
+        quat = limits.check_unit_quaternion(
+            "reference_orientation_xyzw", data["reference_orientation_xyzw"]
+        )
+        spec = TrajectorySpec(**data["spec"])
+        if abs(spec.duration - spline.t_final) > 1e-9 * spline.t_final:
+            raise limits.InvalidInput(
+                f"spec.duration = {spec.duration:g} s is not the sum of segment_durations "
+                f"({spline.t_final:g} s)"
+            )
         return cls(
             spline=spline,
             coeffs=coeffs,
-            start_joints=np.asarray(data["start_joints"], dtype=float),
-            reference_orientation=quat.toRotationMatrix(),
-            spec=TrajectorySpec(**data["spec"]),
-            integral=bool(data["integral_action"]),
+            start_joints=limits.check_vector(
+                "start_joints", data["start_joints"], READY_JOINTS.size
+            ),
+            reference_orientation=pin.Quaternion(quat).toRotationMatrix(),
+            spec=spec,
+            integral=data["integral_action"],
             method=data.get("method", "init"),
             info=data.get("info", {}),
         )
@@ -219,11 +238,85 @@ class Trajectory:
 
     @classmethod
     def load(cls, path: str | Path) -> Trajectory:
+        """Read a trajectory file: a regular file of at most MAX_FILE_BYTES (FIFOs, devices
+        and directories are refused before anything is read), then `from_dict`."""
         try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise ValueError(f"cannot read trajectory {path}: {err}") from err
+            text = _read_regular_file(Path(path), MAX_FILE_BYTES)
+            data = json.loads(text)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+            raise limits.InvalidInput(f"cannot read trajectory {path}: {err}") from err
         return cls.from_dict(data)
+
+
+MAX_FILE_BYTES = 1 << 20  # a 16-segment degree-15 trajectory is about 60 kB of JSON
+_NUMBERS = {"type": "array", "items": {"type": "number"}}
+_VECTOR3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+# The structure of a trajectory file (JSON Schema); the ranges are `limits`'.
+FILE_SCHEMA = {
+    "type": "object",
+    "required": [
+        "format",
+        "version",
+        "degree",
+        "segment_durations",
+        "dimension",
+        "control_points",
+        "start_joints",
+        "reference_orientation_xyzw",
+        "integral_action",
+        "spec",
+    ],
+    "additionalProperties": False,
+    "properties": {
+        "format": {"const": FORMAT},
+        "version": {"const": FORMAT_VERSION},
+        "method": {"type": "string"},
+        "integral_action": {"type": "boolean"},
+        "degree": {"type": "integer"},
+        "segment_durations": _NUMBERS,
+        "dimension": {"type": "integer"},
+        "control_points": {"type": "array"},  # nested (segment, point, dim): limits checks
+        "start_joints": _NUMBERS,
+        "reference_orientation_xyzw": {**_NUMBERS, "minItems": 4, "maxItems": 4},
+        "info": {"type": "object"},
+        "spec": {
+            "type": "object",
+            "required": ["start_position", "target"],
+            "additionalProperties": False,
+            "properties": {
+                "start_position": _VECTOR3,
+                "target": _VECTOR3,
+                "duration": {"type": "number"},
+                "tbar_kind": {"enum": [TBAR_FINAL, TBAR_WAYPOINT]},
+                "t_w": {"type": ["number", "null"]},
+                "velocity": {"anyOf": [_VECTOR3, {"type": "null"}]},
+                "final_orientation": {"anyOf": [_VECTOR3, {"type": "null"}]},
+                "segments": {"type": "integer"},
+                "degree": {"type": "integer"},
+            },
+        },
+    },
+}
+_FILE_VALIDATOR = jsonschema.Draft202012Validator(FILE_SCHEMA)
+
+
+def _read_regular_file(path: Path, max_bytes: int) -> str:
+    """The text of a regular file of at most max_bytes; OSError otherwise. Opened without
+    blocking, so a FIFO nobody writes to cannot stall the caller."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise OSError(f"not a regular file (mode {stat.filemode(info.st_mode)})")
+        if info.st_size > max_bytes:
+            raise OSError(f"{info.st_size} bytes, larger than the {max_bytes} allowed")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            data = f.read(max_bytes + 1)
+    finally:
+        os.close(fd)
+    if len(data) > max_bytes:
+        raise OSError(f"larger than the {max_bytes} bytes allowed")
+    return data.decode("utf-8")
 
 
 def _plain(value):
