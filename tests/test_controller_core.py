@@ -30,9 +30,9 @@ DT = 1e-3
 STEP_NS = 1_000_000
 
 
-def _trajectory(dynamics, duration=2.2, **kwargs) -> Trajectory:
+def _trajectory(dynamics, duration=2.2, offset=(0.1, 0.25, -0.15), **kwargs) -> Trajectory:
     pos, R = (np.asarray(o) for o in dynamics.ee_pose(READY_JOINTS))
-    spec = TrajectorySpec(pos.ravel(), pos.ravel() + [0.1, 0.25, -0.15], duration, **kwargs)
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + offset, duration, **kwargs)
     spline = spec.spline()
     return Trajectory(spline, spline.min_cost(*spec.constraints(spline)), READY_JOINTS, R, spec)
 
@@ -158,7 +158,7 @@ def test_without_idle_hold_a_run_starts_at_the_offered_state(dynamics):
     unanswered state, offered again with its stamp, starts the run; after the run, silence."""
     config = ControllerConfig(hold_when_idle=False, extra_time=0.0)
     core = TorqueController(config, dynamics=dynamics)
-    traj = _trajectory(dynamics, duration=0.2, segments=1)
+    traj = _trajectory(dynamics, duration=0.2, offset=(0.001, 0, 0), segments=1)
     q, v = READY_JOINTS.copy(), np.zeros(7)
     assert core.update(0, q, v) is None  # idle: silent, but the state is known
     run = core.start(traj)
@@ -185,7 +185,7 @@ def test_a_reset_sim_is_answered_again_from_its_first_stamp(dynamics):
     assert core.update(0, q, v) is not None  # holding
     core.configure(ControllerConfig(hold_when_idle=False, extra_time=0.0))
     assert core.update(STEP_NS, q, v) is None  # idle and silent: the sim waits at 1 ms
-    run = core.start(_trajectory(dynamics, duration=0.2, segments=1))
+    run = core.start(_trajectory(dynamics, duration=0.2, offset=(0.001, 0, 0), segments=1))
     assert core.update(0, q, v) is not None and run.t0_ns == 0  # reset: time 0 again
     assert core.update(0, q, v) is None  # its re-offer
 
@@ -205,3 +205,78 @@ def test_parameter_file_matches_the_declared_defaults():
     path = Path(__file__).resolve().parents[1] / "src/sens_controller/config/controller.yaml"
     values = yaml.safe_load(path.read_text())["sens_controller"]["ros__parameters"]
     assert values == {name: default for name, (default, _) in PARAMETERS.items()}
+
+
+# ---- a trajectory is checked against the arm before it moves it (issue #10) -------------------
+def _shifted(traj: Trajectory, dx: float) -> Trajectory:
+    """The same curve moved by dx along x (start joints unchanged)."""
+    points = traj.spline.control_points(traj.coeffs).copy()
+    points[..., 0] += dx
+    return Trajectory(
+        traj.spline, points.reshape(-1), traj.start_joints, traj.reference_orientation, traj.spec
+    )
+
+
+def test_a_curve_that_does_not_start_at_the_hand_is_refused(dynamics):
+    core = TorqueController(dynamics=dynamics)
+    traj = _trajectory(dynamics)
+    assert core.check_start(traj, READY_JOINTS) is None
+    # Was accepted (start joints match) and ran with a 523 mm error at 118 rad/s.
+    reason = core.check_start(_shifted(traj, 0.3), READY_JOINTS)
+    assert reason is not None and "the curve starts 300.0 mm and 0.000 rad from" in reason
+    assert core.check_start(_shifted(traj, 0.005), READY_JOINTS) is None  # within 10 mm
+
+
+def test_nominal_run_must_keep_the_arm_limits(dynamics):
+    core = TorqueController(dynamics=dynamics)
+    still = np.zeros(7)
+    assert core.check_motion(_trajectory(dynamics), READY_JOINTS, still) is None
+    fast = _trajectory(dynamics, duration=0.5, segments=2)  # 0.3 m in 0.5 s
+    reason = core.check_motion(fast, READY_JOINTS, still)
+    assert reason is not None and "its nominal run needs joint" in reason
+    assert "of the torque limit" in reason or "of the velocity limit" in reason
+    reason = core.check_motion(_shifted(_trajectory(dynamics), 0.008), READY_JOINTS, still)
+    assert reason is None  # 8 mm at the start: tracked, no violation
+    strict = TorqueController(ControllerConfig(max_tracking_error=0.005), dynamics=dynamics)
+    reason = strict.check_motion(_shifted(_trajectory(dynamics), 0.008), READY_JOINTS, still)
+    assert reason is not None and "off the curve at t = 0.000 s" in reason
+
+
+def test_tracking_error_and_joint_speed_abort_into_the_hold(dynamics):
+    core = TorqueController(dynamics=dynamics)
+    q, v = READY_JOINTS.copy(), np.zeros(7)
+    core.update(0, q, v)  # the current joints
+    run = core.start(_trajectory(dynamics))
+    k = 1
+    while run.status == RUNNING:  # the arm does not follow: the error grows to the bound
+        tau, ref, _ = core.update(k * STEP_NS, q, v)
+        k += 1
+    assert run.status == ABORTED and "tracking error" in run.outcome.message
+    assert 49.0 <= run.tracking_error * 1e3 <= 51.0 and ref is None
+    assert np.allclose(tau, core._hold(q, v))  # the state that aborted got the hold
+    run = core.start(_trajectory(dynamics))
+    core.update(k * STEP_NS, q, v)
+    fast = np.zeros(7)
+    fast[0] = 2.5  # joint 1's limit is 2.175 rad/s
+    tau, ref, _ = core.update((k + 1) * STEP_NS, q, fast)
+    assert (
+        run.status == ABORTED and "joint 1 at 2.500 rad/s, beyond its limit" in run.outcome.message
+    )
+    assert ref is None and np.allclose(tau, core._hold(q, fast))
+
+
+def test_a_non_finite_torque_is_never_returned(dynamics, monkeypatch):
+    core = TorqueController(dynamics=dynamics)
+    q, v = READY_JOINTS.copy(), np.zeros(7)
+    core.update(0, q, v)
+    run = core.start(_trajectory(dynamics))
+    step = core.step
+
+    def broken(*args):
+        tau, *rest = step(*args)
+        return (tau * np.nan, *rest)
+
+    monkeypatch.setattr(core, "step", broken)
+    tau, ref, _ = core.update(STEP_NS, q, v)
+    assert run.status == ABORTED and "non-finite torque" in run.outcome.message
+    assert np.all(np.isfinite(tau)) and ref is None

@@ -12,6 +12,7 @@ Every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMA
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -163,7 +164,7 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
             client.spin_until(lambda: client.states[-1][0] == 0, 2.0, "the reset state")
             bad = SetPayload.Request(values=[-1.0] + [0.0] * 9)
             response = client.call(SetPayload, "/panda_sim/set_payload", bad)
-            assert not response.success and "mass" in response.message
+            assert not response.success and "payload m = -1 kg" in response.message
             # Trigger reset after a step: back to time 0 and the initial joints.
             client.cmd_pub.publish(Float64MultiArray(data=[0.0] * 7))
             client.spin_until(lambda: client.states[-1][0] == STEP_NS, 2.0, "one step")
@@ -250,6 +251,88 @@ def test_invalid_goals_are_rejected(controller, dynamics, tmp_path):
     client.future(handle.cancel_goal_async(), 5.0, "cancel response")
     status, result = client.result(handle, 5.0, drive=fake.offer)
     assert status == GoalStatus.STATUS_CANCELED and "canceled" in result.message
+
+
+def _hostile_files(traj: Trajectory, tmp_path: Path) -> dict[str, Path]:
+    """Trajectory files from issue #10 that crashed (segfault, exit 1) or stalled the node."""
+    good = traj.to_dict()
+    contents = {
+        "null": None,
+        "list": [],
+        "string": "x",
+        "header only": {k: good[k] for k in ("format", "version")},
+        "null degree": {**good, "degree": None},
+        "empty spec": {**good, "spec": {}},
+        "extra-key spec": {**good, "spec": {**good["spec"], "colour": "red"}},
+        "dimension 3": {**good, "dimension": 3},
+        "dimension 7": {**good, "dimension": 7},
+    }
+    files = {}
+    for name, data in contents.items():
+        files[name] = tmp_path / f"{name.replace(' ', '_')}.json"
+        files[name].write_text(json.dumps(data))
+    os.mkfifo(tmp_path / "fifo")
+    files.update(fifo=tmp_path / "fifo", zero=Path("/dev/zero"), directory=tmp_path)
+    return files
+
+
+@pytest.mark.timeout(60)
+def test_hostile_goals_are_rejected_and_the_node_serves_on(controller, dynamics, tmp_path):
+    """Each goal is rejected within a bounded time, no command comes from it, and the node
+    answers the next state: it neither died nor stalled (a FIFO blocked it for 30 s)."""
+    client, fake = controller
+    traj = _traj1(dynamics)
+    goals = {
+        name: ExecuteTrajectory.Goal(trajectory_file=str(path))
+        for name, path in _hostile_files(traj, tmp_path).items()
+    }
+    shifted = trajectory_to_msg(traj)  # start joints right, the curve 0.3 m off the hand
+    shifted.control_points = [c + 0.3 * (i % 6 == 0) for i, c in enumerate(shifted.control_points)]
+    huge = trajectory_to_msg(traj)  # made the controller publish a NaN torque
+    huge.control_points = [1e300] * len(huge.control_points)
+    instant = trajectory_to_msg(traj)  # 1e-6 s: executed as a step, 319 mm error
+    instant.segment_durations = [2.5e-7] * 4
+    for name, msg in [("shifted", shifted), ("1e300", huge), ("1e-6 s", instant)]:
+        goals[name] = ExecuteTrajectory.Goal(trajectory=msg)
+    for name, goal in goals.items():
+        t0 = time.monotonic()
+        handle = client.future(client.action.send_goal_async(goal), 5.0, f"response to {name}")
+        assert not handle.accepted, name
+        assert time.monotonic() - t0 < 2.0, name
+        assert fake.offer() is not None, f"no answer after the {name} goal"
+    # The nominal run is checked too (on a worker thread): too fast for the torque limits.
+    assert not client.send(_fast_msg(dynamics)).accepted
+    assert fake.offer() is not None
+    # The node still executes a valid goal.
+    handle = client.send(trajectory_to_msg(traj))
+    assert handle.accepted
+    for _ in range(5):
+        assert fake.offer() is not None
+    client.future(handle.cancel_goal_async(), 5.0, "cancel response")
+    status, _ = client.result(handle, 5.0, drive=fake.offer)
+    assert status == GoalStatus.STATUS_CANCELED
+
+
+def _fast_msg(dynamics):
+    """0.3 m in 0.5 s: its nominal run needs more torque or speed than the Panda has."""
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(READY_JOINTS))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + [0.1, 0.25, -0.15], 0.5, segments=2)
+    spline = spec.spline()
+    traj = Trajectory(spline, spline.min_cost(*spec.constraints(spline)), READY_JOINTS, R, spec)
+    return trajectory_to_msg(traj)
+
+
+@pytest.mark.timeout(60)
+def test_tracking_error_aborts_into_the_hold(controller, dynamics):
+    """An arm that does not follow (the fake sim stays put) aborts at 50 mm of error."""
+    client, fake = controller
+    handle = client.send(trajectory_to_msg(_traj1(dynamics)))
+    assert handle.accepted
+    status, result = client.result(handle, 30.0, drive=fake.offer)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert "tracking error" in result.message and "max_tracking_error 50 mm" in result.message
+    tau = fake.offer()
+    assert np.allclose(tau, _hold_torque(dynamics, READY_JOINTS), atol=1e-9)
 
 
 @pytest.mark.timeout(30)

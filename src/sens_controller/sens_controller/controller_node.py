@@ -17,6 +17,8 @@ SingleThreadedExecutor at ~840 Hz (GIL and wait-set overhead).
 from __future__ import annotations
 
 import time
+import traceback
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -54,6 +56,9 @@ PARAMETERS = {  # name: (default, description)
     "extra_time": (0.0, "time tracked after t_f before the goal reports, s"),
     "start_tolerance": (0.02, "largest |start joints - current joints| accepted, rad"),
     "hold_when_idle": (True, "hold the arm while no trajectory runs (off: a lockstep sim waits)"),
+    "start_position_tolerance": (0.01, "largest |r_d(0) - r_e| of a goal's curve at its start, m"),
+    "start_orientation_tolerance": (0.05, "largest |phi_d(0) - phi_e| at the start, rad"),
+    "max_tracking_error": (0.05, "|r_d - r_e| that aborts a running goal (and refuses a plan), m"),
     PRIORITY_PARAMETER: (0, PRIORITY_HELP),
 }
 
@@ -72,6 +77,9 @@ def config_from(values: dict) -> ControllerConfig:
         "extra_time",
         "start_tolerance",
         "hold_when_idle",
+        "start_position_tolerance",
+        "start_orientation_tolerance",
+        "max_tracking_error",
     )
     return ControllerConfig(
         gains, np.asarray(values["payload_nominal"]), **{k: values[k] for k in rest}
@@ -102,6 +110,8 @@ class ControllerNode(Node):
             cancel_callback=lambda _: CancelResponse.ACCEPT,
         )
         self.tick = Future()  # completed (and renewed) at 20 Hz: wakes running goals
+        self._checker = ThreadPoolExecutor(1, thread_name_prefix="goal_check")
+        self._checked: dict[int, Trajectory] = {}  # id(goal request) -> its checked trajectory
         self.create_timer(FEEDBACK_PERIOD_S, self.on_tick)
 
     def on_set_parameters(self, parameters) -> SetParametersResult:
@@ -111,7 +121,7 @@ class ControllerNode(Node):
         values.update({p.name: p.value for p in parameters if p.name in PARAMETERS})
         try:
             self.core.configure(config_from(values))
-        except (ValueError, TypeError) as err:
+        except Exception as err:  # noqa: BLE001 - a refused value, never a dead node
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
@@ -119,7 +129,12 @@ class ControllerNode(Node):
     def on_joint_state(self, msg: JointState) -> None:
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         q, v = self._ordered(msg)
-        out = self.core.update(stamp_ns, q, v)
+        try:
+            out = self.core.update(stamp_ns, q, v)
+        except Exception:  # noqa: BLE001 - a bug stops the run, not the node
+            self.get_logger().error(f"joint state failed:\n{traceback.format_exc()}")
+            self.core.abort("controller error (see the log)")
+            return
         self.last_state_wall = time.monotonic()
         if out is None:
             return
@@ -152,15 +167,29 @@ class ControllerNode(Node):
             return Trajectory.load(goal.trajectory_file)
         return trajectory_from_msg(goal.trajectory, self.names)
 
-    def on_goal(self, goal) -> GoalResponse:
+    async def on_goal(self, goal) -> GoalResponse:
+        """Accept a goal whose trajectory is well formed, starts at the arm and whose nominal
+        run keeps the arm's limits (`TorqueController.check_motion`, on a worker thread while
+        this one keeps answering joint states); the checked trajectory is what `execute` runs."""
         try:
             traj = self._trajectory(goal)
             reason = self.core.check(traj)
+            if reason is None:
+                work = self._checker.submit(
+                    self.core.check_motion, traj, self.core.last_q, self.core.last_v
+                )
+                while not work.done():
+                    await self.tick
+                reason = work.result()
         except ValueError as err:
             reason = f"invalid trajectory: {err}"
+        except Exception as err:  # noqa: BLE001 - a refused goal, never a dead node
+            self.get_logger().error(f"goal check failed:\n{traceback.format_exc()}")
+            reason = f"goal check failed: {err!r}"
         if reason is not None:
             self.get_logger().warning(f"goal rejected: {reason}")
             return GoalResponse.REJECT
+        self._checked[id(goal)] = traj
         return GoalResponse.ACCEPT
 
     def on_tick(self) -> None:
@@ -168,9 +197,18 @@ class ControllerNode(Node):
         tick.set_result(None)
 
     async def execute(self, goal_handle):
+        try:
+            return await self._execute(goal_handle)
+        except Exception as err:  # noqa: BLE001 - the goal ends, the node goes on
+            self.get_logger().error(f"goal failed:\n{traceback.format_exc()}")
+            self.core.abort(f"controller error: {err!r}")
+            goal_handle.abort()
+            return ExecuteTrajectory.Result(message=f"controller error: {err!r}")
+
+    async def _execute(self, goal_handle):
         result = ExecuteTrajectory.Result()
         try:
-            traj = self._trajectory(goal_handle.request)
+            traj = self._checked.pop(id(goal_handle.request))
             run = self.core.start(traj)
         except ValueError as err:
             goal_handle.abort()

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import casadi as cs
 import numpy as np
+import pinocchio as pin
 
 from sens_planner.closed_loop import ClosedLoop
 from sens_planner.compiled import compiled
@@ -50,6 +51,9 @@ class ControllerConfig:
     extra_time: float = 0.0  # s tracked after t_f before the run reports
     start_tolerance: float = 0.02  # rad, |q_start - q| per joint
     hold_when_idle: bool = True  # answer states with the damping hold while no run is running
+    start_position_tolerance: float = 0.01  # m, |r_d(0) - r_e(q)| at the start
+    start_orientation_tolerance: float = 0.05  # rad, |φ_d(0) - φ_e(q)| at the start
+    max_tracking_error: float = 0.05  # m, |r_d - r_e| beyond which a run aborts
 
     def __post_init__(self):
         object.__setattr__(self, "payload_nominal", check_physical(self.payload_nominal))
@@ -59,6 +63,11 @@ class ControllerConfig:
         for name in ("hold_damping", "extra_time", "start_tolerance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")
+        for name in ("start_position_tolerance", "start_orientation_tolerance"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0")
+        if not self.max_tracking_error > 0:
+            raise ValueError("max_tracking_error must be > 0 m")
 
 
 @dataclass
@@ -103,7 +112,7 @@ class TorqueController:
     def __init__(self, config: ControllerConfig | None = None, dynamics: Dynamics | None = None):
         self.config = config or ControllerConfig()
         self.dynamics = dynamics or Dynamics()
-        loop = ClosedLoop(self.dynamics, self.config.control_period)
+        self.loop = loop = ClosedLoop(self.dynamics, self.config.control_period)
         self.law = loop.law.function  # the one control law, built once
         # One call per state: the law's Function applied symbolically (same expression graph)
         # and the closed loop's EE state X = [r_e, v_e], compiled to C (cached on disk): at
@@ -120,12 +129,15 @@ class TorqueController:
             )
         )
         self.nq = loop.nq
-        self.tau_max = self.dynamics.robot.tau_max
+        robot = self.dynamics.robot
+        self.tau_max, self.v_max = robot.tau_max, robot.v_max
+        self.q_min, self.q_max = robot.q_min, robot.q_max
         self.run: Run | None = None  # running, or holding its final reference
         self.configure(self.config)
         self.last_stamp_ns: int | None = None
         self.answered_ns: int | None = None  # stamp of the last state given a command
         self.last_q: np.ndarray | None = None  # last valid joint positions
+        self.last_v: np.ndarray | None = None  # and velocities
 
     def configure(self, config: ControllerConfig) -> None:
         """Use `config` from the next state on (gains, p_c and periods are inputs of the
@@ -140,7 +152,8 @@ class TorqueController:
 
     def reset(self) -> None:
         """Forget the run and the last state: the next state starts an independent history."""
-        self.run, self.last_stamp_ns, self.answered_ns, self.last_q = None, None, None, None
+        self.run, self.last_stamp_ns, self.answered_ns = None, None, None
+        self.last_q = self.last_v = None
 
     # ---- runs ------------------------------------------------------------------------------
     def check(self, traj: Trajectory) -> str | None:
@@ -152,18 +165,74 @@ class TorqueController:
         return self.check_start(traj, self.last_q)
 
     def check_start(self, traj: Trajectory, q: np.ndarray) -> str | None:
-        """Why `traj` cannot start from joints q, or None."""
+        """Why `traj` cannot start from joints q, or None: its start joints, and the start of
+        the curve itself, s_d(0), against the EE pose at q (position and rotation vector
+        relative to the trajectory's R_ref)."""
+        cfg = self.config
         start = np.asarray(traj.start_joints, dtype=float).reshape(-1)
         if start.shape != (self.nq,) or not np.all(np.isfinite(start)):
             return f"start joints must be {self.nq} finite values"
         far = np.abs(start - q)
-        if far.max() > self.config.start_tolerance:
+        if far.max() > cfg.start_tolerance:
             j = int(far.argmax())
             return (
                 f"start joints are {far[j]:.4f} rad from the current joints on joint {j + 1} "
-                f"(tolerance {self.config.start_tolerance} rad)"
+                f"(tolerance {cfg.start_tolerance} rad)"
+            )
+        pos, R = (np.asarray(o) for o in self.dynamics.ee_pose(q))
+        s0 = traj.sample([0.0])[0]
+        dr = float(np.linalg.norm(s0[:3] - pos.ravel()))
+        dphi = float(np.linalg.norm(s0[3:TASK_DIM] - pin.log3(traj.reference_orientation.T @ R)))
+        if dr > cfg.start_position_tolerance or dphi > cfg.start_orientation_tolerance:
+            return (
+                f"the curve starts {dr * 1e3:.1f} mm and {dphi:.3f} rad from the EE pose "
+                f"(tolerance {cfg.start_position_tolerance * 1e3:g} mm, "
+                f"{cfg.start_orientation_tolerance:g} rad)"
             )
         return None
+
+    def check_motion(self, traj: Trajectory, q: np.ndarray, v: np.ndarray) -> str | None:
+        """Why the nominal closed loop of `traj` from (q, v) leaves the arm's limits, or None.
+
+        `ClosedLoop.simulate` rolls out the law at p_c over [0, t_f] (the planner's own
+        discretisation); every state and torque must be finite, |u| <= tau_max, |q̇| <=
+        v_max, q inside its limits and |r_d - r_e| <= max_tracking_error. About 8 ms per s
+        of trajectory (compiled C; the ctypes call releases the GIL).
+        """
+        cfg = self.config
+        refs = traj.references(cfg.control_period)
+        x0 = np.r_[q, v, np.zeros(TASK_DIM)]
+        gains = cfg.gains.vector()
+        ro = self.loop.simulate(
+            x0, refs, traj.reference_orientation, cfg.payload_nominal, gains, cfg.payload_nominal
+        )
+        if not (np.all(np.isfinite(ro.x)) and np.all(np.isfinite(ro.u))):
+            return "its nominal run is not finite"
+        checks = [
+            ("torque", np.abs(ro.u) / self.tau_max, "of the torque limit"),
+            ("speed", np.abs(ro.v) / self.v_max, "of the velocity limit"),
+            ("position", self._joint_range_use(ro.q), "of the joint range"),
+        ]
+        for what, use, of in checks:
+            k, j = np.unravel_index(int(np.argmax(use)), use.shape)
+            if use[k, j] > 1.0:
+                return (
+                    f"its nominal run needs joint {j + 1} {what} at {use[k, j]:.0%} {of} "
+                    f"(t = {ro.t[k]:.3f} s)"
+                )
+        error = np.linalg.norm(refs[:, :3] - ro.X[:, :3], axis=1)
+        if error.max() > cfg.max_tracking_error:
+            k = int(error.argmax())
+            return (
+                f"its nominal run is {error[k] * 1e3:.0f} mm off the curve at t = {ro.t[k]:.3f} s "
+                f"(max_tracking_error {cfg.max_tracking_error * 1e3:g} mm)"
+            )
+        return None
+
+    def _joint_range_use(self, q: np.ndarray) -> np.ndarray:
+        """|q - mid| / half range per joint: > 1 outside the limits."""
+        mid, half = (self.q_max + self.q_min) / 2, (self.q_max - self.q_min) / 2
+        return np.abs(q - mid) / half
 
     def start(self, traj: Trajectory) -> Run:
         """Begin `traj` at the next joint state; ValueError with the reason if it cannot."""
@@ -215,7 +284,7 @@ class TorqueController:
             if self.last_q is None:
                 return None
             return self._idle(self.last_q, np.zeros(self.nq))
-        self.last_q = q
+        self.last_q, self.last_v = q, v
         tracking = self.run is not None and self.run.t0_ns is not None
         if tracking and stamp_ns < previous:
             self.abort("joint state time went backwards (simulator reset?)")
@@ -257,6 +326,10 @@ class TorqueController:
         tau, z_next, s, X = (np.asarray(o).ravel() for o in out)
         run.z, run.t = z_next, t
         run.tracking_error = float(np.linalg.norm(ref[:3] - s[:3]))
+        reason = self._fault(run, v, tau)
+        if reason is not None:  # before any command of this state goes out
+            self.abort(reason)
+            return self._idle(q, v)
         if run.status == RUNNING:
             tbar = run.traj.spec.tbar
             if abs(t - tbar) < run.nearest_tbar[0]:
@@ -264,6 +337,22 @@ class TorqueController:
             if t >= run.end_time - 0.5 * cfg.control_period:
                 run.finish(SUCCEEDED, self._outcome(run))
         return np.clip(tau, -self.tau_max, self.tau_max), np.r_[t, ref], np.r_[t, X]
+
+    def _fault(self, run: Run, v: np.ndarray, tau: np.ndarray) -> str | None:
+        """Why the run must stop at this state (a non-finite torque, a joint faster than its
+        limit, the EE farther than max_tracking_error from the reference), or None."""
+        if not np.all(np.isfinite(tau)):
+            return "the law gave a non-finite torque"
+        fast = np.abs(v) / self.v_max
+        if fast.max() > 1.0:
+            j = int(fast.argmax())
+            return f"joint {j + 1} at {v[j]:.3f} rad/s, beyond its limit {self.v_max[j]:.3f} rad/s"
+        if not run.tracking_error <= self.config.max_tracking_error:
+            return (
+                f"tracking error {run.tracking_error * 1e3:.1f} mm beyond max_tracking_error "
+                f"{self.config.max_tracking_error * 1e3:g} mm"
+            )
+        return None
 
     @staticmethod
     def _outcome(run: Run) -> Outcome:

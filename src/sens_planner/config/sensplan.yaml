@@ -38,6 +38,9 @@ sens_controller:          # controller_node: law (6)-(7) with the paper's gains
     extra_time: 0.0       # s tracked after t_f before the goal reports
     start_tolerance: 0.02 # rad
     hold_when_idle: true  # false: between runs a lockstep sim stands still (experiments)
+    start_position_tolerance: 0.01     # m, largest |r_d(0) - r_e| of a goal's curve at the start
+    start_orientation_tolerance: 0.05  # rad, largest |phi_d(0) - phi_e| at the start
+    max_tracking_error: 0.05           # m, |r_d - r_e| that aborts a goal (and refuses a plan)
     thread_priority: 0   # > 0: SCHED_FIFO priority (real time; needs rtprio rights)
 
 sens_planner:             # planner_node: /sens_planner/plan

@@ -64,6 +64,11 @@ class Rollout:
     def q(self) -> np.ndarray:
         return self.x[:, : self.nq]
 
+    @property
+    def v(self) -> np.ndarray:
+        """Joint velocities (N+1, nq), rad/s."""
+        return self.x[:, self.nq : 2 * self.nq]
+
 
 _SHARED: weakref.WeakKeyDictionary[Dynamics, dict] = weakref.WeakKeyDictionary()
 _SHARED_LOCK = threading.RLock()
@@ -334,6 +339,10 @@ class ClosedLoop:
         return Accumulator(self.nominal_step)
 
     @_per_dynamics
+    def _plant_accumulator(self) -> Accumulator:
+        return Accumulator(self.step)
+
+    @_per_dynamics
     def _jacobians_batch(self) -> Batch:
         return Batch(self.step_jacobians)
 
@@ -420,11 +429,13 @@ class ClosedLoop:
         N = refs.shape[0]
         x0 = np.asarray(x0, dtype=float)
         t = self.dt * np.arange(N + 1)
-        if p is not None:
-            f = self.rollout_function(N, sensitivity=False)
-            out = f(x0, refs.T, R_ref, p, p_c, gains, self.dt)
-            xs, us, Xs = (o.full() for o in out)
-            return Rollout(t, np.vstack([x0, xs.T]), us.T, Xs.T)
+        if p is not None:  # one C loop of the plant's step (no per-length build)
+            x, u = np.empty((N + 1, self.nx)), np.empty((N, self.nq))
+            X = np.empty((N, EE_STATE_DIM))
+            x[0] = x0
+            inputs = [x0, refs, R_ref, p, p_c, gains, self.dt]
+            self._plant_accumulator.run(N, 1, inputs, [x[1:], u, X])
+            return Rollout(t, x, u, X)
         # Three C loops write straight into numpy arrays: the nominal states (sequential,
         # an eighth of the work), the Jacobians at every state (independent: SIMD lanes), and
         # the cheap recursion of Π. Pipelined over chunks of steps on two threads: chunk c's
