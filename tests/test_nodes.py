@@ -165,6 +165,9 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
             bad = SetPayload.Request(values=[-1.0] + [0.0] * 9)
             response = client.call(SetPayload, "/panda_sim/set_payload", bad)
             assert not response.success and "payload m = -1 kg" in response.message
+            huge = SetPayload.Request(sample=3, n_samples=2**32 - 1)  # was a 320 GiB MemoryError
+            response = client.call(SetPayload, "/panda_sim/set_payload", huge)
+            assert not response.success and "n_samples = 4.29497e+09 is outside" in response.message
             # Trigger reset after a step: back to time 0 and the initial joints.
             client.cmd_pub.publish(Float64MultiArray(data=[0.0] * 7))
             client.spin_until(lambda: client.states[-1][0] == STEP_NS, 2.0, "one step")

@@ -9,15 +9,30 @@ import time
 import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, Vector3
 from ros_harness import Client, claim_domains, processes
 
+from sens_msgs.msg import PayloadParameters
 from sens_msgs.srv import PlanTrajectory
 from sens_planner.messages import trajectory_from_msg, tube_from_msg
 from sens_planner.trajectory import PRESETS
 
 (DOMAIN,) = claim_domains(1)
 TARGET = PRESETS["traj1"]["target"]
+NAN = float("nan")
+HOSTILE_REQUESTS = [
+    ({"duration": 1e300}, "duration = 1e+300 s is outside (0.1, 60] s"),
+    ({"duration": 1e6}, "duration = 1e+06 s is outside"),
+    ({"duration": 1e-6}, "duration = 1e-06 s is outside"),
+    ({"tbar_kind": 2}, "tbar_kind = 2 is not one of 0, 1"),
+    ({"tbar_kind": 255}, "tbar_kind = 255 is not one of 0, 1"),
+    ({"t_w": NAN}, "t_w[0] = nan is not finite"),
+    ({"velocity": Vector3(x=NAN)}, "velocity[0] = nan is not finite"),
+    ({"tbar_kind": 1, "t_w": 1.0, "velocity": Vector3(x=1e300)}, "velocity[0] = 1e+300 m/s"),
+    ({"time_budget": 1e9}, "time_budget = 1e+09 s is outside (0, 600] s"),
+    ({"payload": PayloadParameters(values=[1e300] + [0.0] * 9)}, "payload m = 1e+300 kg"),
+    ({"payload": PayloadParameters(delta=[1e300] + [0.0] * 9)}, "payload m = 0 kg"),
+]
 
 
 def plan_request(target, method="init", **fields):
@@ -44,6 +59,15 @@ def test_plan_then_execute_lands_on_target(log_dir):
                 PlanTrajectory, "/sens_planner/plan", plan_request([0.4, float("nan"), 0.3])
             )
             assert not nan.success and nan.message
+            # Requests that crashed the node (OverflowError, MemoryError), were planned
+            # although absurd, or were refused with "Eigenvalues did not converge" (#10).
+            for fields, words in HOSTILE_REQUESTS:
+                resp = client.call(
+                    PlanTrajectory, "/sens_planner/plan", plan_request(TARGET, **fields)
+                )
+                assert not resp.success and words in resp.message, (fields, resp.message)
+            base = client.call(PlanTrajectory, "/sens_planner/plan", plan_request([0.0, 0.0, 0.0]))
+            assert not base.success and "inside the base column" in base.message
             # A long solve does not block the node: a bad request is answered meanwhile.
             service = client.node.create_client(PlanTrajectory, "/sens_planner/plan")
             solving = service.call_async(plan_request(TARGET, "opt", time_budget=5.0))
