@@ -33,7 +33,7 @@ from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 from sens_msgs.srv import SetPayload  # noqa: E402
 from sens_planner.closed_loop import ClosedLoop  # noqa: E402
 from sens_planner.control_law import Gains  # noqa: E402
-from sens_planner.messages import trajectory_to_msg  # noqa: E402
+from sens_planner.messages import effort_command, trajectory_to_msg  # noqa: E402
 from sens_planner.payload import NOMINAL, UncertainPayload  # noqa: E402
 from sens_planner.robot import READY_JOINTS  # noqa: E402
 from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
@@ -55,9 +55,36 @@ def _traj1(dynamics, offset=(0.1, 0.25, -0.15), start=READY_JOINTS, duration=2.2
     return Trajectory(spline, coeffs, np.asarray(start, float), R, spec)
 
 
+class Noise:
+    """Garbage on /effort_commands from a second publisher, as issue #10 sent it (NaN, wrong
+    sizes), plus well-formed commands for no current state (unstamped, an earlier stamp, a
+    later one), a burst of 5 every `period_s`. It wedged the lockstep loop: it took the
+    controller's place in the sim's one-deep queue."""
+
+    def __init__(self, client: Client, period_s: float = 0.02):
+        self.client, self.period_s, self.sent, self._last = client, period_s, 0, 0.0
+
+    def __call__(self) -> None:
+        if time.monotonic() - self._last < self.period_s:
+            return
+        self._last = time.monotonic()
+        stamp = self.client.states[-1][0] if self.client.states else 0
+        for bad in (
+            effort_command([math.nan] * 7, stamp),
+            effort_command([1.0] * 3, stamp),
+            Float64MultiArray(data=[50.0] * 7),
+            effort_command([50.0] * 7, stamp - STEP_NS),
+            effort_command([50.0] * 7, stamp + 5 * STEP_NS),
+        ):
+            self.client.cmd_pub.publish(bad)
+            self.sent += 1
+
+
 # ---- (a) lockstep sim + controller -----------------------------------------------------------
-@pytest.mark.timeout(60)
-def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir):
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("noise", [False, True], ids=["quiet", "noise on effort_commands"])
+def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir, noise):
+    """With noise the run is the same, to round-off: no garbage command ever stepped the sim."""
     traj = _traj1(dynamics)
     sim = ("panda_sim.sim_node", ["-p", "mode:=lockstep"])
     ctl = ("sens_controller.controller_node", [])
@@ -72,12 +99,16 @@ def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir):
             assert handle.accepted
             wall = time.monotonic()
             n_before = len(client.states)
-            status, result = client.result(handle, 30.0)
+            drive = Noise(client) if noise else None
+            status, result = client.result(handle, 90.0 if noise else 30.0, drive=drive)
             wall = time.monotonic() - wall
             n_during = len(client.states) - n_before
         finally:
             client.close()
     assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    if noise:
+        print(f"noise: {drive.sent} garbage commands during the run")
+        assert drive.sent >= 1000
     rate = n_during / wall
     print(f"lockstep rate while executing: {rate:.0f} Hz ({n_during} steps in {wall:.2f} s)")
     print(f"result: {result.message}")
@@ -138,7 +169,7 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
             for k in range(1, 41):
                 n = len(client.states)
                 tau = rng.uniform(-0.5, 0.5, 7) + reference.bias_forces()
-                client.cmd_pub.publish(Float64MultiArray(data=tau.tolist()))
+                client.cmd_pub.publish(effort_command(tau, stamp0 + (k - 1) * STEP_NS))
                 client.spin_until(lambda n=n: len(client.states) > n, 2.0, f"state {k}")
                 reference.step(tau)
                 stamp, q, v, effort = client.states[n]
@@ -147,8 +178,14 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
                 assert np.array_equal(q, reference.q) and np.array_equal(v, reference.v)
             # Bad commands step nothing: only re-offers (same stamp, ~every 100 ms) follow.
             n = len(client.states)
-            for bad in ([0.0] * 6, [math.nan] + [0.0] * 6):
-                client.cmd_pub.publish(Float64MultiArray(data=bad))
+            waited = stamp0 + 40 * STEP_NS
+            for bad in (
+                effort_command([0.0] * 6, waited),
+                effort_command([math.nan] + [0.0] * 6, waited),
+                Float64MultiArray(data=[0.0] * 7),  # unstamped
+                effort_command([0.0] * 7, waited - STEP_NS),  # for the state before
+            ):
+                client.cmd_pub.publish(bad)
             t_end = time.monotonic() + 0.35
             client.spin_until(lambda: time.monotonic() > t_end, 1.0, "re-offers")
             reoffers = client.states[n:]
@@ -169,7 +206,7 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
             response = client.call(SetPayload, "/panda_sim/set_payload", huge)
             assert not response.success and "n_samples = 4.29497e+09 is outside" in response.message
             # Trigger reset after a step: back to time 0 and the initial joints.
-            client.cmd_pub.publish(Float64MultiArray(data=[0.0] * 7))
+            client.cmd_pub.publish(effort_command([0.0] * 7, 0))
             client.spin_until(lambda: client.states[-1][0] == STEP_NS, 2.0, "one step")
             response = client.call(Trigger, "/panda_sim/reset", Trigger.Request())
             assert response.success

@@ -52,15 +52,23 @@ def test_lockstep_one_step_per_command(run):
     assert first.stamp_ns == 0 and np.array_equal(first.q, READY_JOINTS)
     assert not lock.reoffer_due(0.05) and lock.reoffer_due(0.1)
     tau = np.arange(7.0)
-    lock.command(tau)
+    # Only the command for the state waited on steps: not an unstamped one, nor one for
+    # another state (noise on the topic took the controller's place and wedged the loop).
+    for stamp in (None, STEP_NS, -1):
+        assert not lock.command(np.zeros(7), stamp)
+    assert lock.ignored == 3 and run.steps == 0
+    assert lock.command(tau, 0)
+    assert not lock.command(tau, 0)  # the same answer again (to a re-offer): no second step
     state = lock.offered(now_s=0.2)
     assert state.stamp_ns == STEP_NS and np.array_equal(state.effort, tau)
     assert not np.array_equal(state.q, READY_JOINTS) or np.any(state.v)
     big = np.full(7, 1e3)
-    lock.command(big)
+    lock.command(big, STEP_NS)
     assert np.array_equal(lock.offered(0.3).effort, run.sim.robot.tau_max)  # saturated
+    in_flight = 2 * STEP_NS  # a command for the last state before a reset
     run.reset()
     assert run.state().stamp_ns == 0 and np.array_equal(run.state().effort, np.zeros(7))
+    assert not lock.command(big, in_flight) and run.steps == 0  # the known caveat, closed
 
 
 def test_realtime_follows_the_wall_clock(run):

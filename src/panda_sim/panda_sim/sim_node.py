@@ -25,6 +25,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from sens_msgs.srv import SetPayload
+from sens_planner.messages import effort_command_stamp
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import HISTORY_QOS
 from sens_planner.robot import READY_JOINTS
@@ -42,6 +43,7 @@ from .stepping import (
 )
 
 QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_PERIOD_S = 1.0
 REOFFER_CHECK_S = 0.02  # lockstep: how often unanswered states are looked for
 MODES = {"lockstep": Lockstep, "realtime": Realtime}
@@ -69,7 +71,9 @@ class SimNode(Node):
         self.names = list(self.sim.robot.joint_names)
         self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
         self.clock_pub = self.create_publisher(Clock, "/clock", QOS) if publish_clock else None
-        self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, QOS)
+        # Deeper than one: a burst from another publisher cannot push the controller's
+        # command out before it is read (and a lost one is answered again on the re-offer).
+        self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, COMMAND_QOS)
         self.create_service(SetPayload, "~/set_payload", self.on_set_payload)
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.mode, self.stepper, self.stats = mode, MODES[mode](self.run), LoopStats()
@@ -105,7 +109,7 @@ class SimNode(Node):
         if tau is None:
             self.get_logger().warning(reason, throttle_duration_sec=1.0)
             return
-        if self.stepper.command(tau):
+        if self.stepper.command(tau, effort_command_stamp(msg)):
             self.stats.stepped(time.monotonic())
             self.offer()
 

@@ -1,9 +1,11 @@
 """How the simulator node advances time, and which payload it carries (ROS-free, testable).
 
-* `Lockstep`: the sim publishes a state, waits for ONE torque command, applies it for exactly
-  one `TIMESTEP`, publishes the next state. A state nobody answers is offered again every
-  `republish_s` of wall time (a controller that starts late still gets it). Deterministic: the
-  n-th accepted command drives step n, whatever the wall-clock timing.
+* `Lockstep`: the sim publishes a state, waits for ONE torque command stamped with that
+  state's stamp (`messages.effort_command`), applies it for exactly one `TIMESTEP`, publishes
+  the next state. Commands for any other state (earlier ones, from before a reset, unstamped
+  noise) are ignored. A state nobody answers is offered again every `republish_s` of wall
+  time (a controller that starts late, or whose command was lost, answers it again).
+  Deterministic: the n-th step is driven by the command for state n, whatever else arrives.
 * `Realtime`: the sim steps at 1 kHz of wall time with the latest command, held until the
   next one (zero torque before the first: the arm falls under gravity).
 
@@ -94,14 +96,20 @@ class Lockstep:
         self.run = run
         self.republish_s = republish_s
         self._offered_at: float | None = None  # wall time the current state was last offered
+        self.ignored = 0  # commands not for the current state
 
     def offered(self, now_s: float) -> State:
         """The current state, to publish now (call after every step, reset and re-offer)."""
         self._offered_at = now_s
         return self.run.state()
 
-    def command(self, tau: np.ndarray) -> bool:
-        """Apply the command answering the current state: exactly one step; True: offer now."""
+    def command(self, tau: np.ndarray, stamp_ns: int | None) -> bool:
+        """Apply a command answering the current state (stamp_ns its stamp): exactly one
+        step, True: offer now. Any other command (unstamped, for an earlier state, for a
+        state before a reset, noise) is ignored: False."""
+        if stamp_ns != self.run.steps * STEP_NS:
+            self.ignored += 1
+            return False
         self.run.step(tau)
         return True
 
@@ -127,8 +135,9 @@ class Realtime:
     def offered(self, now_s: float) -> State:
         return self.run.state()
 
-    def command(self, tau: np.ndarray) -> bool:
-        """Hold `tau` from the next step on; False: the state is published by `advance`."""
+    def command(self, tau: np.ndarray, stamp_ns: int | None = None) -> bool:
+        """Hold `tau` from the next step on (whatever state it answers: the latest command
+        is the one held); False: the state is published by `advance`."""
         self.tau, self.fresh = tau, True
         return False
 

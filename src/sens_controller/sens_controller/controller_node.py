@@ -1,7 +1,9 @@
 """`controller_node`: the 1 kHz task-space torque controller (6)-(7) as a ROS 2 node.
 
-One command on `effort_commands` (std_msgs/Float64MultiArray, 7 torques, N·m) for every
-`joint_states` message; action server `~/execute` (sens_msgs/action/ExecuteTrajectory).
+One command on `effort_commands` (std_msgs/Float64MultiArray, 7 torques, N·m, labelled
+with the stamp of the state it answers: `messages.effort_command`) for every `joint_states`
+message, and the same command again when that state is re-offered; action server
+`~/execute` (sens_msgs/action/ExecuteTrajectory).
 While a trajectory is tracked it also publishes, per state, `~/reference`
 (Float64MultiArray [t, s_d(6), ṡ_d(6), s̈_d(6)]) and `~/ee_state` (Float64MultiArray
 [t, r_e(3), v_e(3)]), t = reference time (s since the first state of the run), base frame,
@@ -31,7 +33,7 @@ from std_msgs.msg import Float64MultiArray
 
 from sens_msgs.action import ExecuteTrajectory
 from sens_planner.control_law import NULL_SPACE_DAMPING, Gains
-from sens_planner.messages import trajectory_from_msg
+from sens_planner.messages import effort_command, trajectory_from_msg
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import HISTORY_QOS
 from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
@@ -96,6 +98,7 @@ class ControllerNode(Node):
         self.core = TorqueController(config_from(values))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.names = list(self.core.dynamics.robot.joint_names)
+        self._last_command: Float64MultiArray | None = None  # answer to core.answered_ns
         self.last_state_wall = time.monotonic()
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", HISTORY_QOS)
         self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", HISTORY_QOS)
@@ -137,9 +140,14 @@ class ControllerNode(Node):
             return
         self.last_state_wall = time.monotonic()
         if out is None:
+            if self._last_command is not None and stamp_ns == self.core.answered_ns:
+                # A re-offer: our command was lost or is late; the same one again (the sim
+                # ignores it if it has stepped already, so this never steps twice).
+                self.cmd_pub.publish(self._last_command)
             return
         tau, ref, ee = out
-        self.cmd_pub.publish(Float64MultiArray(data=tau.tolist()))
+        self._last_command = effort_command(tau, stamp_ns)
+        self.cmd_pub.publish(self._last_command)
         if ref is not None:
             self.ref_pub.publish(Float64MultiArray(data=ref.tolist()))
             self.ee_pub.publish(Float64MultiArray(data=ee.tolist()))

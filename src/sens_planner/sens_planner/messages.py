@@ -16,6 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 import pinocchio as pin
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from sens_msgs.msg import BezierTrajectory, PayloadParameters, Tube
 
@@ -179,3 +180,30 @@ def tube_from_msg(msg: Tube) -> tuple[list[str], np.ndarray, np.ndarray, np.ndar
         nominal.reshape(n_t, n_c),
         radius.reshape(n_t, n_c),
     )
+
+
+# ---- torque commands: the state they answer -------------------------------------------------
+# A command stays the ros2_control forward effort controller's std_msgs/Float64MultiArray of
+# the 7 torques; its one layout dimension is labelled with the stamp of the joint state it
+# answers, which the lockstep sim matches against the state it waits on (other consumers,
+# the bridge and the recordings' readers, look at `data` only).
+_STAMP_LABEL = "stamp_ns="
+
+
+def effort_command(tau, stamp_ns: int) -> Float64MultiArray:
+    """The command of torques tau (N·m) answering the joint state stamped stamp_ns."""
+    data = [float(x) for x in tau]
+    dim = MultiArrayDimension(
+        label=f"{_STAMP_LABEL}{int(stamp_ns)}", size=len(data), stride=len(data)
+    )
+    return Float64MultiArray(layout=MultiArrayLayout(dim=[dim]), data=data)
+
+
+def effort_command_stamp(msg: Float64MultiArray) -> int | None:
+    """The stamp (ns) of the state a command answers, or None for an unstamped command."""
+    if len(msg.layout.dim) != 1 or not msg.layout.dim[0].label.startswith(_STAMP_LABEL):
+        return None
+    try:
+        return int(msg.layout.dim[0].label[len(_STAMP_LABEL) :])
+    except ValueError:
+        return None
