@@ -32,7 +32,7 @@ import pinocchio as pin
 
 from sens_planner.closed_loop import ClosedLoop
 from sens_planner.compiled import compiled
-from sens_planner.control_law import CONTROL_PERIOD_S, TASK_DIM, Gains
+from sens_planner.control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
 from sens_planner.dynamics import Dynamics
 from sens_planner.payload import NOMINAL, check_physical
 from sens_planner.trajectory import Trajectory
@@ -129,6 +129,10 @@ class TorqueController:
             )
         )
         self.nq = loop.nq
+        # The nominal rollout of the goal check, built now (about a second the first time;
+        # a build on the checking thread would hold the GIL away from the 1 kHz path).
+        x_rest, ref_rest = np.zeros(loop.nx), np.zeros((1, REF_DIM))
+        loop.simulate(x_rest, ref_rest, np.eye(3), NOMINAL, Gains.paper().vector(), NOMINAL)
         robot = self.dynamics.robot
         self.tau_max, self.v_max = robot.tau_max, robot.v_max
         self.q_min, self.q_max = robot.q_min, robot.q_max

@@ -30,6 +30,7 @@ from .spinning import answer
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 EE_COMPONENTS = ("x", "y", "z", "vx", "vy", "vz")
+MAX_PLANNERS = 8  # configurations kept built; the oldest goes first
 
 
 class PlannerNode(Node):
@@ -62,6 +63,8 @@ class PlannerNode(Node):
         """One Planner per (integral, payload) configuration, built on first use."""
         key = (integral, payload.nominal.tobytes(), payload.delta.tobytes())
         if key not in self._planners:
+            if len(self._planners) >= MAX_PLANNERS:  # requests can name any number of payloads
+                self._planners.pop(next(iter(self._planners)))
             config = PlannerConfig(
                 gains=Gains.paper(integral, k_d=self._param("k_d")),
                 payload=payload,
