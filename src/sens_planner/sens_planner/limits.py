@@ -10,7 +10,7 @@ allowed range, e.g. ``duration = 1e+06 s is outside (0.1, 60] s``.
 | trajectory duration t_f, and each Bézier segment's duration | (0.1, 60] s |
 | segments, degree | 1..16, 5..15 |
 | control points (position m, rotation vector rad) | finite, abs <= 10 |
-| target | finite, within REACH_M of the shoulder, z >= 0, >= 0.15 m from the base axis |
+| target | within ±2 m, within REACH_M of the shoulder, z >= 0, >= 0.15 m from the base axis |
 | waypoint velocity | finite, norm <= 1.7 m/s (the Panda's Cartesian speed limit) |
 | reference orientation quaternion | finite, norm within 1e-3 of 1 (never normalised) |
 | planning time budget | (0, 600] s |
@@ -73,6 +73,7 @@ TIME_BUDGET_S = Range(0.0, 600.0, "s", low_open=True)
 MAX_ITERATIONS = Range(1, 100_000)
 N_SAMPLES = Range(1, 10_000)
 EE_SPEED_M_S = Range(0.0, 1.7, "m/s")
+WORKSPACE_M = Range(-2.0, 2.0, "m")  # every coordinate of a target, before its reach
 BASE_CLEARANCE_M = 0.15  # targets this close to the base's z axis are inside the base column
 QUATERNION_NORM_TOL = 1e-3
 PAYLOAD_VALUES = (  # (parameters, range of their values, largest delta)
@@ -129,7 +130,7 @@ def check_choice(field: str, value, choices: Mapping):
 def check_target(field: str, target) -> np.ndarray:
     """A base-frame EE position (m) the arm can reach: within REACH_M of the shoulder, above
     the mounting plane and outside the base column; or InvalidInput."""
-    r = check_vector(field, target, 3)
+    r = check_vector(field, target, 3, WORKSPACE_M)
     reach = float(np.linalg.norm(r - SHOULDER_M))
     if reach > REACH_M:
         raise InvalidInput(
@@ -171,7 +172,7 @@ def check_unit_quaternion(field: str, xyzw) -> np.ndarray:
     """A quaternion (x, y, z, w) of norm 1 within QUATERNION_NORM_TOL; never normalised
     from far away (a zero quaternion is refused, not turned into some rotation)."""
     quat = check_vector(field, xyzw, 4)
-    norm = float(np.linalg.norm(quat))
+    norm = math.hypot(*quat)  # no overflow for huge entries
     if abs(norm - 1.0) > QUATERNION_NORM_TOL:
         raise InvalidInput(
             f"{field} must be a unit quaternion: |q| = {norm:.4g}, allowed "
