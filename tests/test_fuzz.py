@@ -383,16 +383,20 @@ def sim(tmp_path_factory):
 
 COMMANDS = st.builds(
     lambda data, label, offset: (data, label, offset),
-    st.lists(number(-100, 100), max_size=10),
+    st.one_of(
+        st.lists(st.floats(-10, 10), min_size=7, max_size=7),
+        st.lists(number(-100, 100), max_size=10),
+    ),
     st.one_of(st.none(), st.text(max_size=20), st.just("stamp_ns=")),
-    st.one_of(st.none(), st.integers(-5, 5).filter(bool), st.integers(-(2**63), 2**63 - 1)),
+    st.one_of(st.just(0), st.none(), st.integers(-5, 5), st.integers(-(2**63), 2**63 - 1)),
 )
 
 
 @fuzz_settings(150)
 @given(command=COMMANDS)
 def test_fuzz_effort_commands(sim, command):
-    """Only a command stamped for the state the sim waits on steps it: nothing here is."""
+    """A command steps the sim if and only if it is 7 finite torques stamped for the state
+    the sim waits on (offset 0); then exactly once."""
     client, proc = sim
     values, label, offset = command
     stamp = client.states[-1][0]
@@ -403,12 +407,17 @@ def test_fuzz_effort_commands(sim, command):
         msg = Float64MultiArray(data=[float(x) for x in values])
         if label is not None:
             msg.layout.dim = [MultiArrayDimension(label=label, size=len(values))]
-    client.cmd_pub.publish(msg)
     n = len(client.states)
-    client.spin_until(lambda: len(client.states) > n, 1.0, "a re-offer")  # ~every 0.1 s
-    assert all(s[0] == stamp for s in client.states[n:]), "a foreign command stepped the sim"
+    client.cmd_pub.publish(msg)
+    client.spin_until(lambda: len(client.states) > n, 1.0, "a state")  # re-offers ~every 0.1 s
+    valid = offset == 0 and len(values) == 7 and all(math.isfinite(x) for x in values)
+    if valid:  # its step, perhaps after a re-offer that was already on its way
+        client.spin_until(lambda: client.states[-1][0] != stamp, 1.0, "the step")
+    stamps = {s[0] for s in client.states[n:]}
+    assert stamps <= ({stamp, stamp + STEP_NS} if valid else {stamp}), (stamps, stamp, valid)
     assert proc.poll() is None, "the sim died"
     COUNTS["effort commands"] += 1
+    COUNTS["effort commands that stepped"] += valid
 
 
 def test_fuzz_report():
