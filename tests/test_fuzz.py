@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import time
 from collections import Counter
 
 import numpy as np
@@ -426,4 +425,4 @@ def test_fuzz_report():
     path = os.environ.get("SENSPLAN_FUZZ_REPORT")
     if path:
         with open(path, "w") as f:
-            json.dump({"scale": SCALE, "time": time.time(), **COUNTS}, f, indent=1)
+            json.dump({"scale": SCALE, **COUNTS}, f, indent=1)
