@@ -98,7 +98,8 @@ class ControllerNode(Node):
         self.core = TorqueController(config_from(values))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.names = list(self.core.dynamics.robot.joint_names)
-        self._last_command: Float64MultiArray | None = None  # answer to core.answered_ns
+        self._command = effort_command([], 0)  # reused: the answer to core.answered_ns
+        self._answered = False
         self.last_state_wall = time.monotonic()
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", HISTORY_QOS)
         self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", HISTORY_QOS)
@@ -140,14 +141,14 @@ class ControllerNode(Node):
             return
         self.last_state_wall = time.monotonic()
         if out is None:
-            if self._last_command is not None and stamp_ns == self.core.answered_ns:
+            if self._answered and stamp_ns == self.core.answered_ns:
                 # A re-offer: our command was lost or is late; the same one again (the sim
                 # ignores it if it has stepped already, so this never steps twice).
-                self.cmd_pub.publish(self._last_command)
+                self.cmd_pub.publish(self._command)
             return
         tau, ref, ee = out
-        self._last_command = effort_command(tau, stamp_ns)
-        self.cmd_pub.publish(self._last_command)
+        self.cmd_pub.publish(effort_command(tau, stamp_ns, self._command))
+        self._answered = True
         if ref is not None:
             self.ref_pub.publish(Float64MultiArray(data=ref.tolist()))
             self.ee_pub.publish(Float64MultiArray(data=ee.tolist()))
