@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import time
 from pathlib import Path
 
@@ -42,7 +43,7 @@ DT = 1e-3
 STEP_NS = 1_000_000
 
 
-_DOMAINS = claim_domains(3)
+_DOMAINS = claim_domains(4)
 CONTROLLER_YAML = Path(__file__).resolve().parents[1] / "src/sens_controller/config/controller.yaml"
 
 
@@ -404,3 +405,28 @@ def test_stale_state_aborts(controller, dynamics):
     status, result = client.result(handle, 5.0, drive=fake.offer)
     assert status == GoalStatus.STATUS_ABORTED
     assert "stale" in result.message
+
+
+@pytest.mark.timeout(60)
+def test_a_stopped_controller_answers_its_running_goal(dynamics, log_dir):
+    """SIGINT (bringup stopping the stack) mid-goal: the client gets the aborted result
+    instead of waiting for ever."""
+    with processes(_DOMAINS[3], log_dir, ("sens_controller.controller_node", [])) as procs:
+        client = Client(_DOMAINS[3])
+        try:
+            client.wait_for_action()
+            client.spin_until(
+                lambda: client.state_pub.get_subscription_count() > 0, DISCOVERY_S, "controller"
+            )
+            fake = FakeSim(client)
+            assert any(fake.offer() is not None for _ in range(5))
+            handle = client.send(trajectory_to_msg(_traj1(dynamics)))
+            assert handle.accepted
+            for _ in range(5):
+                fake.offer()
+            procs[0].send_signal(signal.SIGINT)
+            status, result = client.result(handle, 5.0)
+        finally:
+            client.close()
+    assert status == GoalStatus.STATUS_ABORTED
+    assert "controller_node is shutting down" in result.message

@@ -4,6 +4,7 @@ An independent client asks /sens_planner/plan for a trajectory, executes it thro
 /sens_controller/execute, and checks where the arm lands; bad requests get success = false.
 """
 
+import signal
 import time
 
 import numpy as np
@@ -17,7 +18,7 @@ from sens_msgs.srv import PlanTrajectory
 from sens_planner.messages import trajectory_from_msg, tube_from_msg
 from sens_planner.trajectory import PRESETS
 
-(DOMAIN,) = claim_domains(1)
+DOMAIN, STOP_DOMAIN = claim_domains(2)
 TARGET = PRESETS["traj1"]["target"]
 NAN = float("nan")
 HOSTILE_REQUESTS = [
@@ -98,3 +99,21 @@ def test_plan_then_execute_lands_on_target(log_dir):
     assert status == GoalStatus.STATUS_SUCCEEDED, result.message
     assert result.position_error_norm <= 1e-3
     assert np.allclose(traj.sample(np.array([traj.duration]))[0, :3], TARGET, atol=1e-9)
+
+
+@pytest.mark.timeout(120)
+def test_a_stopped_planner_answers_its_running_solve(log_dir):
+    """SIGINT mid-solve (bringup stopping the stack): the client gets an answer, not a hang."""
+    with processes(STOP_DOMAIN, log_dir, ("sens_planner.planner_node", [])) as procs:
+        client = Client(STOP_DOMAIN, record_commands=False)
+        try:
+            service = client.node.create_client(PlanTrajectory, "/sens_planner/plan")
+            client.spin_until(service.service_is_ready, 30.0, "the plan service")
+            solving = service.call_async(plan_request(TARGET, "opt", time_budget=60.0))
+            t_end = time.monotonic() + 1.0
+            client.spin_until(lambda: time.monotonic() > t_end, 2.0, "the solve to start")
+            procs[0].send_signal(signal.SIGINT)
+            resp = client.future(solving, 30.0, "the answer of the stopped solve")
+        finally:
+            client.close()
+    assert resp.message  # whatever the solve had when it stopped, or why it could not

@@ -116,6 +116,7 @@ class ControllerNode(Node):
         self.tick = Future()  # completed (and renewed) at 20 Hz: wakes running goals
         self._checker = ThreadPoolExecutor(1, thread_name_prefix="goal_check")
         self._checked: dict[int, Trajectory] = {}  # id(goal request) -> its checked trajectory
+        self._executing = 0  # goals whose execute coroutine runs
         self.create_timer(FEEDBACK_PERIOD_S, self.on_tick)
 
     def on_set_parameters(self, parameters) -> SetParametersResult:
@@ -205,7 +206,14 @@ class ControllerNode(Node):
         tick, self.tick = self.tick, Future()
         tick.set_result(None)
 
+    def finish(self):
+        """At shutdown (`spinning.spin_node`): abort the running goal, so its client gets
+        the result instead of waiting for ever; the predicate says when every goal ended."""
+        self.core.abort("controller_node is shutting down")
+        return lambda: self._executing == 0
+
     async def execute(self, goal_handle):
+        self._executing += 1
         try:
             return await self._execute(goal_handle)
         except Exception as err:  # noqa: BLE001 - the goal ends, the node goes on
@@ -213,6 +221,8 @@ class ControllerNode(Node):
             self.core.abort(f"controller error: {err!r}")
             goal_handle.abort()
             return ExecuteTrajectory.Result(message=f"controller error: {err!r}")
+        finally:
+            self._executing -= 1
 
     async def _execute(self, goal_handle):
         result = ExecuteTrajectory.Result()

@@ -9,13 +9,16 @@ and a message; the node stays up.
 
 from __future__ import annotations
 
+import signal
 import threading
+import time
 
 import numpy as np
 import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from sens_msgs.msg import PlanProgress
 from sens_msgs.srv import PlanTrajectory
@@ -31,6 +34,7 @@ from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 EE_COMPONENTS = ("x", "y", "z", "vx", "vy", "vz")
 MAX_PLANNERS = 8  # configurations kept built; the oldest goes first
+SHUTDOWN_ANSWER_S = 5.0
 
 
 class PlannerNode(Node):
@@ -47,6 +51,7 @@ class PlannerNode(Node):
         self._planners: dict[tuple, Planner] = {}
         self._solve_lock = threading.Lock()
         self._stopping = threading.Event()
+        self._count_lock, self._in_progress = threading.Lock(), 0
         self._progress = self.create_publisher(PlanProgress, "~/progress", 10)
         self.create_service(
             PlanTrajectory, "~/plan", self._on_plan, callback_group=ReentrantCallbackGroup()
@@ -55,6 +60,11 @@ class PlannerNode(Node):
 
     def stop_solves(self):
         self._stopping.set()
+
+    def solving(self) -> bool:
+        """Whether a request is being worked on (its answer not yet returned)."""
+        with self._count_lock:
+            return self._in_progress > 0
 
     def _param(self, name):
         return self.get_parameter(name).value
@@ -75,7 +85,13 @@ class PlannerNode(Node):
         return self._planners[key]
 
     def _on_plan(self, request, response):
-        return answer(self, "plan", response, lambda: self._solve(request, response))
+        with self._count_lock:
+            self._in_progress += 1
+        try:
+            return answer(self, "plan", response, lambda: self._solve(request, response))
+        finally:
+            with self._count_lock:
+                self._in_progress -= 1
 
     def _solve(self, request, response):
         kind = plan_request_kind(request)
@@ -134,12 +150,23 @@ class PlannerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    """Spin until SIGINT/SIGTERM; then a running solve stops at its next iteration and is
+    still answered (at most SHUTDOWN_ANSWER_S) before the node goes."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node = PlannerNode()
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
     try:
-        executor.spin()
+        while rclpy.ok() and not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        node.stop_solves()
+        deadline = time.monotonic() + SHUTDOWN_ANSWER_S
+        while node.solving() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        executor.spin_once(timeout_sec=0.05)  # the last answer's own send
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

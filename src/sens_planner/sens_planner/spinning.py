@@ -30,6 +30,7 @@ from rclpy.signals import SignalHandlerOptions
 # Before a deadline, events are waited for until this much is left (spin_once returns up to
 # ~0.3 ms after its timeout on this VM), then the clock is polled.
 POLL_BEFORE_DEADLINE_S = 3.5e-4
+FINISH_S = 1.0  # after a stop, at most this long for a node's pending answers
 PRIORITY_PARAMETER = "thread_priority"
 PRIORITY_HELP = (
     "> 0: run every thread of the node under SCHED_FIFO at this priority (1-99; needs the "
@@ -73,12 +74,26 @@ def spin_node(make_node: Callable[[], Node], args=None) -> None:
         executor = EventsExecutor()
         executor.add_node(node)
         _spin(executor, node, stop)
+        _finish(executor, node)
     except ExternalShutdownException:
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _finish(executor, node: Node) -> None:
+    """A node with `finish()` (ends its work, returns a predicate: all answered) gets up to
+    FINISH_S of spinning after a stop, so that its pending answers (a goal's result) go out
+    before the node is destroyed."""
+    finish = getattr(node, "finish", None)
+    if finish is None:
+        return
+    done, deadline = finish(), time.monotonic() + FINISH_S
+    while not done() and time.monotonic() < deadline and rclpy.ok():
+        executor.spin_once(timeout_sec=0.01)
+    executor.spin_once(timeout_sec=0.01)  # the last answer's own send
 
 
 def _spin(executor, node: Node, stop: list) -> None:
