@@ -153,6 +153,13 @@ class Client:
     def wait_for_action(self) -> None:
         self.spin_until(self.action.server_is_ready, DISCOVERY_S, "the action server")
 
+    def wait_for_controller(self) -> None:
+        """The controller's action server, and its subscription to this client's states."""
+        self.wait_for_action()
+        self.spin_until(
+            lambda: self.state_pub.get_subscription_count() > 0, DISCOVERY_S, "the controller"
+        )
+
     def send(self, traj_msg, feedback=None):
         """Goal handle (accepted or not) of an ExecuteTrajectory goal."""
         goal = ExecuteTrajectory.Goal(trajectory=traj_msg)

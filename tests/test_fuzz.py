@@ -233,10 +233,7 @@ def controller(tmp_path_factory):
     with processes(_DOMAINS[1], log_dir, ("sens_controller.controller_node", [])) as procs:
         client = Client(_DOMAINS[1])
         try:
-            client.wait_for_action()
-            client.spin_until(
-                lambda: client.state_pub.get_subscription_count() > 0, DISCOVERY_S, "controller"
-            )
+            client.wait_for_controller()
             fake = {"stamp": 0}
 
             def offer(q=READY_JOINTS, v=None):

@@ -236,10 +236,7 @@ def controller(tmp_path_factory):
     with processes(_DOMAINS[2], log_dir, ("sens_controller.controller_node", params)):
         client = Client(_DOMAINS[2])
         try:
-            client.wait_for_action()
-            client.spin_until(
-                lambda: client.state_pub.get_subscription_count() > 0, DISCOVERY_S, "controller"
-            )
+            client.wait_for_controller()
             fake = FakeSim(client)
             # The controller now knows the current joints. Offered again if unanswered, as
             # the sim does: the first one can go before the controller's reader has matched.
@@ -414,10 +411,7 @@ def test_a_stopped_controller_answers_its_running_goal(dynamics, log_dir):
     with processes(_DOMAINS[3], log_dir, ("sens_controller.controller_node", [])) as procs:
         client = Client(_DOMAINS[3])
         try:
-            client.wait_for_action()
-            client.spin_until(
-                lambda: client.state_pub.get_subscription_count() > 0, DISCOVERY_S, "controller"
-            )
+            client.wait_for_controller()
             fake = FakeSim(client)
             assert any(fake.offer() is not None for _ in range(5))
             handle = client.send(trajectory_to_msg(_traj1(dynamics)))
