@@ -12,8 +12,10 @@ Every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMA
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import signal
 import time
 from pathlib import Path
 
@@ -32,7 +34,7 @@ from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 from sens_msgs.srv import SetPayload  # noqa: E402
 from sens_planner.closed_loop import ClosedLoop  # noqa: E402
 from sens_planner.control_law import Gains  # noqa: E402
-from sens_planner.messages import trajectory_to_msg  # noqa: E402
+from sens_planner.messages import effort_command, trajectory_to_msg  # noqa: E402
 from sens_planner.payload import NOMINAL, UncertainPayload  # noqa: E402
 from sens_planner.robot import READY_JOINTS  # noqa: E402
 from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
@@ -41,7 +43,7 @@ DT = 1e-3
 STEP_NS = 1_000_000
 
 
-_DOMAINS = claim_domains(3)
+_DOMAINS = claim_domains(4)
 CONTROLLER_YAML = Path(__file__).resolve().parents[1] / "src/sens_controller/config/controller.yaml"
 
 
@@ -54,9 +56,36 @@ def _traj1(dynamics, offset=(0.1, 0.25, -0.15), start=READY_JOINTS, duration=2.2
     return Trajectory(spline, coeffs, np.asarray(start, float), R, spec)
 
 
+class Noise:
+    """Garbage on /effort_commands from a second publisher, as issue #10 sent it (NaN, wrong
+    sizes), plus well-formed commands for no current state (unstamped, an earlier stamp, a
+    later one), a burst of 5 every `period_s`. It wedged the lockstep loop: it took the
+    controller's place in the sim's one-deep queue."""
+
+    def __init__(self, client: Client, period_s: float = 0.02):
+        self.client, self.period_s, self.sent, self._last = client, period_s, 0, 0.0
+
+    def __call__(self) -> None:
+        if time.monotonic() - self._last < self.period_s:
+            return
+        self._last = time.monotonic()
+        stamp = self.client.states[-1][0] if self.client.states else 0
+        for bad in (
+            effort_command([math.nan] * 7, stamp),
+            effort_command([1.0] * 3, stamp),
+            Float64MultiArray(data=[50.0] * 7),
+            effort_command([50.0] * 7, stamp - STEP_NS),
+            effort_command([50.0] * 7, stamp + 5 * STEP_NS),
+        ):
+            self.client.cmd_pub.publish(bad)
+            self.sent += 1
+
+
 # ---- (a) lockstep sim + controller -----------------------------------------------------------
-@pytest.mark.timeout(60)
-def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir):
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("noise", [False, True], ids=["quiet", "noise on effort_commands"])
+def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir, noise):
+    """With noise the run is the same, to round-off: no garbage command ever stepped the sim."""
     traj = _traj1(dynamics)
     sim = ("panda_sim.sim_node", ["-p", "mode:=lockstep"])
     ctl = ("sens_controller.controller_node", [])
@@ -71,12 +100,16 @@ def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir):
             assert handle.accepted
             wall = time.monotonic()
             n_before = len(client.states)
-            status, result = client.result(handle, 30.0)
+            drive = Noise(client) if noise else None
+            status, result = client.result(handle, 90.0 if noise else 30.0, drive=drive)
             wall = time.monotonic() - wall
             n_during = len(client.states) - n_before
         finally:
             client.close()
     assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    if noise:
+        print(f"noise: {drive.sent} garbage commands during the run")
+        assert drive.sent >= 1000
     rate = n_during / wall
     print(f"lockstep rate while executing: {rate:.0f} Hz ({n_during} steps in {wall:.2f} s)")
     print(f"result: {result.message}")
@@ -137,7 +170,7 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
             for k in range(1, 41):
                 n = len(client.states)
                 tau = rng.uniform(-0.5, 0.5, 7) + reference.bias_forces()
-                client.cmd_pub.publish(Float64MultiArray(data=tau.tolist()))
+                client.cmd_pub.publish(effort_command(tau, stamp0 + (k - 1) * STEP_NS))
                 client.spin_until(lambda n=n: len(client.states) > n, 2.0, f"state {k}")
                 reference.step(tau)
                 stamp, q, v, effort = client.states[n]
@@ -146,8 +179,14 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
                 assert np.array_equal(q, reference.q) and np.array_equal(v, reference.v)
             # Bad commands step nothing: only re-offers (same stamp, ~every 100 ms) follow.
             n = len(client.states)
-            for bad in ([0.0] * 6, [math.nan] + [0.0] * 6):
-                client.cmd_pub.publish(Float64MultiArray(data=bad))
+            waited = stamp0 + 40 * STEP_NS
+            for bad in (
+                effort_command([0.0] * 6, waited),
+                effort_command([math.nan] + [0.0] * 6, waited),
+                Float64MultiArray(data=[0.0] * 7),  # unstamped
+                effort_command([0.0] * 7, waited - STEP_NS),  # for the state before
+            ):
+                client.cmd_pub.publish(bad)
             t_end = time.monotonic() + 0.35
             client.spin_until(lambda: time.monotonic() > t_end, 1.0, "re-offers")
             reoffers = client.states[n:]
@@ -163,9 +202,12 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
             client.spin_until(lambda: client.states[-1][0] == 0, 2.0, "the reset state")
             bad = SetPayload.Request(values=[-1.0] + [0.0] * 9)
             response = client.call(SetPayload, "/panda_sim/set_payload", bad)
-            assert not response.success and "mass" in response.message
+            assert not response.success and "payload m = -1 kg" in response.message
+            huge = SetPayload.Request(sample=3, n_samples=2**32 - 1)  # was a 320 GiB MemoryError
+            response = client.call(SetPayload, "/panda_sim/set_payload", huge)
+            assert not response.success and "n_samples = 4.29497e+09 is outside" in response.message
             # Trigger reset after a step: back to time 0 and the initial joints.
-            client.cmd_pub.publish(Float64MultiArray(data=[0.0] * 7))
+            client.cmd_pub.publish(effort_command([0.0] * 7, 0))
             client.spin_until(lambda: client.states[-1][0] == STEP_NS, 2.0, "one step")
             response = client.call(Trigger, "/panda_sim/reset", Trigger.Request())
             assert response.success
@@ -194,10 +236,7 @@ def controller(tmp_path_factory):
     with processes(_DOMAINS[2], log_dir, ("sens_controller.controller_node", params)):
         client = Client(_DOMAINS[2])
         try:
-            client.wait_for_action()
-            client.spin_until(
-                lambda: client.state_pub.get_subscription_count() > 0, DISCOVERY_S, "controller"
-            )
+            client.wait_for_controller()
             fake = FakeSim(client)
             # The controller now knows the current joints. Offered again if unanswered, as
             # the sim does: the first one can go before the controller's reader has matched.
@@ -252,6 +291,88 @@ def test_invalid_goals_are_rejected(controller, dynamics, tmp_path):
     assert status == GoalStatus.STATUS_CANCELED and "canceled" in result.message
 
 
+def _hostile_files(traj: Trajectory, tmp_path: Path) -> dict[str, Path]:
+    """Trajectory files from issue #10 that crashed (segfault, exit 1) or stalled the node."""
+    good = traj.to_dict()
+    contents = {
+        "null": None,
+        "list": [],
+        "string": "x",
+        "header only": {k: good[k] for k in ("format", "version")},
+        "null degree": {**good, "degree": None},
+        "empty spec": {**good, "spec": {}},
+        "extra-key spec": {**good, "spec": {**good["spec"], "colour": "red"}},
+        "dimension 3": {**good, "dimension": 3},
+        "dimension 7": {**good, "dimension": 7},
+    }
+    files = {}
+    for name, data in contents.items():
+        files[name] = tmp_path / f"{name.replace(' ', '_')}.json"
+        files[name].write_text(json.dumps(data))
+    os.mkfifo(tmp_path / "fifo")
+    files.update(fifo=tmp_path / "fifo", zero=Path("/dev/zero"), directory=tmp_path)
+    return files
+
+
+@pytest.mark.timeout(60)
+def test_hostile_goals_are_rejected_and_the_node_serves_on(controller, dynamics, tmp_path):
+    """Each goal is rejected within a bounded time, no command comes from it, and the node
+    answers the next state: it neither died nor stalled (a FIFO blocked it for 30 s)."""
+    client, fake = controller
+    traj = _traj1(dynamics)
+    goals = {
+        name: ExecuteTrajectory.Goal(trajectory_file=str(path))
+        for name, path in _hostile_files(traj, tmp_path).items()
+    }
+    shifted = trajectory_to_msg(traj)  # start joints right, the curve 0.3 m off the hand
+    shifted.control_points = [c + 0.3 * (i % 6 == 0) for i, c in enumerate(shifted.control_points)]
+    huge = trajectory_to_msg(traj)  # made the controller publish a NaN torque
+    huge.control_points = [1e300] * len(huge.control_points)
+    instant = trajectory_to_msg(traj)  # 1e-6 s: executed as a step, 319 mm error
+    instant.segment_durations = [2.5e-7] * 4
+    for name, msg in [("shifted", shifted), ("1e300", huge), ("1e-6 s", instant)]:
+        goals[name] = ExecuteTrajectory.Goal(trajectory=msg)
+    for name, goal in goals.items():
+        t0 = time.monotonic()
+        handle = client.future(client.action.send_goal_async(goal), 5.0, f"response to {name}")
+        assert not handle.accepted, name
+        assert time.monotonic() - t0 < 2.0, name
+        assert fake.offer() is not None, f"no answer after the {name} goal"
+    # The nominal run is checked too (on a worker thread): too fast for the torque limits.
+    assert not client.send(_fast_msg(dynamics)).accepted
+    assert fake.offer() is not None
+    # The node still executes a valid goal.
+    handle = client.send(trajectory_to_msg(traj))
+    assert handle.accepted
+    for _ in range(5):
+        assert fake.offer() is not None
+    client.future(handle.cancel_goal_async(), 5.0, "cancel response")
+    status, _ = client.result(handle, 5.0, drive=fake.offer)
+    assert status == GoalStatus.STATUS_CANCELED
+
+
+def _fast_msg(dynamics):
+    """0.3 m in 0.5 s: its nominal run needs more torque or speed than the Panda has."""
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(READY_JOINTS))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + [0.1, 0.25, -0.15], 0.5, segments=2)
+    spline = spec.spline()
+    traj = Trajectory(spline, spline.min_cost(*spec.constraints(spline)), READY_JOINTS, R, spec)
+    return trajectory_to_msg(traj)
+
+
+@pytest.mark.timeout(60)
+def test_tracking_error_aborts_into_the_hold(controller, dynamics):
+    """An arm that does not follow (the fake sim stays put) aborts at 50 mm of error."""
+    client, fake = controller
+    handle = client.send(trajectory_to_msg(_traj1(dynamics)))
+    assert handle.accepted
+    status, result = client.result(handle, 30.0, drive=fake.offer)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert "tracking error" in result.message and "max_tracking_error 50 mm" in result.message
+    tau = fake.offer()
+    assert np.allclose(tau, _hold_torque(dynamics, READY_JOINTS), atol=1e-9)
+
+
 @pytest.mark.timeout(30)
 def test_nan_state_holds_and_aborts(controller, dynamics):
     client, fake = controller
@@ -281,3 +402,25 @@ def test_stale_state_aborts(controller, dynamics):
     status, result = client.result(handle, 5.0, drive=fake.offer)
     assert status == GoalStatus.STATUS_ABORTED
     assert "stale" in result.message
+
+
+@pytest.mark.timeout(60)
+def test_a_stopped_controller_answers_its_running_goal(dynamics, log_dir):
+    """SIGINT (bringup stopping the stack) mid-goal: the client gets the aborted result
+    instead of waiting for ever."""
+    with processes(_DOMAINS[3], log_dir, ("sens_controller.controller_node", [])) as procs:
+        client = Client(_DOMAINS[3])
+        try:
+            client.wait_for_controller()
+            fake = FakeSim(client)
+            assert any(fake.offer() is not None for _ in range(5))
+            handle = client.send(trajectory_to_msg(_traj1(dynamics)))
+            assert handle.accepted
+            for _ in range(5):
+                fake.offer()
+            procs[0].send_signal(signal.SIGINT)
+            status, result = client.result(handle, 5.0)
+        finally:
+            client.close()
+    assert status == GoalStatus.STATUS_ABORTED
+    assert "controller_node is shutting down" in result.message

@@ -4,20 +4,36 @@ An independent client asks /sens_planner/plan for a trajectory, executes it thro
 /sens_controller/execute, and checks where the arm lands; bad requests get success = false.
 """
 
+import signal
 import time
 
 import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, Vector3
 from ros_harness import Client, claim_domains, processes
 
+from sens_msgs.msg import PayloadParameters
 from sens_msgs.srv import PlanTrajectory
 from sens_planner.messages import trajectory_from_msg, tube_from_msg
 from sens_planner.trajectory import PRESETS
 
-(DOMAIN,) = claim_domains(1)
+DOMAIN, STOP_DOMAIN = claim_domains(2)
 TARGET = PRESETS["traj1"]["target"]
+NAN = float("nan")
+HOSTILE_REQUESTS = [
+    ({"duration": 1e300}, "duration = 1e+300 s is outside (0.1, 60] s"),
+    ({"duration": 1e6}, "duration = 1e+06 s is outside"),
+    ({"duration": 1e-6}, "duration = 1e-06 s is outside"),
+    ({"tbar_kind": 2}, "tbar_kind = 2 is not one of 0, 1"),
+    ({"tbar_kind": 255}, "tbar_kind = 255 is not one of 0, 1"),
+    ({"t_w": NAN}, "t_w[0] = nan is not finite"),
+    ({"velocity": Vector3(x=NAN)}, "velocity[0] = nan is not finite"),
+    ({"tbar_kind": 1, "t_w": 1.0, "velocity": Vector3(x=1e300)}, "velocity[0] = 1e+300 m/s"),
+    ({"time_budget": 1e9}, "time_budget = 1e+09 s is outside (0, 600] s"),
+    ({"payload": PayloadParameters(values=[1e300] + [0.0] * 9)}, "payload m = 1e+300 kg"),
+    ({"payload": PayloadParameters(delta=[1e300] + [0.0] * 9)}, "payload m = 0 kg"),
+]
 
 
 def plan_request(target, method="init", **fields):
@@ -48,6 +64,15 @@ def test_plan_then_execute_lands_on_target(log_dir):
                 PlanTrajectory, "/sens_planner/plan", plan_request(TARGET, objective="bogus")
             )
             assert not bogus.success and "objective" in bogus.message
+            # Requests that crashed the node (OverflowError, MemoryError), were planned
+            # although absurd, or were refused with "Eigenvalues did not converge" (#10).
+            for fields, words in HOSTILE_REQUESTS:
+                resp = client.call(
+                    PlanTrajectory, "/sens_planner/plan", plan_request(TARGET, **fields)
+                )
+                assert not resp.success and words in resp.message, (fields, resp.message)
+            base = client.call(PlanTrajectory, "/sens_planner/plan", plan_request([0.0, 0.0, 0.0]))
+            assert not base.success and "inside the base column" in base.message
             # A long solve does not block the node: a bad request is answered meanwhile.
             service = client.node.create_client(PlanTrajectory, "/sens_planner/plan")
             solving = service.call_async(plan_request(TARGET, "opt", time_budget=5.0))
@@ -78,3 +103,21 @@ def test_plan_then_execute_lands_on_target(log_dir):
     assert status == GoalStatus.STATUS_SUCCEEDED, result.message
     assert result.position_error_norm <= 1e-3
     assert np.allclose(traj.sample(np.array([traj.duration]))[0, :3], TARGET, atol=1e-9)
+
+
+@pytest.mark.timeout(120)
+def test_a_stopped_planner_answers_its_running_solve(log_dir):
+    """SIGINT mid-solve (bringup stopping the stack): the client gets an answer, not a hang."""
+    with processes(STOP_DOMAIN, log_dir, ("sens_planner.planner_node", [])) as procs:
+        client = Client(STOP_DOMAIN, record_commands=False)
+        try:
+            service = client.node.create_client(PlanTrajectory, "/sens_planner/plan")
+            client.spin_until(service.service_is_ready, 30.0, "the plan service")
+            solving = service.call_async(plan_request(TARGET, "opt", time_budget=60.0))
+            t_end = time.monotonic() + 1.0
+            client.spin_until(lambda: time.monotonic() > t_end, 2.0, "the solve to start")
+            procs[0].send_signal(signal.SIGINT)
+            resp = client.future(solving, 30.0, "the answer of the stopped solve")
+        finally:
+            client.close()
+    assert resp.message  # whatever the solve had when it stopped, or why it could not

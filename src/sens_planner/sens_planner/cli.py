@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import limits
 from .control_law import Gains
 from .payload import InvalidPayload, UncertainPayload
 from .planner import OBJECTIVES, SOLVERS, Planner, PlannerConfig, PlanningError, Progress
@@ -123,12 +124,11 @@ def spec_from_args(args, start_position: np.ndarray) -> TrajectorySpec:
 
 
 def run(args) -> dict:
-    if not (np.isfinite(args.duration) and args.duration > 0):
-        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
-    if args.max_tilt is not None and not (0 <= args.max_tilt <= 180):
-        raise UsageError(f"--max-tilt must be in [0, 180] degrees, got {args.max_tilt}")
-    if not 0 <= args.workers <= 64:
-        raise UsageError(f"--workers must be in [0, 64], got {args.workers}")
+    limits.TIME_BUDGET_S.check("--time-budget", args.time_budget)
+    limits.check_integer("--max-iterations", args.max_iterations, limits.MAX_ITERATIONS)
+    limits.check_integer("--workers", args.workers, limits.WORKERS)
+    if args.max_tilt is not None:
+        limits.MAX_TILT_DEG.check("--max-tilt", args.max_tilt)
     config = PlannerConfig(
         gains=Gains.paper(integral=args.integral),
         payload=UncertainPayload(),

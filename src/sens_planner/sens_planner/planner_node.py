@@ -9,25 +9,32 @@ and a message; the node stays up.
 
 from __future__ import annotations
 
+import signal
 import threading
+import time
 
 import numpy as np
 import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from sens_msgs.msg import PlanProgress
 from sens_msgs.srv import PlanTrajectory
 
 from .control_law import NULL_SPACE_DAMPING, Gains
-from .messages import payload_from_msg, trajectory_to_msg, tube_to_msg
-from .payload import InvalidPayload, UncertainPayload
-from .planner import Planner, PlannerConfig, PlanningError, Progress
+from .limits import TIME_BUDGET_S
+from .messages import payload_from_msg, plan_request_kind, trajectory_to_msg, tube_to_msg
+from .payload import UncertainPayload
+from .planner import Planner, PlannerConfig, Progress
 from .robot import READY_JOINTS
+from .spinning import answer
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 EE_COMPONENTS = ("x", "y", "z", "vx", "vy", "vz")
+MAX_PLANNERS = 8  # configurations kept built; the oldest goes first
+SHUTDOWN_ANSWER_S = 5.0
 
 
 class PlannerNode(Node):
@@ -46,6 +53,7 @@ class PlannerNode(Node):
         self._planners: dict[tuple, Planner] = {}
         self._solve_lock = threading.Lock()
         self._stopping = threading.Event()
+        self._count_lock, self._in_progress = threading.Lock(), 0
         self._progress = self.create_publisher(PlanProgress, "~/progress", 10)
         self.create_service(
             PlanTrajectory, "~/plan", self._on_plan, callback_group=ReentrantCallbackGroup()
@@ -60,6 +68,11 @@ class PlannerNode(Node):
         for planner in self._planners.values():
             planner.close()
 
+    def solving(self) -> bool:
+        """Whether a request is being worked on (its answer not yet returned)."""
+        with self._count_lock:
+            return self._in_progress > 0
+
     def _param(self, name):
         return self.get_parameter(name).value
 
@@ -67,6 +80,8 @@ class PlannerNode(Node):
         """One Planner per (integral, payload, objective) configuration, built on first use."""
         key = (integral, payload.nominal.tobytes(), payload.delta.tobytes(), objective)
         if key not in self._planners:
+            if len(self._planners) >= MAX_PLANNERS:  # requests can name any number of payloads
+                self._planners.pop(next(iter(self._planners))).close()
             config = PlannerConfig(
                 gains=Gains.paper(integral, k_d=self._param("k_d")),
                 payload=payload,
@@ -79,15 +94,17 @@ class PlannerNode(Node):
         return self._planners[key]
 
     def _on_plan(self, request, response):
+        with self._count_lock:
+            self._in_progress += 1
         try:
-            self._solve(request, response)
-        except (PlanningError, InvalidPayload, ValueError) as err:
-            response.success, response.message = False, str(err)
-            self.get_logger().warning(f"plan refused: {err}")
-        return response
+            return answer(self, "plan", response, lambda: self._solve(request, response))
+        finally:
+            with self._count_lock:
+                self._in_progress -= 1
 
     def _solve(self, request, response):
-        if np.any(np.asarray(request.payload.values)):
+        kind = plan_request_kind(request)
+        if np.any(request.payload.values) or np.any(request.payload.delta):
             nominal, delta = payload_from_msg(request.payload)
             payload = UncertainPayload(nominal=nominal, delta=delta)
         else:
@@ -96,7 +113,7 @@ class PlannerNode(Node):
         planner = self._planner(request.integral, payload, objective)
         q0 = np.asarray(request.start_joints if len(request.start_joints) else READY_JOINTS)
         start, _ = planner.start_pose(q0)
-        waypoint = request.tbar_kind == PlanTrajectory.Request.TBAR_WAYPOINT
+        waypoint = kind == TBAR_WAYPOINT
         velocity = request.velocity
         spec = TrajectorySpec(
             start_position=start,
@@ -111,7 +128,9 @@ class PlannerNode(Node):
         )
         method = request.method or "opt"
         solver = request.solver or self._param("solver")
-        budget = request.time_budget or self._param("time_budget")
+        budget = TIME_BUDGET_S.check(
+            "time_budget", request.time_budget or self._param("time_budget")
+        )
         planner.check(spec, q0, method, solver)  # refuse bad requests now, not after a solve
         with self._solve_lock:
             self.get_logger().info(f"planning {method} to {spec.target.tolist()} ({solver})")
@@ -144,12 +163,23 @@ class PlannerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    """Spin until SIGINT/SIGTERM; then a running solve stops at its next iteration and is
+    still answered (at most SHUTDOWN_ANSWER_S) before the node goes."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node = PlannerNode()
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
     try:
-        executor.spin()
+        while rclpy.ok() and not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        node.stop_solves()
+        deadline = time.monotonic() + SHUTDOWN_ANSWER_S
+        while node.solving() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        executor.spin_once(timeout_sec=0.05)  # the last answer's own send
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

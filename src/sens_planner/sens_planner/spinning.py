@@ -18,6 +18,7 @@ import gc
 import os
 import signal
 import time
+import traceback
 from collections.abc import Callable
 
 import rclpy
@@ -29,6 +30,7 @@ from rclpy.signals import SignalHandlerOptions
 # Before a deadline, events are waited for until this much is left (spin_once returns up to
 # ~0.3 ms after its timeout on this VM), then the clock is polled.
 POLL_BEFORE_DEADLINE_S = 3.5e-4
+FINISH_S = 1.0  # after a stop, at most this long for a node's pending answers
 PRIORITY_PARAMETER = "thread_priority"
 PRIORITY_HELP = (
     "> 0: run every thread of the node under SCHED_FIFO at this priority (1-99; needs the "
@@ -72,12 +74,26 @@ def spin_node(make_node: Callable[[], Node], args=None) -> None:
         executor = EventsExecutor()
         executor.add_node(node)
         _spin(executor, node, stop)
+        _finish(executor, node)
     except ExternalShutdownException:
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _finish(executor, node: Node) -> None:
+    """A node with `finish()` (ends its work, returns a predicate: all answered) gets up to
+    FINISH_S of spinning after a stop, so that its pending answers (a goal's result) go out
+    before the node is destroyed."""
+    finish = getattr(node, "finish", None)
+    if finish is None:
+        return
+    done, deadline = finish(), time.monotonic() + FINISH_S
+    while not done() and time.monotonic() < deadline and rclpy.ok():
+        executor.spin_once(timeout_sec=0.01)
+    executor.spin_once(timeout_sec=0.01)  # the last answer's own send
 
 
 def _spin(executor, node: Node, stop: list) -> None:
@@ -96,3 +112,18 @@ def _spin(executor, node: Node, stop: list) -> None:
         elif wait > POLL_BEFORE_DEADLINE_S or not spun:
             executor.spin_once(timeout_sec=max(wait - POLL_BEFORE_DEADLINE_S, 0.0))
             spun = True
+
+
+def answer(node: Node, what: str, response, work: Callable[[], None]):
+    """`response` after `work()` fills it; no exception leaves a callback. A ValueError (a
+    refused request) answers success = false with its message; any other exception (a bug)
+    answers the same with its repr, and its traceback goes to the node's log."""
+    try:
+        work()
+    except ValueError as err:
+        response.success, response.message = False, str(err)
+        node.get_logger().warning(f"{what} refused: {err}")
+    except Exception as err:  # noqa: BLE001 - the node keeps serving
+        response.success, response.message = False, f"{what} failed: {err!r}"
+        node.get_logger().error(f"{what} failed:\n{traceback.format_exc()}")
+    return response
