@@ -323,6 +323,7 @@ FILE_SCHEMA = {
                 "t_w": {"type": ["number", "null"]},
                 "velocity": {"anyOf": [_VECTOR3, {"type": "null"}]},
                 "final_orientation": {"anyOf": [_VECTOR3, {"type": "null"}]},
+                "max_tilt": {"type": ["number", "null"]},
                 "segments": {"type": "integer"},
                 "degree": {"type": "integer"},
             },
