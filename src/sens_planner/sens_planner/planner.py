@@ -210,6 +210,16 @@ class Planner:
         self.plan_loop = ClosedLoop(self.dynamics, self.config.plan_dt)
         self._workers: _Workers | None = None
 
+    def warm_up(self) -> None:
+        """Load the compiled code now (seconds, otherwise in the first plan, where a stop
+        cannot reach it yet) and start OPT's worker processes (they load in the background)."""
+        start, _ = self.start_pose(READY_JOINTS)
+        traj = self.min_snap(TrajectorySpec.preset("traj1", start), READY_JOINTS)
+        self.evaluate(traj)
+        self._evaluate_on(traj, self.plan_loop)
+        if self.config.workers > 0 and self.config.search_starts > 1:
+            self._worker_pool()
+
     def close(self) -> None:
         if self._workers is not None:
             self._workers.close()
@@ -836,7 +846,13 @@ class _Workers:
         while True:
             running = not all(f.done() for f in futures)
             if should_stop is not None and should_stop():
+                # Answer now with what has finished: a worker still loading its models would
+                # keep the caller waiting; the stop event ends the others' work.
                 self._stop.set()
+                for f in futures:
+                    f.cancel()
+                done = [f for f in futures if f.done() and not f.cancelled()]
+                return [f.result() for f in done if f.exception() is None]
             try:
                 job, p = self._progress.get(timeout=0.05 if running else 0)
             except queue.Empty:

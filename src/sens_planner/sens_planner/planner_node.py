@@ -55,6 +55,8 @@ class PlannerNode(Node):
         self._stopping = threading.Event()
         self._count_lock, self._in_progress = threading.Lock(), 0
         self._progress = self.create_publisher(PlanProgress, "~/progress", 10)
+        # The default configuration's code loaded and OPT's workers started before serving.
+        self._planner(False, UncertainPayload(), self._param("objective")).warm_up()
         self.create_service(
             PlanTrajectory, "~/plan", self._on_plan, callback_group=ReentrantCallbackGroup()
         )
