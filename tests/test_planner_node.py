@@ -13,7 +13,7 @@ from action_msgs.msg import GoalStatus
 from geometry_msgs.msg import Point, Vector3
 from ros_harness import Client, claim_domains, processes
 
-from sens_msgs.msg import PayloadParameters
+from sens_msgs.msg import PayloadParameters, PlanProgress
 from sens_msgs.srv import PlanTrajectory
 from sens_planner.messages import trajectory_from_msg, tube_from_msg
 from sens_planner.trajectory import PRESETS
@@ -109,11 +109,14 @@ def test_a_stopped_planner_answers_its_running_solve(log_dir):
         try:
             service = client.node.create_client(PlanTrajectory, "/sens_planner/plan")
             client.spin_until(service.service_is_ready, 30.0, "the plan service")
+            progress = []
+            client.node.create_subscription(
+                PlanProgress, "/sens_planner/progress", progress.append, 10
+            )
             solving = service.call_async(plan_request(TARGET, "opt", time_budget=60.0))
-            t_end = time.monotonic() + 1.0
-            client.spin_until(lambda: time.monotonic() > t_end, 2.0, "the solve to start")
+            client.spin_until(lambda: progress, 60.0, "the first OPT iteration")
             procs[0].send_signal(signal.SIGINT)
             resp = client.future(solving, 30.0, "the answer of the stopped solve")
         finally:
             client.close()
-    assert resp.message  # whatever the solve had when it stopped, or why it could not
+    assert resp.message  # what the solve had when it stopped

@@ -34,7 +34,7 @@ from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 EE_COMPONENTS = ("x", "y", "z", "vx", "vy", "vz")
 MAX_PLANNERS = 8  # configurations kept built; the oldest goes first
-SHUTDOWN_ANSWER_S = 5.0
+SHUTDOWN_ANSWER_S = 8.0  # below sens-bringup's 10 s before SIGKILL
 
 
 class PlannerNode(Node):
@@ -122,6 +122,8 @@ class PlannerNode(Node):
         )
         planner.check(spec, q0, method, solver)  # refuse bad requests now, not after a solve
         with self._solve_lock:
+            if self._stopping.is_set():  # stopped while this request waited or was set up
+                raise ValueError("planner_node is shutting down")
             self.get_logger().info(f"planning {method} to {spec.target.tolist()} ({solver})")
             result = planner.plan(
                 spec, q0, method, solver, self._publish_progress, self._stopping.is_set, budget
