@@ -416,10 +416,12 @@ def test_a_stopped_controller_answers_its_running_goal(dynamics, log_dir):
             assert any(fake.offer() is not None for _ in range(5))
             handle = client.send(trajectory_to_msg(_traj1(dynamics)))
             assert handle.accepted
+            result_future = handle.get_result_async()  # asked for before the stop, as clients do
             for _ in range(5):
                 fake.offer()
             procs[0].send_signal(signal.SIGINT)
-            status, result = client.result(handle, 5.0)
+            response = client.future(result_future, 10.0, "the result of the stopped goal")
+            status, result = response.status, response.result
         finally:
             client.close()
     assert status == GoalStatus.STATUS_ABORTED

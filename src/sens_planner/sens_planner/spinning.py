@@ -93,7 +93,9 @@ def _finish(executor, node: Node) -> None:
     done, deadline = finish(), time.monotonic() + FINISH_S
     while not done() and time.monotonic() < deadline and rclpy.ok():
         executor.spin_once(timeout_sec=0.01)
-    executor.spin_once(timeout_sec=0.01)  # the last answer's own send
+    end = time.monotonic() + 0.1  # the answers' own sends (a result waits on its future)
+    while time.monotonic() < end and rclpy.ok():
+        executor.spin_once(timeout_sec=0.01)
 
 
 def _spin(executor, node: Node, stop: list) -> None:
