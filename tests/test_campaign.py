@@ -153,4 +153,6 @@ def test_recorded_bags_show_the_improvement_to_an_outside_reader(tmp_path):
         mean[case] = np.mean(errors)
         reported = next(c for c in summary["cases"] if c["case"] == case)
         assert mean[case] == pytest.approx(reported["position_error_mean"], rel=1e-6)
+        # The first-order map of the planner on the same draws predicts what was measured.
+        assert reported["predicted_position_error_on_draws"] == pytest.approx(mean[case], rel=0.05)
     assert mean["opt"] <= 0.8 * mean["init"]

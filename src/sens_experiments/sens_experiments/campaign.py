@@ -259,6 +259,16 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
         "position_error_max": float(pos.max()),
         # first-order prediction of the mean over the payload ellipsoid (planner)
         "predicted_position_error_mean": tubes["mean_error"],
+        # the same first-order map on this campaign's own draws: what its runs sample of
+        # the ellipsoid (30 draws can sit 20 % from the ellipsoid's mean)
+        "predicted_position_error_on_draws": float(
+            np.mean(
+                [
+                    np.linalg.norm(tubes["S_tbar"][:3] @ (np.array(r.payload) - tubes["p_nominal"]))
+                    for r in runs
+                ]
+            )
+        ),
         "velocity_error_mean": float(vel.mean()),
         "velocity_error_max": float(vel.max()),
         "predicted_velocity_error_mean": tubes["mean_velocity_error"],

@@ -50,7 +50,8 @@ def markdown(summary: dict) -> str:
         + (" (interrupted)" if summary["interrupted"] else ""),
         "",
         "| case | objective | runs | final position error mean ± std [mm] | predicted "
-        "[mm] | closest point [mm] | max [mm] | velocity error mean (predicted) [mm/s] | "
+        "(on these draws) [mm] | closest point [mm] | max [mm] | velocity error mean "
+        "(predicted) [mm/s] | "
         "tube radius at t̄ x, y, z [mm] | runs inside tube x, y, z | paper (sim) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -62,7 +63,8 @@ def markdown(summary: dict) -> str:
         rows.append(
             f"| {c['case']} | {c.get('objective') or '—'} | {c['runs']} | "
             f"{1e3 * c['position_error_mean']:.3f} ± {1e3 * c['position_error_std']:.3f} | "
-            f"{1e3 * c['predicted_position_error_mean']:.3f} | "
+            f"{1e3 * c['predicted_position_error_mean']:.3f} "
+            f"({1e3 * c['predicted_position_error_on_draws']:.3f}) | "
             f"{1e3 * c['closest_error_mean']:.3f} | {1e3 * c['position_error_max']:.3f} | "
             f"{1e3 * c['velocity_error_mean']:.3f} "
             f"({1e3 * c['predicted_velocity_error_mean']:.3f}) | {tube} | {cover} | {paper} |"

@@ -34,6 +34,8 @@ def predicted_tubes(ev: Evaluation, spec: TrajectorySpec) -> dict:
         "norm": ev.norm,
         "mean_error": ev.mean_error,
         "mean_velocity_error": ev.mean_velocity_error,
+        "p_nominal": ev.p_nominal,
+        "S_tbar": ev.rollout.XPi[ev.tbar_index],  # ∂[r_e, v_e](t̄)/∂p
         "tube_at_tbar": ev.tube_at_tbar,
         "tbar": spec.tbar,
     }
