@@ -134,9 +134,11 @@ class PlannerConfig:
     ftol_rel: float = 1e-5  # stop when an iteration improves the norm by less than this
     ks_rho: float = 200.0
     joint_margin: float = 0.05  # rad kept from each joint limit
-    # Fraction of each joint's speed limit kept free by the speed tubes: the controller
-    # aborts a run beyond the limit (a reoriented Traj1 reached 2.18 of 2.175 rad/s).
-    speed_margin: float = 0.05
+    # Fraction of each joint's speed limit the nominal run keeps free: the controller aborts
+    # a run beyond the limit (perturbed runs of a reoriented Traj1 reached 2.18 of 2.175
+    # rad/s, ~0.1 rad/s above their nominal). Not a tube: the first-order speed tubes of
+    # joints 1 and 3 are ~2.2 rad/s wide (null-space self-motion), far beyond what runs show.
+    speed_margin: float = 0.10
     # OPT's snap cost (17) may grow to this many times its start's: without a bound the
     # optimizer buys sensitivity with high-frequency references (snap x1000) that the 5 ms
     # planning loop does not resolve and a real arm would not follow.
@@ -166,7 +168,7 @@ class Evaluation:
     joint_tube: np.ndarray  # (N+1, 7)
     torque_margin: float  # min over t, i of (U_i - |u_i| - r_i) / U_i
     joint_margin: float  # min over t, i of the distance of q_i ± r_i to its limits, rad
-    speed_margin: float  # min over t, i of (V_i - |q̇_i| - r_i) / V_i
+    speed_margin: float  # min over t, i of ((1 - speed_margin) V_i - |q̇_i|) / V_i, nominal
     tilt: float  # largest tilt of the reference's EE z-axis from its start direction, rad
     p_nominal: np.ndarray  # p_c of the sensitivities
     tilt_ok: bool = True
@@ -329,8 +331,7 @@ class Planner:
             np.minimum(q - joint_tube - robot.q_min, robot.q_max - q - joint_tube)
         )
         v = ro.x[:, robot.nq : 2 * robot.nq]
-        speed_tube = tube_radii(ro.Pi[:, robot.nq : 2 * robot.nq], W)
-        speed_margin = np.min((robot.v_max - np.abs(v) - speed_tube) / robot.v_max)
+        speed_margin = np.min(1 - self.config.speed_margin - np.abs(v) / robot.v_max)
         rows = norm_rows(spec)
         S = ro.XPi[k_bar]
         weights = objective_weights(spec, EXPECTED, self.config.velocity_time_scale)
@@ -717,9 +718,8 @@ class _OptProblem:
         q_lo = cs.DM(robot.q_min + cfg.joint_margin)
         g_joint = cs.vertcat((q + r_q - q_hi) / span, (q_lo - q + r_q) / span)
         v = xs[robot.nq : 2 * robot.nq, :]
-        r_v = radii(Pis[robot.nq : 2 * robot.nq, :], robot.nq)
         V = cs.DM((1 - cfg.speed_margin) * robot.v_max)
-        g_speed = cs.vertcat((v + r_v) / V - 1, (-v + r_v) / V - 1)
+        g_speed = cs.vertcat(v / V - 1, -v / V - 1)
         G = [cs.vec(g_torque), cs.vec(g_joint), cs.vec(g_speed)]
         if spec.max_tilt is not None and 0 < spec.max_tilt < np.pi:
             # The reference's tilt on every sample; the loop tracks it to 1e-6 (README).
