@@ -225,12 +225,16 @@ class Planner:
     def warm_up(self) -> None:
         """Load the compiled code now (seconds, otherwise in the first plan, where a stop
         cannot reach it yet) and start OPT's worker processes (they load in the background)."""
-        start, _ = self.start_pose(READY_JOINTS)
-        traj = self.min_snap(TrajectorySpec.preset("traj1", start), READY_JOINTS)
+        traj = self._warm_up_reference()
         self.evaluate(traj)
         self._evaluate_on(traj, self.plan_loop)
         if self.config.workers > 0 and self.config.search_starts > 1:
             self._worker_pool()
+
+    def _warm_up_reference(self) -> Trajectory:
+        """Traj1's INIT from the ready pose: what loading the compiled code runs once."""
+        start, _ = self.start_pose(READY_JOINTS)
+        return self.min_snap(TrajectorySpec.preset("traj1", start), READY_JOINTS)
 
     def close(self) -> None:
         if self._workers is not None:
@@ -828,8 +832,7 @@ def _worker_init(config: PlannerConfig, stop, progress) -> None:
     planner = Planner(replace(config, workers=0))
     # Load the compiled code now (~3 s), while the parent screens the candidates: one
     # problem's graph, built on Traj1 from the ready pose and dropped.
-    start, _ = planner.start_pose(READY_JOINTS)
-    _OptProblem(planner, planner.min_snap(TrajectorySpec.preset("traj1", start), READY_JOINTS))
+    _OptProblem(planner, planner._warm_up_reference())
     _worker_state.update(planner=planner, stop=stop, progress=progress)
 
 
