@@ -61,6 +61,24 @@ def test_opt_cost_gradient_equals_central_differences(objective, preset, rng):
         assert abs(grad @ d - fd) <= 1e-4 * abs(fd) + 1e-12
 
 
+@pytest.mark.parametrize("max_tilt", [None, 0.5])
+def test_opt_constraint_gradients_equal_central_differences(max_tilt, rng, monkeypatch):
+    """The tube constraint (full sensitivity reverse) and the nominal one (speeds, tilt:
+    the direction rollout's reverse), each computed even far from active."""
+    monkeypatch.setattr("sens_planner.planner.ACTIVE_MARGIN", np.inf)
+    planner = Planner(PlannerConfig(**SEARCH))
+    init = planner.init(_spec(planner, max_tilt=max_tilt), READY_JOINTS)
+    problem = _OptProblem(planner, init)
+    z = 0.05 * rng.normal(size=problem.n_z) * problem.z_bound
+    for constraint in (problem.tube_constraint, problem.nominal_constraint):
+        value, grad = constraint(z, True)
+        for _ in range(2):
+            d = rng.normal(size=problem.n_z)
+            d *= 1e-4 * problem.z_bound[0] / np.linalg.norm(d)
+            fd = (constraint(z + d, False)[0] - constraint(z - d, False)[0]) / 2
+            assert abs(grad @ d - fd) <= 1e-4 * abs(fd) + 1e-12
+
+
 def _static_mean_error(planner, q, R_ref, rng):
     """Mean static offset ‖e‖ at rest at q, K_s e = J_s B⁻¹ (g(p) - g(p_c)), from Pinocchio
     (its own model with the payload, its own Jacobian), over the campaigns' payload draws."""

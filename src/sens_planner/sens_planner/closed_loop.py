@@ -362,10 +362,11 @@ class ClosedLoop:
     def compiled_direction_step(self) -> cs.Function:
         return compiled(self.direction_step, reverse=True)
 
-    def direction_rollout_function(self, n_steps: int) -> cs.Function:
+    def direction_rollout_function(self, n_steps: int, every_step: bool = False) -> cs.Function:
         """n_steps of the compiled direction step: (x0, pi0, refs, R_ref, p_c, gains, dt, b)
-        -> (x_N, pi_N), the state and directional sensitivity after the last step."""
-        key = (n_steps, "direction")
+        -> (x_N, pi_N), the state and directional sensitivity after the last step, or
+        (nx, n_steps) of both after every step."""
+        key = (n_steps, "direction", every_step)
         if key not in self._rollouts:
             body = self.compiled_direction_step
             accum = body.mapaccum(f"direction_step_x{n_steps}", n_steps, 2)
@@ -374,9 +375,8 @@ class ClosedLoop:
             mapped = [ins[0], ins[1], refs] + [cs.repmat(i, 1, n_steps) for i in ins[3:]]
             ins[2] = refs
             xs, pis = accum(*mapped)
-            self._rollouts[key] = cs.Function(
-                f"direction_rollout_{n_steps}", ins, [xs[:, -1], pis[:, -1]]
-            )
+            outs = [xs, pis] if every_step else [xs[:, -1], pis[:, -1]]
+            self._rollouts[key] = cs.Function(f"direction_rollout_{n_steps}", ins, outs)
         return self._rollouts[key]
 
     @_per_dynamics

@@ -63,6 +63,9 @@ OBJECTIVES = (EXPECTED, WORST_CASE)
 # Where random targets are drawn (m, base frame): in front of the robot, table height and up.
 RANDOM_TARGET_BOX = ([0.30, -0.35, 0.20], [0.60, 0.35, 0.55])
 ACTIVE_MARGIN = 0.05  # constraints this far (fraction of the limit) from active are screened
+# A waypoint plan (t_w) converges more slowly than a final-time one: its local OPT gets this
+# many times max_iterations (Traj3's cost: 0.90 of INIT's after 30 iterations, 0.70 after 60).
+WAYPOINT_ITERATIONS = 2
 
 
 def _algorithm(solver: str) -> int:
@@ -129,16 +132,17 @@ class PlannerConfig:
     objective: str = EXPECTED
     velocity_time_scale: float = 3.0  # s: τ of the expected objective at t_w (README)
     solver: str = "gradient"
-    max_iterations: int = 30
+    max_iterations: int = 30  # per local OPT; WAYPOINT_ITERATIONS times that at t_w
     time_budget: float = 60.0  # s
     ftol_rel: float = 1e-5  # stop when an iteration improves the norm by less than this
     ks_rho: float = 200.0
     joint_margin: float = 0.05  # rad kept from each joint limit
     # Fraction of each joint's speed limit the nominal run keeps free: the controller aborts
-    # a run beyond the limit (perturbed runs of a reoriented Traj1 reached 2.18 of 2.175
-    # rad/s, ~0.1 rad/s above their nominal). Not a tube: the first-order speed tubes of
-    # joints 1 and 3 are ~2.2 rad/s wide (null-space self-motion), far beyond what runs show.
-    speed_margin: float = 0.10
+    # a run beyond the limit, and perturbed runs of a reoriented Traj1 reach more than 0.2
+    # rad/s above their nominal (with 10 % kept, 1 of 30 runs aborted at 2.18 of 2.175 rad/s;
+    # with 20 %, none). Not a tube: the first-order speed tubes of joints 1 and 3 are ~2.2
+    # rad/s wide (null-space self-motion), far beyond what runs show.
+    speed_margin: float = 0.20
     # OPT's snap cost (17) may grow to this many times its start's: without a bound the
     # optimizer buys sensitivity with high-frequency references (snap x1000) that the 5 ms
     # planning loop does not resolve and a real arm would not follow.
@@ -596,31 +600,31 @@ class Planner:
             if grad.size:
                 grad[:] = g
             iteration += 1
-            worst = max(problem.constraint(z, False)[0], problem.smoothness(z, False)[0])
+            worst = max(c(z, False)[0] for c in constraints)
             if worst <= 0 and cost < best["cost"]:
                 best.update(z=z.copy(), cost=cost)
             if progress is not None:
                 progress(Progress(iteration, cost, worst, time.perf_counter() - start))
             return cost
 
-        def constraint(z, grad):
-            value, g = problem.constraint(z, grad.size > 0)
-            if grad.size:
-                grad[:] = g
-            return value
+        constraints = (problem.tube_constraint, problem.nominal_constraint, problem.smoothness)
 
-        def smoothness(z, grad):
-            value, g = problem.smoothness(z, grad.size > 0)
-            if grad.size:
-                grad[:] = g
+        def nlopt_constraint(function):
+            def value(z, grad):
+                v, g = function(z, grad.size > 0)
+                if grad.size:
+                    grad[:] = g
+                return v
+
             return value
 
         opt.set_min_objective(objective)
-        opt.add_inequality_constraint(constraint, 1e-6)
-        opt.add_inequality_constraint(smoothness, 1e-6)
+        for function in constraints:
+            opt.add_inequality_constraint(nlopt_constraint(function), 1e-6)
         opt.set_lower_bounds(-problem.z_bound)
         opt.set_upper_bounds(problem.z_bound)
-        opt.set_maxeval(cfg.max_iterations)
+        waypoint = init.spec.tbar_kind != TBAR_FINAL
+        opt.set_maxeval(cfg.max_iterations * (WAYPOINT_ITERATIONS if waypoint else 1))
         opt.set_maxtime(time_budget)
         opt.set_ftol_rel(cfg.ftol_rel)
         if solver == "cobyla":
@@ -721,22 +725,33 @@ class _OptProblem:
         q_hi = cs.DM(robot.q_max - cfg.joint_margin)
         q_lo = cs.DM(robot.q_min + cfg.joint_margin)
         g_joint = cs.vertcat((q + r_q - q_hi) / span, (q_lo - q + r_q) / span)
-        v = xs[robot.nq : 2 * robot.nq, :]
-        V = cs.DM((1 - cfg.speed_margin) * robot.v_max)
-        g_speed = cs.vertcat(v / V - 1, -v / V - 1)
-        G = [cs.vec(g_torque), cs.vec(g_joint), cs.vec(g_speed)]
-        if spec.max_tilt is not None and 0 < spec.max_tilt < np.pi:
-            # The reference's tilt on every sample; the loop tracks it to 1e-6 (README).
-            c_max = np.cos(spec.max_tilt)
-            c = tilt_cosine(refs[3:6, :], cs)
-            G.append(cs.vec((c_max - c) / (1 - c_max)))
-        G = cs.vertcat(*G)
-        g_max = cs.mmax(G)
-        rho = cfg.ks_rho
-        ks = g_max + cs.log(cs.sum1(cs.exp(rho * (G - g_max)))) / rho
+        tube = _smooth_max(cs.vertcat(cs.vec(g_torque), cs.vec(g_joint)), cfg.ks_rho)
 
-        self._forward = cs.Function("opt_forward", [z], [XPi_bar, ks])
-        self._reverse = None  # built at the first constraint gradient (often none is needed)
+        # The nominal run's constraints (joint speeds, tilt) have their own gradient: the
+        # speed bound is the one active at most OPT points, and its reverse sweep goes through
+        # the direction step (pi = 0) instead of the full sensitivity step, ~1/5 the work.
+        zeros = np.zeros(loop.nx)
+        step_ins = (init.reference_orientation, p_c, gains, dt)
+
+        def nominal_constraint(states):
+            v = states[robot.nq : 2 * robot.nq, :]
+            V = cs.DM((1 - cfg.speed_margin) * robot.v_max)
+            G = [cs.vec(v / V - 1), cs.vec(-v / V - 1)]
+            if spec.max_tilt is not None and 0 < spec.max_tilt < np.pi:
+                # The reference's tilt on every sample; the loop tracks it to 1e-6 (README).
+                c_max = np.cos(spec.max_tilt)
+                G.append(cs.vec((c_max - tilt_cosine(refs[3:6, :], cs)) / (1 - c_max)))
+            return _smooth_max(cs.vertcat(*G), cfg.ks_rho)
+
+        direction_xs, _ = loop.direction_rollout_function(n_steps, every_step=True)(
+            x0, zeros, refs, *step_ins, np.zeros(N_PARAMS)
+        )
+        nominal = nominal_constraint(direction_xs)
+        self._nominal_gradient = cs.Function(
+            "opt_nominal_gradient", [z], [nominal, cs.gradient(nominal, z)]
+        )
+        self._forward = cs.Function("opt_forward", [z], [XPi_bar, tube, nominal_constraint(xs)])
+        self._tube_reverse = None  # built at the first tube gradient (often none is needed)
         # Gradient of the cost: ∂λmax = 2 vᵀ ∂ᵡΠ(t̄) W ᵡΠᵀ v, with v and b = W ᵡΠᵀ v held
         # fixed, is the gradient of vᵀ ᵡΠ(t̄) b = vᵀ (∂X/∂x) Π b: the adjoint on Π is rank
         # one, so the one sensitivity column Π b (ClosedLoop.direction_step) carries it
@@ -744,11 +759,10 @@ class _OptProblem:
         # full step's and stays in cache: ~9x faster (17 vs 150 ms on Traj1 at 5 ms).
         v_sym = cs.MX.sym("v", XPi_bar.shape[0])
         b_sym = cs.MX.sym("b", N_PARAMS)
-        zeros = np.zeros(loop.nx)
         x_bar, pi_bar = x0, zeros
         if k_bar > 0:
             x_bar, pi_bar = loop.direction_rollout_function(k_bar)(
-                x0, zeros, refs[:, :k_bar], init.reference_orientation, p_c, gains, dt, b_sym
+                x0, zeros, refs[:, :k_bar], *step_ins, b_sym
             )
         Xpi = loop.ee_direction(x_bar, pi_bar)[norm_rows(spec)]
         value = cs.dot(v_sym, Xpi)
@@ -765,10 +779,11 @@ class _OptProblem:
         return self.a_init + self.N @ z
 
     def _eval(self, z: np.ndarray):
+        """(ᵡΠ(t̄), tube constraint, nominal constraint) at z, the last z's kept."""
         key = z.tobytes()
         if key not in self._cache:
-            XPi, ks = (np.asarray(o) for o in self._forward(z))
-            self._cache = {key: (XPi, ks.item())}
+            XPi, tube, nominal = (np.asarray(o) for o in self._forward(z))
+            self._cache = {key: (XPi, tube.item(), nominal.item())}
         return self._cache[key]
 
     def _value(self, XPi: np.ndarray) -> float:
@@ -780,7 +795,7 @@ class _OptProblem:
         Both are sums of terms vᵀ X b with X = diag(weights) ᵡΠ(t̄): λmax = vᵀ X W Xᵀ v
         (∂λ = 2 vᵀ ∂X W Xᵀ v, v its eigenvector), tr(X W Xᵀ) = Σ_i e_iᵀ X W Xᵀ e_i.
         """
-        XPi, ks = self._eval(z)
+        XPi = self._eval(z)[0]
         if not np.all(np.isfinite(XPi)):  # the loop diverged: far outside the feasible set
             return 1e6, (np.zeros(self.n_z) if with_grad else None)
         X = self.weights[:, None] * XPi
@@ -805,22 +820,41 @@ class _OptProblem:
         value = z @ z / self._w_radius_sq - 1.0
         return value, (2 * z / self._w_radius_sq if with_grad else None)
 
-    def constraint(self, z: np.ndarray, with_grad: bool):
-        """Smooth max of the normalized torque and joint constraints (<= 0 feasible), gradient.
+    def tube_constraint(self, z: np.ndarray, with_grad: bool):
+        """Smooth max of the normalized torque and joint tube constraints (<= 0 feasible),
+        and its gradient.
 
         Far from active (below -ACTIVE_MARGIN) the gradient is reported as zero, which
-        drops the constraint from the solver's local model and saves a reverse sweep;
-        once a step brings it near, its exact gradient is computed again.
+        drops the constraint from the solver's local model and saves a reverse sweep of the
+        full sensitivity rollout; once a step brings it near, its exact gradient is computed.
         """
-        XPi, ks = self._eval(z)
+        XPi, tube, nominal = self._eval(z)
         if not with_grad:
-            return ks, None
-        if ks < -ACTIVE_MARGIN:
-            return ks, np.zeros(self.n_z)
-        if self._reverse is None:
-            self._reverse = self._forward.reverse(1)
-        grad = self._reverse(z, XPi, ks, np.zeros_like(XPi), 1.0)
-        return ks, np.asarray(grad).ravel()
+            return tube, None
+        if tube < -ACTIVE_MARGIN:
+            return tube, np.zeros(self.n_z)
+        if self._tube_reverse is None:
+            self._tube_reverse = self._forward.reverse(1)
+        seeds = (np.zeros_like(XPi), 1.0, 0.0)
+        grad = self._tube_reverse(z, XPi, tube, nominal, *seeds)
+        return tube, np.asarray(grad).ravel()
+
+    def nominal_constraint(self, z: np.ndarray, with_grad: bool):
+        """Smooth max of the nominal run's constraints (joint speeds, tilt), its gradient;
+        screened like the tubes'."""
+        nominal = self._eval(z)[2]
+        if not with_grad:
+            return nominal, None
+        if nominal < -ACTIVE_MARGIN:
+            return nominal, np.zeros(self.n_z)
+        grad = self._nominal_gradient(z)[1]
+        return nominal, np.asarray(grad).ravel()
+
+
+def _smooth_max(G, rho: float):
+    """Kreisselmeier–Steinhauser aggregate of the column G: ≥ max(G), within log(n)/rho."""
+    g_max = cs.mmax(G)
+    return g_max + cs.log(cs.sum1(cs.exp(rho * (G - g_max)))) / rho
 
 
 # ---- worker processes of the global search ---------------------------------------------------
