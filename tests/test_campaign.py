@@ -155,4 +155,7 @@ def test_recorded_bags_show_the_improvement_to_an_outside_reader(tmp_path):
         assert mean[case] == pytest.approx(reported["position_error_mean"], rel=1e-6)
         # The first-order map of the planner on the same draws predicts what was measured.
         assert reported["predicted_position_error_on_draws"] == pytest.approx(mean[case], rel=0.05)
+        # Over the whole ellipsoid it predicts them within the spread of a mean of 6 draws.
+        spread = reported["predicted_position_error_spread"]
+        assert abs(mean[case] - reported["predicted_position_error_mean"]) <= 4 * spread
     assert mean["opt"] <= 0.8 * mean["init"]

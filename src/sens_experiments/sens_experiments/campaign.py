@@ -41,6 +41,7 @@ from sens_planner.planner import (
 from sens_planner.recording import run_metadata, write_run
 from sens_planner.robot import READY_JOINTS
 from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
+from sens_planner.tubes import first_order_errors
 
 from .executors import open_pool
 from .report import PAIRS, write_report
@@ -257,10 +258,14 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
         "position_error_mean": float(pos.mean()),
         "position_error_std": float(pos.std()),
         "position_error_max": float(pos.max()),
-        # first-order prediction of the mean over the payload ellipsoid (planner)
+        # first-order prediction of the mean over the payload ellipsoid (planner), and the
+        # standard deviation of a mean of this many draws about it (what a campaign can show)
         "predicted_position_error_mean": tubes["mean_error"],
+        "predicted_position_error_spread": float(
+            first_order_errors(tubes["S_tbar"][:3], UncertainPayload().W).std() / np.sqrt(len(runs))
+        ),
         # the same first-order map on this campaign's own draws: what its runs sample of
-        # the ellipsoid (30 draws can sit 20 % from the ellipsoid's mean)
+        # the ellipsoid (the mean of 30 draws sits ~8 % (1 spread) from the ellipsoid's)
         "predicted_position_error_on_draws": float(
             np.mean(
                 [

@@ -50,7 +50,8 @@ def markdown(summary: dict) -> str:
         + (" (interrupted)" if summary["interrupted"] else ""),
         "",
         "| case | objective | runs | final position error mean ± std [mm] | predicted "
-        "(on these draws) [mm] | closest point [mm] | max [mm] | velocity error mean "
+        "± spread of a mean of this many draws (on these draws) [mm] | closest point [mm] | "
+        "max [mm] | velocity error mean "
         "(predicted) [mm/s] | "
         "tube radius at t̄ x, y, z [mm] | runs inside tube x, y, z | paper (sim) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
@@ -63,7 +64,8 @@ def markdown(summary: dict) -> str:
         rows.append(
             f"| {c['case']} | {c.get('objective') or '—'} | {c['runs']} | "
             f"{1e3 * c['position_error_mean']:.3f} ± {1e3 * c['position_error_std']:.3f} | "
-            f"{1e3 * c['predicted_position_error_mean']:.3f} "
+            f"{1e3 * c['predicted_position_error_mean']:.3f} ± "
+            f"{1e3 * c.get('predicted_position_error_spread', np.nan):.3f} "
             f"({1e3 * c['predicted_position_error_on_draws']:.3f}) | "
             f"{1e3 * c['closest_error_mean']:.3f} | {1e3 * c['position_error_max']:.3f} | "
             f"{1e3 * c['velocity_error_mean']:.3f} "

@@ -45,11 +45,14 @@ def _unit_ball(n: int, dim: int, seed: int = 0) -> np.ndarray:
     return u
 
 
-def mean_error(S: np.ndarray, W: np.ndarray, n_samples: int = 20000) -> float:
-    """First-order E‖S Δp‖ for Δp uniform inside the ellipsoid (11), W diagonal.
-
-    No closed form: a Monte Carlo mean over fixed draws of the unit ball (the same on every
-    call, so plans compare without noise; ~0.3 % standard error at 20 000 draws).
-    """
+def first_order_errors(S: np.ndarray, W: np.ndarray, n_samples: int = 20000) -> np.ndarray:
+    """‖S Δp‖ at fixed draws Δp uniform inside the ellipsoid (11), W diagonal (the same
+    draws on every call, so plans compare without noise)."""
     u = _unit_ball(n_samples, S.shape[-1])
-    return float(np.linalg.norm((u * np.sqrt(np.diag(W))) @ S.T, axis=1).mean())
+    return np.linalg.norm((u * np.sqrt(np.diag(W))) @ S.T, axis=1)
+
+
+def mean_error(S: np.ndarray, W: np.ndarray, n_samples: int = 20000) -> float:
+    """First-order E‖S Δp‖ over the ellipsoid (11): no closed form, a Monte Carlo mean of
+    `first_order_errors` (~0.3 % standard error at 20 000 draws)."""
+    return float(first_order_errors(S, W, n_samples).mean())
