@@ -20,6 +20,8 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import Protocol
 
+from sens_planner.processes import exit_with_parent
+
 CONNECT_TIMEOUT = 5.0  # s, to reach a cluster's address before Ray gets to try (and retry)
 # Environment of every Ray worker: OpenBLAS threads fight with Pinocchio's (see sens_planner).
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1"}
@@ -41,7 +43,9 @@ class LocalPool:
         # Fresh worker interpreters ("spawn"): a fork of a process that has used rclpy or
         # CasADi threads can crash in the child.
         spawn = multiprocessing.get_context("spawn")
-        self.executor = ProcessPoolExecutor(max_workers=workers, mp_context=spawn)
+        self.executor = ProcessPoolExecutor(
+            max_workers=workers, mp_context=spawn, initializer=exit_with_parent
+        )
         self._futures: list[Future] = []
 
     def submit(self, fn: Callable, *args) -> Future:

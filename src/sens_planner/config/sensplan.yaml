@@ -52,6 +52,6 @@ sens_planner:             # planner_node: /sens_planner/plan
     objective: expected   # expected (mean error) | worst-case (the paper's norm (14)), README
     workers: 2            # processes for OPT's local searches (0: in the node's process)
     time_budget: 60.0     # s per OPT solve, unless the request gives one
-    max_iterations: 30    # per local search of OPT (twice that for a t_w trajectory)
+    max_iterations: 20    # per local search of OPT (3 times that for a t_w trajectory)
     plan_dt: 0.005        # s, step of the OPT rollouts (reports are re-evaluated at 1 kHz)
     k_d: 30.0             # null-space damping the planner's closed loop uses (= the controller's)

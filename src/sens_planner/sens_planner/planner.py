@@ -46,6 +46,7 @@ from .closed_loop import ClosedLoop, Rollout
 from .control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
 from .dynamics import Dynamics
 from .payload import N_PARAMS, UncertainPayload
+from .processes import exit_with_parent
 from .robot import REACH_M, READY_JOINTS, SHOULDER_M
 from .trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
 from .tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
@@ -64,8 +65,9 @@ OBJECTIVES = (EXPECTED, WORST_CASE)
 RANDOM_TARGET_BOX = ([0.30, -0.35, 0.20], [0.60, 0.35, 0.55])
 ACTIVE_MARGIN = 0.05  # constraints this far (fraction of the limit) from active are screened
 # A waypoint plan (t_w) converges more slowly than a final-time one: its local OPT gets this
-# many times max_iterations (Traj3's cost: 0.90 of INIT's after 30 iterations, 0.70 after 60).
-WAYPOINT_ITERATIONS = 2
+# many times max_iterations (Traj3's cost: 0.90 of INIT's after 30 iterations, 0.70 after 60;
+# Traj1's: 0.50 after 20, 0.48 after 30).
+WAYPOINT_ITERATIONS = 3
 
 
 def _algorithm(solver: str) -> int:
@@ -132,7 +134,7 @@ class PlannerConfig:
     objective: str = EXPECTED
     velocity_time_scale: float = 3.0  # s: τ of the expected objective at t_w (README)
     solver: str = "gradient"
-    max_iterations: int = 30  # per local OPT; WAYPOINT_ITERATIONS times that at t_w
+    max_iterations: int = 20  # per local OPT; WAYPOINT_ITERATIONS times that at t_w
     time_budget: float = 60.0  # s
     ftol_rel: float = 1e-5  # stop when an iteration improves the norm by less than this
     ks_rho: float = 200.0
@@ -863,6 +865,7 @@ _worker_state: dict = {}
 
 def _worker_init(config: PlannerConfig, stop, progress) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
+    exit_with_parent()
     planner = Planner(replace(config, workers=0))
     # Load the compiled code now (~3 s), while the parent screens the candidates: one
     # problem's graph, built on Traj1 from the ready pose and dropped.

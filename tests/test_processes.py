@@ -1,0 +1,53 @@
+"""Worker processes end with their parent: a SIGKILLed planner or campaign leaves none."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+PLANNER_WORKERS = """
+import os
+from sens_planner.planner import Planner, PlannerConfig
+workers = Planner(PlannerConfig(workers=2))._worker_pool()
+print(*{workers._pool.submit(os.getpid).result() for _ in range(8)}, flush=True)
+input()
+"""
+
+CAMPAIGN_WORKERS = """
+import os
+from sens_experiments.executors import open_pool
+with open_pool(2, None) as pool:
+    print(*{pool.submit(os.getpid).result() for _ in range(8)}, flush=True)
+    input()
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("code", [PLANNER_WORKERS, CAMPAIGN_WORKERS], ids=["planner", "campaign"])
+def test_workers_exit_when_their_parent_is_killed(code):
+    parent = subprocess.Popen(
+        [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        pids = [int(p) for p in parent.stdout.readline().split()]
+        assert pids and all(_alive(p) for p in pids)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in pids)
+    finally:
+        parent.kill()
+        parent.wait(10)
