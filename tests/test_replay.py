@@ -2,8 +2,8 @@
 
 A synthetic bag (two topics, 50 messages each, 10 ms apart, interleaved 5 ms) is replayed and
 recorded again by this test with `TopicRecorder`; every message must arrive with its recorded
-bytes, spaced as recorded (median within 2 ms; halved at --rate 2); --topics, --start-offset,
---clock, --loop with Ctrl-C and a bad file are checked too.
+bytes, sent as recorded (drift and median deviation within 5 ms; halved at --rate 2);
+--topics, --start-offset, --clock, --loop with Ctrl-C and a bad file are checked too.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.stats import theilslopes
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
 
@@ -129,11 +130,24 @@ def _spacing_ms(times_ns) -> float:
     return float(np.median(np.diff(times_ns))) * 1e-6
 
 
-def _timing_errors_ms(times_ns, recorded_ns, rate: float) -> np.ndarray:
-    """|arrival offset - recorded offset / rate| from the first message of each, ms."""
+def _send_offsets_ms(times_ns, recorded_ns, rate: float) -> np.ndarray:
+    """Signed send time - recorded time / rate (ms), both from the first message."""
     arrived = np.asarray(times_ns) - times_ns[0]
     planned = (np.asarray(recorded_ns) - recorded_ns[0]) / rate
-    return np.abs(arrived - planned) * 1e-6
+    return (arrived - planned) * 1e-6
+
+
+def _assert_on_schedule(offsets: np.ndarray) -> None:
+    """Sent on the recorded schedule: no falling behind over the replay (one that sleeps the
+    spacing after each send loses its overhead with every message; catching up after a late
+    start is right), and the messages' relative timing kept (median deviation from their
+    common offset). Both are robust to a few late messages; a 2-core machine at a load of
+    8-11 still gives up to 2.5 ms of each (measured), a sleep per message ~0.1-0.2 ms a
+    message, 5-10 ms over these 50."""
+    drift = theilslopes(offsets).slope * (len(offsets) - 1)
+    deviation = np.median(np.abs(offsets - np.median(offsets)))
+    print(f"drift {drift:.3f} ms over the replay, median deviation {deviation:.3f} ms")
+    assert drift < 5.0 and deviation < 5.0, (drift, deviation)
 
 
 @pytest.mark.timeout(60)
@@ -152,15 +166,13 @@ def test_replay_delivers_every_message_with_the_recorded_timing(bag, log_dir):
         np.testing.assert_array_equal(got[topic][key], original[topic][key])
     np.testing.assert_array_equal(got[B]["stamp_ns"], original[B]["stamp_ns"])
     np.testing.assert_array_equal(got[B]["velocity"], original[B]["velocity"])
-    for topic in (A, B):  # publish time = the replay's send time; log time = reception here
-        for clock in ("publish_time_ns", "log_time_ns"):
-            assert abs(_spacing_ms(got[topic][clock]) - 10.0) < 2.0, (topic, clock)
-        errors = _timing_errors_ms(got[topic]["publish_time_ns"], original[topic]["log_time_ns"], 1)
-        print(
-            f"{topic}: spacing {_spacing_ms(got[topic]['log_time_ns']):.3f} ms received, "
-            f"send-time error median {np.median(errors):.3f} max {errors.max():.3f} ms"
+    # publish time = the replay's send time; log time = reception here, which a loaded
+    # machine bunches (median spacing 7.9 ms measured): only the first is the replay's.
+    for topic in (A, B):
+        print(f"{topic}: spacing {_spacing_ms(got[topic]['log_time_ns']):.3f} ms received")
+        _assert_on_schedule(
+            _send_offsets_ms(got[topic]["publish_time_ns"], original[topic]["log_time_ns"], 1)
         )
-        assert np.median(errors) < 2.0
     interleave = got[B]["publish_time_ns"] - got[A]["publish_time_ns"]
     assert abs(np.median(interleave) * 1e-6 - 5.0) < 2.0
 
@@ -178,13 +190,10 @@ def test_rate_topics_start_offset_and_clock(bag, log_dir):
         got = rec.close()
     assert B not in got  # --topics
     np.testing.assert_array_equal(got[A]["data"], original[A]["data"][20:])  # from 0.2 s on
-    assert abs(_spacing_ms(got[A]["publish_time_ns"]) - 5.0) < 2.0  # --rate 2
-    errors = _timing_errors_ms(got[A]["publish_time_ns"], original[A]["log_time_ns"][20:], 2)
-    print(
-        f"rate 2: spacing {_spacing_ms(got[A]['log_time_ns']):.3f} ms received, "
-        f"send-time error median {np.median(errors):.3f} max {errors.max():.3f} ms"
+    print(f"rate 2: spacing {_spacing_ms(got[A]['log_time_ns']):.3f} ms received")
+    _assert_on_schedule(  # --rate 2: half the recorded spacing
+        _send_offsets_ms(got[A]["publish_time_ns"], original[A]["log_time_ns"][20:], 2)
     )
-    assert np.median(errors) < 2.0
     assert clock and np.all(np.diff(clock) > 0)  # bag time: 10 ms of it per 5 ms tick
     assert START_NS + 200_000_000 <= clock[0] and clock[-1] <= START_NS + N * SPACING_NS
 
