@@ -95,7 +95,7 @@ def main() -> int:
         "--cobyla-factor",
         type=float,
         default=10.0,
-        help="COBYLA gets this many times the gradient solver's time on Traj1",
+        help="COBYLA gets this many times the gradient solver's time on Traj1 (0: no COBYLA)",
     )
     args = parser.parse_args()
 
@@ -114,10 +114,12 @@ def main() -> int:
     print("Traj1, gradient solver, worst case (14) ...", flush=True)
     plan(worst_case, PRESETS["traj1"]["target"])
     t1_wc = plan(worst_case, PRESETS["traj1"]["target"])
-    budget = args.cobyla_factor * t1_grad["opt_seconds"]
-    print(f"Traj1, COBYLA with {budget:.0f} s ...", flush=True)
-    cobyla = Planner(PlannerConfig(time_budget=budget, max_iterations=100000, workers=0))
-    t1_cobyla = plan(cobyla, PRESETS["traj1"]["target"], solver="cobyla")
+    t1_cobyla = None
+    if args.cobyla_factor > 0:
+        budget = args.cobyla_factor * t1_grad["opt_seconds"]
+        print(f"Traj1, COBYLA with {budget:.0f} s ...", flush=True)
+        cobyla = Planner(PlannerConfig(time_budget=budget, max_iterations=100000, workers=0))
+        t1_cobyla = plan(cobyla, PRESETS["traj1"]["target"], solver="cobyla")
 
     print(f"{args.targets} random targets ...", flush=True)
     runs = []
@@ -160,6 +162,8 @@ def main() -> int:
         ("Traj1 expected, COBYLA", t1_cobyla),
     ]
     for name, r in cases:
+        if r is None:
+            continue
         tube = ", ".join(
             f"{o / i:.2f}" for o, i in zip(r["tube_opt_mm"], r["tube_init_mm"], strict=True)
         )
