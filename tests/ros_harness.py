@@ -88,13 +88,20 @@ def processes(domain: int, log_dir: Path, *modules: tuple[str, list[str]]):
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
         for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            stop(p)
         for log in logs:
             log.close()
+
+
+def stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    """SIGINT (unless it ended), then SIGKILL after `timeout` s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 class Client:

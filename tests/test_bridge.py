@@ -41,7 +41,7 @@ from panda_sim.franka_bridge import (  # noqa: E402
     make_backend,
 )
 from sens_planner.payload import NOMINAL, UncertainPayload  # noqa: E402
-from sens_planner.robot import READY_JOINTS  # noqa: E402
+from sens_planner.robot import READY_JOINTS, Robot  # noqa: E402
 
 PARAMS = Path(__file__).resolve().parents[1] / "src/sens_planner/config/sensplan.yaml"
 _DOMAINS = claim_domains(2)
@@ -293,10 +293,17 @@ def test_unavailable_backends_say_why(monkeypatch):
         PandaPyBackend("172.16.0.2").connect()
     with pytest.raises(BackendUnavailable, match="robot_ip"):
         PandaPyBackend("").connect()
-    with pytest.raises(BackendUnavailable, match="stub"):
-        FR3Backend().connect()
+    monkeypatch.setitem(sys.modules, "pylibfranka", None)
+    with pytest.raises(BackendUnavailable, match="pip install pylibfranka"):
+        FR3Backend("127.0.0.1").connect()
+    with pytest.raises(BackendUnavailable, match="robot_ip"):
+        FR3Backend("").connect()
     with pytest.raises(ValueError, match="backend must be one of"):
         make_backend("ur5")
+    with pytest.raises(ValueError, match="backend 'fr3' does not drive robot 'panda'"):
+        make_backend("fr3", "127.0.0.1")
+    with pytest.raises(ValueError, match="backend 'panda_py' does not drive robot 'fr3'"):
+        make_backend("panda_py", "127.0.0.1", Robot("fr3"))
     assert isinstance(make_backend("fake"), FakeBackend)
     assert REFUSAL.startswith("torque control is not enabled")
 

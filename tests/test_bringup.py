@@ -180,7 +180,9 @@ def test_child_environment_stays_on_loopback():
     [
         (["--robot", "real"], "needs --robot-ip"),
         (["--robot", "fake", "--mode", "lockstep"], "needs the sim"),
-        (["--robot-ip", "172.16.0.2"], "are for --robot real"),
+        (["--plant", "sim", "--robot-ip", "172.16.0.2"], "are for --plant real"),
+        (["--robot", "real", "--plant", "fake"], "is a plant"),
+        (["--robot", "ur5"], "invalid choice"),
         (["--params", "/nonexistent.yaml"], "not found"),
     ],
 )
@@ -197,10 +199,27 @@ def test_command_lines_of_the_real_robot():
     children = bringup.stack(args, bringup.prefixes())
     assert [c.name for c in children] == ["franka_bridge", "sens_controller", "sens_planner"]
     assert children[0].argv[0].endswith("lib/panda_sim/franka_bridge_node")
-    overrides = ["backend:=panda_py", "robot_ip:=172.16.0.2", "enable_torque_control:=true"]
+    overrides = [
+        "robot:=panda",
+        "backend:=panda_py",
+        "robot_ip:=172.16.0.2",
+        "enable_torque_control:=true",
+    ]
     assert children[0].argv[1:4] == ["--ros-args", "--params-file", str(PARAMS)]
     assert children[0].argv[4:] == [arg for o in overrides for arg in ("-p", o)]
     assert args.mode == "realtime"
+
+
+def test_command_lines_of_an_fr3():
+    """--robot fr3 with an address: the bridge with the FR3 backend, robot:=fr3 everywhere."""
+    args = bringup.parse_args(["--robot", "fr3", "--robot-ip", "127.0.0.20"])
+    children = bringup.stack(args, bringup.prefixes())
+    assert args.plant == "real" and children[0].name == "franka_bridge"
+    assert ["-p", "backend:=fr3"] == children[0].argv[6:8]
+    for child in children:
+        assert child.argv[4:6] == ["-p", "robot:=fr3"], child.name
+    sim = bringup.stack(bringup.parse_args(["--robot", "fr3"]), bringup.prefixes())
+    assert sim[0].name == "panda_sim" and sim[0].argv[4:6] == ["-p", "robot:=fr3"]
 
 
 # ---- the launch file -------------------------------------------------------------------------
@@ -222,8 +241,10 @@ def test_launch_file_compiles_and_matches_bringup(tmp_path):
     text = LAUNCH.read_text()
     for robot in bringup.ROBOT_NODE:  # the same robot choices and backends
         assert f'"{robot}"' in text
-    assert 'BRIDGE_BACKEND = {"real": "panda_py", "fake": "fake"}' in text
-    assert bringup.BRIDGE_BACKEND == {"real": "panda_py", "fake": "fake"}
+    assert "bridge_backend(plant, robot)" in text  # the backends of sens-bringup
+    assert bringup.bridge_backend("real", "panda") == "panda_py"
+    assert bringup.bridge_backend("real", "fr3") == "fr3"
+    assert bringup.bridge_backend("fake", "fr3") == "fake"
 
 
 def test_shipped_parameters_are_the_code_defaults():

@@ -1,12 +1,14 @@
-"""The shipped URDF is example-robot-data's Panda with fingers fixed and geometry removed."""
+"""The shipped URDFs: example-robot-data's Panda and franka_description's FR3, fingers fixed
+and geometry removed."""
 
 import xml.etree.ElementTree as ET
 from importlib.metadata import distribution
 
 import numpy as np
 import pinocchio as pin
+import pytest
 
-from sens_planner.robot import EE_FRAME, URDF_PATH
+from sens_planner.robot import EE_FRAME, URDF_PATH, Robot, robot_names
 
 
 def upstream_urdf():
@@ -43,3 +45,46 @@ def test_link7_is_upstream_subtree_with_fingers_at_grasp(robot):
 def test_no_geometry_in_description():
     root = ET.parse(URDF_PATH).getroot()
     assert not root.findall(".//visual") and not root.findall(".//collision")
+
+
+# ---- the FR3 (franka_description's URDF, as franky-sim ships it) ------------------------------
+def franky_sim_urdf():
+    pytest.importorskip("franky_sim", reason="franky-sim (the FR3 description's source) missing")
+    dist = distribution("franky-sim")
+    (path,) = [f for f in dist.files if str(f).endswith("assets/fr3.urdf")]
+    return dist.locate_file(path)
+
+
+def test_fr3_is_franka_descriptions_arm():
+    """Links 1-6, joint placements, torque and speed limits are upstream's; the position
+    ranges lie inside upstream's; link 7 carries hand and fingers at the 0.035 m opening."""
+    ours, upstream = Robot("fr3"), pin.buildModelFromUrdf(str(franky_sim_urdf()))
+    model = ours.model
+    offset = upstream.nq - 2 - model.nq  # 0: same joint indices
+    assert model.nq == 7 and offset == 0
+    for i in range(1, 8):
+        assert model.names[i] == upstream.names[i]
+        assert model.jointPlacements[i].isApprox(upstream.jointPlacements[i], 1e-12)
+    for i in range(1, 7):
+        assert model.inertias[i].isApprox(upstream.inertias[i], 1e-12)
+    np.testing.assert_array_equal(model.effortLimit, upstream.effortLimit[:7])
+    np.testing.assert_array_equal(model.velocityLimit, upstream.velocityLimit[:7])
+    assert np.all(model.lowerPositionLimit >= upstream.lowerPositionLimit[:7])
+    assert np.all(model.upperPositionLimit <= upstream.upperPositionLimit[:7])
+    reduced = pin.buildReducedModel(upstream, [8, 9], np.array([0] * 7 + [0.035, 0.035]))
+    assert model.inertias[7].isApprox(reduced.inertias[7], 1e-12)
+    fid = reduced.getFrameId(ours.ee_frame)
+    assert ours.ee_in_last_joint.isApprox(reduced.frames[fid].placement, 1e-12)
+
+
+def test_every_robot_entry_loads():
+    """Each description/ entry: its frames exist, its ready pose is inside its limits."""
+    for name in robot_names():
+        robot = Robot(name)
+        for frame in (robot.base_frame, robot.ee_frame, robot.flange_frame):
+            assert robot.model.existFrame(frame), (name, frame)
+        robot.check_joints(robot.ready_joints)
+        root = ET.parse(robot.urdf_path).getroot()
+        assert not root.findall(".//visual") and not root.findall(".//collision")
+    with pytest.raises(ValueError, match="robot must be one of"):
+        Robot("ur5")

@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 PACKAGE = "sens_planner"
@@ -6,11 +8,11 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["description/*.urdf"]},
+    package_data={PACKAGE: ["description/*.urdf", "description/*.toml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/description", ["sens_planner/description/panda.urdf"]),
+        (f"share/{PACKAGE}/description", sorted(glob("sens_planner/description/*"))),
         (f"share/{PACKAGE}/config", ["config/sensplan.yaml"]),
         (f"share/{PACKAGE}/launch", ["launch/sensplan.launch.py"]),
     ],

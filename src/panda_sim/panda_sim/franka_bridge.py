@@ -18,9 +18,11 @@ exact when the robot's model, its Desk end-effector setting and the load agree w
 and p; any mismatch is a gravity disturbance the controller sees.
 
 Backends (`BACKENDS`): `PandaPyBackend` (a Panda / FER over libfranka 0.9 through the optional
-PyPI package panda-python), `FakeBackend` (a simulated robot that behaves like libfranka:
-it adds its own gravity from the load it was given; MuJoCo `PandaSim` underneath; used by the
-tests), and `FR3Backend`, a documented stub.
+PyPI package panda-python), `FR3Backend` (a Franka Research 3 over libfranka >= 0.10 through
+the optional official bindings pylibfranka), and `FakeBackend` (a simulated robot that
+behaves like libfranka: it adds its own gravity from the load it was given; MuJoCo `PandaSim`
+underneath; used by the tests). Which arm a backend drives is the robot entry's
+`bridge_backend` (robot.py); `fake` simulates any.
 """
 
 from __future__ import annotations
@@ -35,11 +37,10 @@ import pinocchio as pin
 
 from sens_planner.dynamics import Dynamics
 from sens_planner.payload import COM, MASS, NOMINAL, check_physical, inertia_matrix
-from sens_planner.robot import READY_JOINTS, Robot
+from sens_planner.robot import Robot
 
 from .stepping import parse_command
 
-FLANGE_FRAME = "panda_link8"  # libfranka's F frame: the flange, where setLoad's CoM is given
 DEFAULT_COMMAND_TIMEOUT_S = 0.05
 REFUSAL = (
     "torque control is not enabled (parameter enable_torque_control is false): the bridge "
@@ -102,7 +103,7 @@ def franka_load(p, robot: Robot | None = None, placement: pin.SE3 | None = None)
     robot = Robot() if robot is None else robot
     p = check_physical(p)
     model = robot.model
-    flange = model.frames[model.getFrameId(FLANGE_FRAME)].placement
+    flange = model.frames[model.getFrameId(robot.flange_frame)].placement
     payload_in_flange = flange.inverse() * robot.ee_in_last_joint
     if placement is not None:
         payload_in_flange = payload_in_flange * placement
@@ -175,7 +176,11 @@ class TorqueBridge:
         if self.q is None:
             return "command ignored: no robot state read yet"
         if self.status == IDLE:
+            started = time.monotonic()
             self.backend.start_torque_control()
+            # The watchdog counts from when the robot took control: libfranka's start itself
+            # takes tens of milliseconds (the robot switches its mode).
+            now_s += time.monotonic() - started
             self.status, self._last_command_s = ACTIVE, now_s
         self.backend.send_torque(self.to_robot(tau, self.q))
         self._last_command_s = now_s
@@ -221,9 +226,17 @@ class FakeBackend:
     MAX_CATCH_UP = 10
     ARMATURE = 0.1  # kg·m² per joint (MuJoCo Menagerie's Panda); the planner's model has none
 
-    def __init__(self, true_payload=None, initial_joints=READY_JOINTS, clock=time.monotonic):
+    def __init__(
+        self,
+        true_payload=None,
+        initial_joints=None,
+        clock=time.monotonic,
+        robot: Robot | None = None,
+    ):
+        self.robot = Robot() if robot is None else robot
         self.true_payload = NOMINAL if true_payload is None else check_physical(true_payload)
-        self.initial_joints = np.asarray(initial_joints, dtype=float)
+        joints = self.robot.ready_joints if initial_joints is None else initial_joints
+        self.initial_joints = np.asarray(joints, dtype=float)
         self.clock = clock
         self.calls: collections.deque = collections.deque(maxlen=100)
         self.sim = None
@@ -238,12 +251,11 @@ class FakeBackend:
         from .mujoco_model import PandaSim  # MuJoCo only when the fake is used
 
         self.calls.append(("connect", None))
-        self.sim = PandaSim()
+        self.sim = PandaSim(self.robot)
         self.sim.set_payload(self.true_payload)
         for name in self.sim.robot.joint_names:  # the motors' reflected inertia, as on a Panda
             self.sim.model.dof_armature[self.sim.model.joint(name).dofadr[0]] = self.ARMATURE
         self.sim.reset(self.initial_joints)
-        self.robot = self.sim.robot
         self._origin = (self.clock(), 0)
         self._load_model(0.0, [0.0, 0.0, 0.0], [0.0] * 9)  # no load until one is set
 
@@ -256,7 +268,7 @@ class FakeBackend:
     def _load_model(self, mass, com, inertia) -> None:
         """The robot's gravity model: the URDF with the load added at the flange."""
         model = self.robot.model.copy()
-        flange = model.frames[model.getFrameId(FLANGE_FRAME)]
+        flange = model.frames[model.getFrameId(self.robot.flange_frame)]
         inertia = np.asarray(inertia, dtype=float).reshape(3, 3, order="F")
         load = pin.Inertia(float(mass), np.asarray(com, dtype=float), inertia)
         model.inertias[flange.parentJoint] += flange.placement.act(load)
@@ -376,43 +388,103 @@ class PandaPyBackend:
 
 
 class FR3Backend:
-    """Placeholder for a Franka Research 3: it needs libfranka >= 0.10 (pylibfranka or
-    franka_ros2), which the Panda's libfranka 0.9 cannot talk to. Not implemented."""
+    """A Franka Research 3 through libfranka >= 0.10, via its official bindings (`import
+    pylibfranka`, optional).
 
-    def __init__(self, robot_ip: str = ""):
+    pylibfranka has no callback control loop: torque control is `ctl =
+    robot.start_torque_control()`, then per robot cycle `state, dt = ctl.readOnce()` and one
+    `ctl.writeOnce(Torques(tau))`. `read_state` reads the next cycle (it blocks until the
+    robot's state arrives, about 1 ms) and, when the cycle before got no command, first writes
+    the last one again (`late` counts them): every cycle gets exactly one command. A command
+    that arrives while no cycle waits replaces the one to repeat. The bindings hold the GIL
+    in network calls, so nothing else of this process runs meanwhile.
+    """
+
+    def __init__(self, robot_ip: str):
         self.robot_ip = robot_ip
+        self._robot = self._control = None
+        self._tau = np.zeros(7)
+        self._cycle_open = False  # a state was read under torque control, its command not sent
+        self.cycles = self.late = 0
 
     def connect(self) -> None:
-        raise BackendUnavailable(
-            "backend 'fr3' is a stub: an FR3 needs libfranka >= 0.10 (pylibfranka / "
-            "franka_ros2); this bridge drives a Panda (FER) through libfranka 0.9"
-        )
+        if not self.robot_ip:
+            raise BackendUnavailable("backend 'fr3' needs the parameter robot_ip")
+        try:
+            import pylibfranka  # optional: pip install pylibfranka (libfranka >= 0.10, an FR3)
+        except ImportError as err:
+            raise BackendUnavailable(
+                f"backend 'fr3' needs the optional package pylibfranka (pip install pylibfranka): "
+                f"{err}"
+            ) from err
+        self._franka = pylibfranka
+        try:
+            # kIgnore: no real-time kernel needed (libfranka's kEnforce refuses to run without)
+            self._robot = pylibfranka.Robot(self.robot_ip, pylibfranka.RealtimeConfig.kIgnore)
+        except Exception as err:  # NetworkException, IncompatibleVersionException, ...
+            raise BackendUnavailable(f"cannot connect to an FR3 at {self.robot_ip}: {err}") from err
+        self._robot.read_once()  # the first state after an idle spell can be stale
 
     def set_load(self, mass, com, inertia) -> None:
-        self.connect()
-
-    def read_state(self) -> Reading:
-        self.connect()
+        # Robot::setLoad(load_mass, F_x_Cload, load_inertia): flange frame, about the CoM,
+        # column-major; only while no control loop runs.
+        self._robot.set_load(float(mass), [float(c) for c in com], [float(i) for i in inertia])
 
     def start_torque_control(self) -> None:
-        self.connect()
+        self._control = self._robot.start_torque_control()
+        self._cycle_open = False  # libfranka's loop reads first
 
     def send_torque(self, tau) -> None:
-        self.connect()
+        self._tau = np.asarray(tau, dtype=float)
+        if self._cycle_open:
+            self._write(self._tau)
+
+    def _write(self, tau, finished: bool = False) -> None:
+        command = self._franka.Torques(tau.tolist())
+        command.motion_finished = finished
+        self._control.writeOnce(command)
+        self._cycle_open = False
+
+    def read_state(self) -> Reading:
+        if self._control is None:
+            state = self._robot.read_once()
+        else:
+            if self._cycle_open:  # no command came for the last state: hold the last one
+                self.late += 1
+                self._write(self._tau)
+            state, _ = self._control.readOnce()
+            self._cycle_open = True
+            self.cycles += 1
+        stamp_ns = round(state.time.to_sec() * 1e3) * 1_000_000  # robot time, 1 ms resolution
+        return Reading(np.array(state.q), np.array(state.dq), np.array(state.tau_J), stamp_ns)
 
     def stop(self) -> None:
-        """Nothing ever started."""
+        """Zero torque with motion_finished: libfranka ends the loop, the robot holds itself."""
+        if self._control is not None:
+            try:
+                if not self._cycle_open:
+                    self._control.readOnce()
+                self._write(np.zeros(7), finished=True)
+            finally:
+                self._control = None
 
 
-# name: factory(robot_ip) -> backend
+# name: factory(robot_ip, robot) -> backend
 BACKENDS = {
-    "panda_py": PandaPyBackend,
-    "fake": lambda robot_ip: FakeBackend(),
-    "fr3": FR3Backend,
+    "panda_py": lambda robot_ip, robot: PandaPyBackend(robot_ip),
+    "fr3": lambda robot_ip, robot: FR3Backend(robot_ip),
+    "fake": lambda robot_ip, robot: FakeBackend(robot=robot),
 }
 
 
-def make_backend(name: str, robot_ip: str = "") -> RobotBackend:
+def make_backend(name: str, robot_ip: str = "", robot: Robot | None = None) -> RobotBackend:
+    """Backend `name` for `robot` (default the Panda); ValueError when it drives another arm."""
+    robot = Robot() if robot is None else robot
     if name not in BACKENDS:
         raise ValueError(f"backend must be one of {sorted(BACKENDS)}, got {name!r}")
-    return BACKENDS[name](robot_ip)
+    if name not in ("fake", robot.bridge_backend):
+        raise ValueError(
+            f"backend {name!r} does not drive robot {robot.name!r}: use backend "
+            f"{robot.bridge_backend!r} (or fake)"
+        )
+    return BACKENDS[name](robot_ip, robot)

@@ -1,18 +1,25 @@
-"""`franka_bridge_node`: a real Panda behind the sim's topics (`joint_states`, `effort_commands`).
+"""`franka_bridge_node`: a real arm behind the sim's topics (`joint_states`, `effort_commands`).
 
 Publishes `joint_states` (sensor_msgs/JointState: position, velocity, effort = measured joint
-torque; stamp = robot time, so consecutive states are 1 ms apart) for every new robot state,
-polled at 1 kHz, and takes FULL joint torques on `effort_commands`
-(std_msgs/Float64MultiArray, N·m), as the sim does. The work (gravity subtraction, clamp,
-watchdog, backends) is `franka_bridge.py`.
+torque; stamp = robot time, so consecutive states are 1 ms apart) for every new robot state
+and takes FULL joint torques on `effort_commands` (std_msgs/Float64MultiArray, N·m), as the
+sim does. The loop: read the robot (an FR3's read waits for its next 1 ms cycle), publish a
+new state, then serve callbacks until the command answering it came (at most ANSWER_WAIT_S)
+or, after an old state, for POLL_PERIOD_S. At exit it logs the loop's timing under torque
+control (`stepping.LoopStats`: rate, period p50/p99, cycles without a fresh command). The work
+(gravity subtraction, clamp, watchdog, backends) is `franka_bridge.py`.
 
 Exit codes: 0 on Ctrl-C (the robot is stopped first), 1 when the watchdog stopped the robot
-or the backend failed, 2 when torque control is not enabled or the backend is unavailable.
+or the backend failed (the robot's error is logged), 2 when torque control is not enabled, the
+backend is unavailable or does not drive the configured robot.
 """
 
 from __future__ import annotations
 
+import json
+import signal
 import sys
+import threading
 import time
 
 import numpy as np
@@ -20,13 +27,18 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from sens_planner.dynamics import Dynamics
+from sens_planner.messages import effort_command_stamp
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import HISTORY_QOS
+from sens_planner.robot import DEFAULT_ROBOT, Robot, robot_names
 
 from .franka_bridge import (
+    ACTIVE,
     DEFAULT_COMMAND_TIMEOUT_S,
     BackendUnavailable,
     BridgeConfig,
@@ -35,12 +47,18 @@ from .franka_bridge import (
     make_backend,
 )
 from .sim_node import QOS
+from .stepping import LoopStats
 
 POLL_PERIOD_S = 0.001
+ANSWER_SHARE = 0.8  # of the robot's cycle: the command must be out before the next state
 
 PARAMETERS = {  # name: (default, description)
-    "backend": ("panda_py", '"panda_py" (a Panda over libfranka 0.9), "fake" (simulated), "fr3"'),
-    "robot_ip": ("", "address of the robot's control unit (panda_py)"),
+    "robot": (DEFAULT_ROBOT, f"the arm: one of {list(robot_names())}"),
+    "backend": (
+        "panda_py",
+        '"panda_py" (a Panda over libfranka 0.9), "fr3" (an FR3 over pylibfranka), "fake"',
+    ),
+    "robot_ip": ("", "address of the robot's control unit (panda_py, fr3)"),
     "enable_torque_control": (False, "must be true for the bridge to command torques"),
     "payload": (NOMINAL.tolist(), "payload announced with setLoad and subtracted with g(q, p)"),
     "command_timeout": (DEFAULT_COMMAND_TIMEOUT_S, "s without a valid command: robot stopped"),
@@ -59,28 +77,41 @@ class FrankaBridgeNode(Node):
             values["command_timeout"],
             values["enable_torque_control"],
         )
-        self.bridge = TorqueBridge(make_backend(values["backend"], values["robot_ip"]), config)
+        robot = Robot(values["robot"])
+        backend = make_backend(values["backend"], values["robot_ip"], robot)
+        self.bridge = TorqueBridge(backend, config, Dynamics(robot))
         self.fault: str | None = None
         self.names = list(self.bridge.dynamics.robot.joint_names)
         load = self.bridge.start()  # TorqueControlRefused / BackendUnavailable
         self.get_logger().info(
-            f"backend {values['backend']}: load {load.mass:.3f} kg at "
+            f"robot {robot.name}, backend {values['backend']}: load {load.mass:.3f} kg at "
             f"{np.array2string(load.com_flange_m, precision=4)} m (flange) set; torque "
             f"control starts with the first command, watchdog {config.command_timeout} s"
         )
         self.last_stamp: int | None = None
+        self.answered = False  # the latest state's command came
+        self.cycle_s, self._new_state_s = POLL_PERIOD_S, None  # robot cycle, averaged (wall)
+        self.stats = LoopStats()  # of the states published under torque control
         self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, QOS)
-        self.create_timer(POLL_PERIOD_S, self.on_poll)
 
-    def on_poll(self) -> None:
+    def poll(self) -> bool:
+        """Read the robot, publish a new state, watch the commands; whether a state went out."""
         try:
             reading = self.bridge.read()
         except Exception as err:  # the robot's errors (reflexes, connection) end the bridge
             self.fail(f"robot state: {err}")
-            return
-        if reading.stamp_ns != self.last_stamp:
-            self.last_stamp = reading.stamp_ns
+            return False
+        new = reading.stamp_ns != self.last_stamp
+        if new:
+            now = time.monotonic()
+            if self._new_state_s is not None:  # a slowed simulator has longer cycles
+                period = min(now - self._new_state_s, 0.02)
+                self.cycle_s += 0.05 * (period - self.cycle_s)
+            self._new_state_s = now
+            if self.bridge.status == ACTIVE:
+                self.stats.stepped(now, fresh=self.answered)
+            self.last_stamp, self.answered = reading.stamp_ns, False
             msg = JointState(name=self.names)
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(reading.stamp_ns, 10**9)
             msg.position, msg.velocity = reading.q.tolist(), reading.dq.tolist()
@@ -89,6 +120,17 @@ class FrankaBridgeNode(Node):
         reason = self.bridge.check(time.monotonic())
         if reason is not None:
             self.fail(reason)
+        return new
+
+    def serve(self, executor, published: bool) -> None:
+        """Callbacks until the published state's command came, or for one poll period."""
+        wait = ANSWER_SHARE * max(self.cycle_s, POLL_PERIOD_S) if published else POLL_PERIOD_S
+        deadline = time.monotonic() + wait
+        while self.fault is None and not (published and self.answered):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            executor.spin_once(timeout_sec=left)
 
     def on_command(self, msg: Float64MultiArray) -> None:
         try:
@@ -98,23 +140,41 @@ class FrankaBridgeNode(Node):
             return
         if reason is not None:
             self.get_logger().warning(reason, throttle_duration_sec=1.0)
+        elif effort_command_stamp(msg) == self.last_stamp:
+            self.answered = True
 
     def fail(self, reason: str) -> None:
-        self.bridge.stop()
         if self.fault is None:
             self.fault = reason
             self.get_logger().error(reason)
+        self.stop_robot()
+
+    def stop_robot(self) -> None:
+        """Zero torque, then stop; a robot that cannot be reached any more is logged."""
+        try:
+            self.bridge.stop()
+        except Exception as err:  # noqa: BLE001 - the connection is gone: nothing to stop
+            self.get_logger().error(f"stopping the robot: {err}")
+        if self.stats.steps:
+            loop = self.stats.summary()
+            self.get_logger().info(f"torque control loop: {json.dumps(loop)}")
+            self.stats.reset()
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
+    # Signals end the loop here, not inside a robot call: the robot is stopped before rclpy
+    # goes down (rclpy's own handler would invalidate the context under a running poll).
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node, code = None, 0
     executor = SingleThreadedExecutor()
     try:
         node = FrankaBridgeNode()
         executor.add_node(node)
-        while rclpy.ok() and node.fault is None:
-            executor.spin_once(timeout_sec=0.1)
+        while not stop.is_set() and node.fault is None:
+            node.serve(executor, node.poll())
         code = 0 if node.fault is None else 1
     except (TorqueControlRefused, BackendUnavailable, ValueError) as err:
         rclpy.logging.get_logger("franka_bridge").error(f"not started: {err}")
@@ -123,7 +183,7 @@ def main(args=None) -> int:
         pass
     finally:
         if node is not None:
-            node.bridge.stop()  # zero torque, then stop, whatever ended the loop
+            node.stop_robot()  # zero torque, then stop, whatever ended the loop
             executor.shutdown()
             node.destroy_node()
         rclpy.try_shutdown()

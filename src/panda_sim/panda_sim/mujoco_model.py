@@ -18,7 +18,7 @@ import numpy as np
 import pinocchio as pin
 
 from sens_planner.payload import COM, INERTIA, MASS, NOMINAL, check_physical, inertia_matrix
-from sens_planner.robot import GRAVITY, READY_JOINTS, Robot
+from sens_planner.robot import GRAVITY, Robot
 
 TIMESTEP = 0.001  # s
 PAYLOAD_BODY = "payload"
@@ -106,7 +106,7 @@ class PandaSim:
         self._act = np.array([self.model.actuator(name).id for name in robot.joint_names])
         self._payload = self.model.body(PAYLOAD_BODY).id
         self._full_m = np.zeros((self.model.nv, self.model.nv))
-        self.reset(READY_JOINTS)
+        self.reset(robot.ready_joints)
 
     def set_payload(self, p: np.ndarray, placement: pin.SE3 | None = None) -> None:
         """Give the payload body parameters `p` (payload frame at `placement` in the EE frame).

@@ -28,7 +28,7 @@ from sens_msgs.srv import SetPayload
 from sens_planner.messages import effort_command_stamp
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import HISTORY_QOS
-from sens_planner.robot import READY_JOINTS
+from sens_planner.robot import DEFAULT_ROBOT, READY_JOINTS, Robot
 from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, answer, spin_node
 
 from .mujoco_model import PandaSim
@@ -53,6 +53,7 @@ class SimNode(Node):
     def __init__(self):
         super().__init__("panda_sim")
         p = self._declare
+        robot = p("robot", DEFAULT_ROBOT, "the arm (fixed at start)", read_only=True)
         mode = p("mode", "lockstep", '"lockstep" (one 1 ms step per command) or "realtime" (1 kHz)')
         payload = p("payload", NOMINAL.tolist(), "payload [m, rc(3), Ixx Ixy Ixz Iyy Iyz Izz]")
         sample = p("sample", -1, ">= 0: use this draw of the campaign instead of `payload`")
@@ -64,7 +65,7 @@ class SimNode(Node):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
 
-        self.sim = PandaSim()
+        self.sim = PandaSim(Robot(robot))
         applied = select_payload(payload, sample, seed, self.n_samples)
         self.sim.set_payload(applied)
         self.run = SimRun(self.sim, joints)
@@ -84,9 +85,9 @@ class SimNode(Node):
         self.get_logger().info(f"{mode} sim, payload {np.array2string(applied, precision=5)}")
         self.offer()
 
-    def _declare(self, name, default, description):
+    def _declare(self, name, default, description, read_only=False):
         return self.declare_parameter(
-            name, default, ParameterDescriptor(description=description)
+            name, default, ParameterDescriptor(description=description, read_only=read_only)
         ).value
 
     # ---- publishing ------------------------------------------------------------------------

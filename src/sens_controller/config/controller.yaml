@@ -2,6 +2,7 @@
 #   ros2 run sens_controller controller_node --ros-args --params-file <share>/config/controller.yaml
 sens_controller:
   ros__parameters:
+    robot: panda          # the arm: panda | fr3 (src/sens_planner/sens_planner/description/)
     K_s: 480.0            # task stiffness, diagonal of K_s, 1/s^2
     D_s: 60.0             # task damping, diagonal of D_s, 1/s
     K_I: 60.0             # integral gain, diagonal of K_I, 1/s^3 (only with integral_action)

@@ -33,9 +33,11 @@ from std_msgs.msg import Float64MultiArray
 
 from sens_msgs.action import ExecuteTrajectory
 from sens_planner.control_law import NULL_SPACE_DAMPING, Gains
+from sens_planner.dynamics import Dynamics
 from sens_planner.messages import effort_command, trajectory_from_msg
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import HISTORY_QOS
+from sens_planner.robot import DEFAULT_ROBOT, Robot, robot_names
 from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 from sens_planner.trajectory import Trajectory
 
@@ -46,6 +48,7 @@ FEEDBACK_PERIOD_S = 0.05  # ~20 Hz
 NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running goal
 
 PARAMETERS = {  # name: (default, description)
+    "robot": (DEFAULT_ROBOT, f"the arm, fixed at start: one of {list(robot_names())}"),
     "K_s": (480.0, "task stiffness, diagonal of K_s, 1/s^2"),
     "D_s": (60.0, "task damping, diagonal of D_s, 1/s"),
     "K_I": (60.0, "integral gain, diagonal of K_I, 1/s^3 (used when integral_action)"),
@@ -92,10 +95,12 @@ class ControllerNode(Node):
     def __init__(self):
         super().__init__("sens_controller")
         values = {
-            name: self.declare_parameter(name, default, ParameterDescriptor(description=d)).value
+            name: self.declare_parameter(
+                name, default, ParameterDescriptor(description=d, read_only=name == "robot")
+            ).value
             for name, (default, d) in PARAMETERS.items()
         }
-        self.core = TorqueController(config_from(values))
+        self.core = TorqueController(config_from(values), Dynamics(Robot(values["robot"])))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.names = list(self.core.dynamics.robot.joint_names)
         self._command = effort_command([], 0)  # reused: the answer to core.answered_ns
@@ -175,7 +180,7 @@ class ControllerNode(Node):
     def _trajectory(self, goal) -> Trajectory:
         if len(goal.trajectory.segment_durations) == 0 and goal.trajectory_file:
             return Trajectory.load(goal.trajectory_file)
-        return trajectory_from_msg(goal.trajectory, self.names)
+        return trajectory_from_msg(goal.trajectory)  # its robot's joint order
 
     async def on_goal(self, goal) -> GoalResponse:
         """Accept a goal whose trajectory is well formed, starts at the arm and whose nominal

@@ -171,7 +171,13 @@ class TorqueController:
     def check_start(self, traj: Trajectory, q: np.ndarray) -> str | None:
         """Why `traj` cannot start from joints q, or None: its start joints, and the start of
         the curve itself, s_d(0), against the EE pose at q (position and rotation vector
-        relative to the trajectory's R_ref)."""
+        relative to the trajectory's R_ref); a trajectory planned for another arm first."""
+        robot = self.dynamics.robot.name
+        if traj.robot != robot:
+            return (
+                f"trajectory was planned for robot {traj.robot!r}, this controller drives "
+                f"{robot!r}: plan it for {robot!r}"
+            )
         cfg = self.config
         start = np.asarray(traj.start_joints, dtype=float).reshape(-1)
         if start.shape != (self.nq,) or not np.all(np.isfinite(start)):

@@ -29,6 +29,7 @@ import numpy as np
 from panda_sim.mujoco_model import PandaSim
 from sens_controller.execution import RUNNING, ControllerConfig, TorqueController
 from sens_planner.control_law import Gains
+from sens_planner.dynamics import Dynamics
 from sens_planner.payload import UncertainPayload
 from sens_planner.planner import (
     EXPECTED,
@@ -39,7 +40,7 @@ from sens_planner.planner import (
     PlanningError,
 )
 from sens_planner.recording import run_metadata, write_run
-from sens_planner.robot import READY_JOINTS
+from sens_planner.robot import DEFAULT_ROBOT, Robot, robot_names
 from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
 
 from .executors import open_pool
@@ -68,6 +69,7 @@ class Case:
             payload,
             sample,
             seed,
+            traj.robot,
             method=self.method,
             integral=self.integral,
             extra_time=self.extra_time,
@@ -138,9 +140,10 @@ class RunResult:
 
 
 @cache
-def _planner(integral: bool, objective: str = EXPECTED) -> Planner:
+def _planner(integral: bool, objective: str = EXPECTED, robot: str = DEFAULT_ROBOT) -> Planner:
     # workers=0: the campaign's own workers plan the cases side by side.
-    return Planner(PlannerConfig(gains=Gains.paper(integral), objective=objective, workers=0))
+    config = PlannerConfig(robot, Gains.paper(integral), objective=objective, workers=0)
+    return Planner(config)
 
 
 def _plan_line(case: Case, init_error: float, error: float, seconds: float) -> str:
@@ -151,9 +154,12 @@ def _plan_line(case: Case, init_error: float, error: float, seconds: float) -> s
     )
 
 
-def plan_case(case: Case, spec: TrajectorySpec, q0, solver: str) -> tuple[Trajectory, dict, str]:
-    """The case's trajectory, planned for its gains, its predicted tubes (1 kHz), a summary."""
-    planner = _planner(case.integral, case.objective or EXPECTED)
+def plan_case(
+    case: Case, spec: TrajectorySpec, q0, solver: str, robot: str = DEFAULT_ROBOT
+) -> tuple[Trajectory, dict, str]:
+    """The case's trajectory for `robot`, planned for its gains, its predicted tubes (1 kHz),
+    a summary."""
+    planner = _planner(case.integral, case.objective or EXPECTED, robot)
     result = planner.plan(spec, q0, case.method, solver)
     ev = result.evaluation
     line = _plan_line(case, result.init_evaluation.mean_error, ev.mean_error, result.solve_seconds)
@@ -171,19 +177,22 @@ def plan_case_ros(client, case: Case, spec: TrajectorySpec, q0, solver: str, log
         )
         + " (service)"
     )
-    return traj, predicted_tubes(_planner(case.integral, objective).evaluate(traj), traj.spec)
+    planner = _planner(case.integral, objective, traj.robot)
+    return traj, predicted_tubes(planner.evaluate(traj), traj.spec)
 
 
 @cache
-def _worker_sim() -> PandaSim:
-    return PandaSim()
+def _worker_sim(robot: str = DEFAULT_ROBOT) -> PandaSim:
+    return PandaSim(Robot(robot))
 
 
 @cache
-def _worker_controller(integral: bool, extra_time: float) -> TorqueController:
+def _worker_controller(
+    integral: bool, extra_time: float, robot: str = DEFAULT_ROBOT
+) -> TorqueController:
     """One controller per configuration and worker: building one costs ~75 ms, a run ~300."""
     config = ControllerConfig(gains=Gains.paper(integral), extra_time=extra_time)
-    return TorqueController(config)
+    return TorqueController(config, Dynamics(Robot(robot)))
 
 
 def simulate_run(
@@ -198,8 +207,8 @@ def simulate_run(
 
     With `bag`, the whole 1 kHz run is recorded there as the live nodes publish it.
     """
-    sim = _worker_sim()
-    controller = _worker_controller(case.integral, case.extra_time)
+    sim = _worker_sim(traj.robot)
+    controller = _worker_controller(case.integral, case.extra_time, traj.robot)
     controller.reset()
     sim.set_payload(payload)
     sim.reset(traj.start_joints)
@@ -286,14 +295,17 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
 
 def _specs(args) -> tuple[list[tuple[Path, TrajectorySpec]], np.ndarray]:
     """(output folder, spec) of every target of the campaign, and the start joints."""
-    out, q0 = Path(args.out), np.asarray(READY_JOINTS)
+    planner = _planner(False, robot=args.robot)
+    out, q0 = Path(args.out), planner.robot.ready_joints
     tilt = {} if args.max_tilt is None else {"max_tilt": np.radians(args.max_tilt)}
     if args.trajectory:
         base = Trajectory.load(args.trajectory)
+        if base.robot != args.robot:
+            raise ValueError(f"{args.trajectory} is for robot {base.robot!r}, not {args.robot!r}")
         return [(out, replace(base.spec, **tilt))], base.start_joints
-    start, _ = _planner(False).start_pose(q0)
+    start, _ = planner.start_pose(q0)
     if args.random_targets:
-        targets = _planner(False).random_targets(args.random_targets, args.target_seed, q0)
+        targets = planner.random_targets(args.random_targets, args.target_seed, q0)
         return [
             (out / f"target_{k:02d}", TrajectorySpec(start, t, **tilt))
             for k, t in enumerate(targets, 1)
@@ -330,7 +342,7 @@ def run_campaign(args, log=print) -> dict:
             from .ros_campaign import CampaignClient, node_stack  # rclpy only on this path
 
             if not args.attach:
-                resources.enter_context(node_stack(log))
+                resources.enter_context(node_stack(log, args.robot))
             client = CampaignClient()
             resources.callback(client.close)
             client.configure(cases[0].integral, cases[0].extra_time)  # the sim stops now
@@ -339,7 +351,7 @@ def run_campaign(args, log=print) -> dict:
         else:
             pool = resources.enter_context(open_pool(args.workers, args.ray))
             futures = {
-                (u, c.name): pool.submit(plan_case, c, units[u][1], q0, args.solver)
+                (u, c.name): pool.submit(plan_case, c, units[u][1], q0, args.solver, args.robot)
                 for u, c in keys
             }
             for key, future in futures.items():
@@ -522,6 +534,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--trajectory", type=Path, help="a sens-plan file: its spec is re-planned per case"
     )
     what.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"))
+    p.add_argument(
+        "--robot", choices=robot_names(), default=DEFAULT_ROBOT, help="the arm (default panda)"
+    )
     what.add_argument("--preset", choices=sorted(PRESETS), default="traj1")
     what.add_argument(
         "--random-targets",

@@ -35,6 +35,7 @@ from sens_msgs.srv import PlanTrajectory, SetPayload  # noqa: E402
 from sens_planner import bringup  # noqa: E402
 from sens_planner.messages import trajectory_from_msg, trajectory_to_msg  # noqa: E402
 from sens_planner.recording import RUN_TOPICS, BagWriter, TopicRecorder  # noqa: E402
+from sens_planner.robot import DEFAULT_ROBOT  # noqa: E402
 from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec  # noqa: E402
 
 from .campaign import RunFailed  # noqa: E402
@@ -52,10 +53,13 @@ class StackError(RuntimeError):
 
 
 @contextmanager
-def node_stack(log, ready_timeout: float = 60.0):
-    """sim (lockstep) + controller + planner as processes, as `sens-bringup` starts them."""
+def node_stack(log, robot: str = DEFAULT_ROBOT, ready_timeout: float = 60.0):
+    """sim (lockstep) + controller + planner of `robot` as processes, as `sens-bringup`
+    starts them."""
     search = bringup.prefixes()
-    args = Namespace(robot="sim", mode="lockstep", params=bringup.default_params(search))
+    args = Namespace(
+        robot=robot, plant="sim", mode="lockstep", params=bringup.default_params(search)
+    )
     children = bringup.stack(args, search)
     for child in children:  # per-goal INFO lines would bury the progress
         child.argv += ["--log-level", "warn"]

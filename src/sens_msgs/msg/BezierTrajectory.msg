@@ -2,6 +2,8 @@
 
 # Stamp and frame_id = base frame the trajectory is expressed in.
 std_msgs/Header header
+# The arm the trajectory was planned for ("panda", "fr3", ...); empty means "panda".
+string robot
 # End-effector frame whose pose the trajectory describes.
 string ee_frame
 # Names of the robot joints, in the order of start_positions.

@@ -1,11 +1,12 @@
 # Parameters of the sensplan stack, one section per node (ROS 2 parameter file format):
-#   sens-bringup [--robot sim|real|fake] [--mode lockstep|realtime] --params <this file>
+#   sens-bringup [--robot panda|fr3] [--plant sim|real|fake] [--mode lockstep|realtime] --params <this file>
 #   ros2 launch sens_planner sensplan.launch.py params_file:=<this file>
 # Payloads are [m, rcx, rcy, rcz, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] (kg, m, kg*m^2 about the CoM)
-# in the EE frame panda_hand_tcp; the nominal one is the paper's with Izz raised (README).
+# in the robot's EE frame (panda_hand_tcp, fr3_hand_tcp); the nominal one is the paper's with Izz raised (README).
 
-panda_sim:                # sim_node (--robot sim)
+panda_sim:                # sim_node (--plant sim)
   ros__parameters:
+    robot: panda          # the arm: panda | fr3 (sens-bringup --robot overrides it on every node)
     mode: lockstep        # lockstep | realtime (sens-bringup --mode / launch mode:= override it)
     payload: [2.0, 0.0, 0.0, 0.025, 0.0074, -1.0e-07, 0.0001, 0.0114, -5.0e-06, 0.0075]
     sample: -1            # >= 0: simulate this draw of the campaign instead of `payload`
@@ -15,9 +16,10 @@ panda_sim:                # sim_node (--robot sim)
     publish_clock: true
     thread_priority: 0    # > 0: SCHED_FIFO priority (real-time mode; needs rtprio rights)
 
-franka_bridge:            # franka_bridge_node (--robot real / fake)
+franka_bridge:            # franka_bridge_node (--plant real / fake)
   ros__parameters:
-    backend: panda_py     # panda_py (a Panda / FER, libfranka 0.9) | fake | fr3 (stub)
+    robot: panda
+    backend: panda_py     # panda_py (a Panda / FER, libfranka 0.9) | fr3 (pylibfranka) | fake
     robot_ip: ""          # the control unit's address (sens-bringup --robot-ip)
     enable_torque_control: false   # the bridge refuses to command torques until this is true
     # payload announced with setLoad and subtracted as g(q, p) from the full torques
@@ -26,6 +28,7 @@ franka_bridge:            # franka_bridge_node (--robot real / fake)
 
 sens_controller:          # controller_node: law (6)-(7) with the paper's gains
   ros__parameters:
+    robot: panda
     K_s: 480.0            # task stiffness, 1/s^2
     D_s: 60.0             # task damping, 1/s
     K_I: 60.0             # integral gain, 1/s^3 (only with integral_action)
@@ -45,6 +48,7 @@ sens_controller:          # controller_node: law (6)-(7) with the paper's gains
 
 sens_planner:             # planner_node: /sens_planner/plan
   ros__parameters:
+    robot: panda
     duration: 2.2         # s, default t_f of a request that gives none
     segments: 4           # Bezier segments per task coordinate
     degree: 7

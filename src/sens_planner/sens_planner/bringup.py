@@ -1,10 +1,14 @@
 """`sens-bringup`: the whole stack as separate processes, where `ros2 launch` is not installed.
 
-    sens-bringup [--robot sim|real|fake] [--robot-ip IP] [--mode lockstep|realtime]
-                 [--params FILE] [--enable-torque-control] [--ready-timeout S]
+    sens-bringup [--robot panda|fr3] [--plant sim|real|fake] [--robot-ip IP]
+                 [--mode lockstep|realtime] [--params FILE] [--enable-torque-control]
+                 [--ready-timeout S]
 
-Starts the robot node (`panda_sim/sim_node`; `panda_sim/franka_bridge_node` for `--robot real`,
-backend panda_py, or `--robot fake`, its simulated backend), `sens_controller/controller_node`
+`--robot` is the arm (robot.py's entries; every node gets `robot:=`), `--plant` what moves it:
+the MuJoCo sim (`panda_sim/sim_node`, default without `--robot-ip`), the real arm
+(`panda_sim/franka_bridge_node` with the arm's backend: panda_py for a Panda, fr3 for an FR3;
+default with `--robot-ip`) or the bridge's simulated backend (`fake`). The older spelling
+`--robot sim|real|fake` still means `--plant` for the Panda. Then `sens_controller/controller_node`
 and `sens_planner/planner_node`, each as `<prefix>/lib/<package>/<executable> --ros-args
 --params-file FILE` (where `ros2 run` finds them; prefixes from AMENT_PREFIX_PATH, then this
 Python's), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced. It waits, bounded, until the
@@ -37,8 +41,7 @@ NODES = {
     "controller": ("sens_controller", "controller_node", "sens_controller"),
     "planner": ("sens_planner", "planner_node", "sens_planner"),
 }
-ROBOT_NODE = {"sim": "sim", "real": "bridge", "fake": "bridge"}
-BRIDGE_BACKEND = {"real": "panda_py", "fake": "fake"}
+ROBOT_NODE = {"sim": "sim", "real": "bridge", "fake": "bridge"}  # plant: role
 PLAN_SERVICE = "/sens_planner/plan"
 EXECUTE_ACTION = "/sens_controller/execute"
 JOINT_STATES = "/joint_states"
@@ -155,24 +158,31 @@ def child_env(environ=os.environ) -> dict:
     return env
 
 
+def bridge_backend(plant: str, robot: str) -> str:
+    """The bridge's backend: the arm's own for the real one, else the simulated one."""
+    from .robot import Robot  # here: the supervision stays light
+
+    return Robot(robot).bridge_backend if plant == "real" else "fake"
+
+
 def node_overrides(role: str, args) -> list[str]:
     """`-p name:=value` arguments of one node from the command line."""
+    extra = ["-p", f"robot:={args.robot}"]
     if role == "sim":
-        return ["-p", f"mode:={args.mode}"]
+        return extra + ["-p", f"mode:={args.mode}"]
     if role == "bridge":
-        extra = ["-p", f"backend:={BRIDGE_BACKEND[args.robot]}"]
+        extra += ["-p", f"backend:={bridge_backend(args.plant, args.robot)}"]
         if args.robot_ip:
             extra += ["-p", f"robot_ip:={args.robot_ip}"]
         if args.enable_torque_control:
             extra += ["-p", "enable_torque_control:=true"]
-        return extra
-    return []
+    return extra
 
 
 def stack(args, search: list[Path]) -> list[Child]:
     """The children to start, robot node first."""
     children = []
-    for role in (ROBOT_NODE[args.robot], "controller", "planner"):
+    for role in (ROBOT_NODE[args.plant], "controller", "planner"):
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
         argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
@@ -234,8 +244,19 @@ def wait_ready(
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(prog="sens-bringup", description=__doc__.split("\n")[0])
-    parser.add_argument("--robot", choices=sorted(ROBOT_NODE), default="sim")
-    parser.add_argument("--robot-ip", default="", help="control unit address (--robot real)")
+    from .robot import DEFAULT_ROBOT, robot_names
+
+    parser.add_argument(
+        "--robot",
+        choices=[*robot_names(), *ROBOT_NODE],
+        default=DEFAULT_ROBOT,
+        help="the arm (default panda); sim|real|fake: the older spelling of --plant",
+    )
+    parser.add_argument(
+        "--plant", choices=sorted(ROBOT_NODE), help="sim | real | fake (default: real with "
+        "--robot-ip, else sim)"
+    )  # fmt: skip
+    parser.add_argument("--robot-ip", default="", help="control unit address (--plant real)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], help="sim mode (lockstep)")
     parser.add_argument("--params", type=Path, help="ROS 2 parameter file (shipped sensplan.yaml)")
     parser.add_argument(
@@ -244,16 +265,21 @@ def parse_args(argv=None):
     parser.add_argument("--ready-timeout", type=float, default=60.0, help="s (default 60)")
     parser.add_argument("--stop-timeout", type=float, default=10.0, help="s before SIGKILL")
     args = parser.parse_args(argv)
-    if args.robot == "sim":
+    if args.robot in ROBOT_NODE:  # the older spelling: --robot PLANT, the Panda
+        if args.plant is not None:
+            parser.error(f"--robot {args.robot} is a plant: give --robot ARM --plant PLANT")
+        args.plant, args.robot = args.robot, DEFAULT_ROBOT
+    args.plant = args.plant or ("real" if args.robot_ip else "sim")
+    if args.plant == "sim":
         args.mode = args.mode or "lockstep"
         if args.robot_ip or args.enable_torque_control:
-            parser.error("--robot-ip and --enable-torque-control are for --robot real / fake")
+            parser.error("--robot-ip and --enable-torque-control are for --plant real / fake")
     else:
         if args.mode == "lockstep":
-            parser.error(f"--robot {args.robot} runs in real time: --mode lockstep needs the sim")
+            parser.error(f"--plant {args.plant} runs in real time: --mode lockstep needs the sim")
         args.mode = "realtime"
-        if args.robot == "real" and not args.robot_ip:
-            parser.error("--robot real needs --robot-ip")
+        if args.plant == "real" and not args.robot_ip:
+            parser.error("--plant real needs --robot-ip")
     args.params = (args.params or default_params(prefixes())).resolve()
     if not args.params.is_file():
         parser.error(f"parameter file {args.params} not found")
@@ -284,7 +310,7 @@ def main(argv=None) -> int:
             args.ready_timeout,
             lambda: stop.is_set() or supervisor.exited() is not None,
             nodes=[child.name for child in children],
-            reset_sim=args.robot == "sim" and args.mode == "realtime",
+            reset_sim=args.plant == "sim" and args.mode == "realtime",
         )
         if not stop.is_set() and supervisor.exited() is None:
             if missing:
@@ -292,7 +318,8 @@ def main(argv=None) -> int:
                 code = 1
             else:
                 _say(
-                    f"ready in {time.monotonic() - t0:.1f} s (robot {args.robot}, mode "
+                    f"ready in {time.monotonic() - t0:.1f} s (robot {args.robot}, plant "
+                    f"{args.plant}, mode "
                     f"{args.mode}, parameters {args.params})"
                 )
                 for child in children:

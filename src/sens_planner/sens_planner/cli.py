@@ -16,7 +16,7 @@ from . import limits
 from .control_law import Gains
 from .payload import InvalidPayload, UncertainPayload
 from .planner import OBJECTIVES, SOLVERS, Planner, PlannerConfig, PlanningError, Progress
-from .robot import READY_JOINTS
+from .robot import DEFAULT_ROBOT, robot_names
 from .trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 
@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         metavar=("VX", "VY", "VZ"),
         help="EE velocity at t_w (m/s)",
+    )
+    p.add_argument(
+        "--robot", choices=robot_names(), default=DEFAULT_ROBOT, help="the arm (default panda)"
     )
     p.add_argument("--duration", type=float, default=2.2, help="t_f in s (default 2.2)")
     p.add_argument("--segments", type=int, default=4, help="Bézier segments (default 4)")
@@ -130,6 +133,7 @@ def run(args) -> dict:
     if args.max_tilt is not None:
         limits.MAX_TILT_DEG.check("--max-tilt", args.max_tilt)
     config = PlannerConfig(
+        robot=args.robot,
         gains=Gains.paper(integral=args.integral),
         payload=UncertainPayload(),
         solver=args.solver,
@@ -143,7 +147,8 @@ def run(args) -> dict:
 
 
 def _plan(args, planner: Planner) -> dict:
-    q0 = np.asarray(args.start_joints if args.start_joints else READY_JOINTS, dtype=float)
+    q0 = args.start_joints if args.start_joints else planner.robot.ready_joints
+    q0 = np.asarray(q0, dtype=float)
     start_position, _ = planner.start_pose(q0)
     spec = spec_from_args(args, start_position)
     log = (lambda *a: None) if (args.quiet or args.json) else _stderr

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import array
 from collections.abc import Sequence
-from functools import lru_cache
 
 import numpy as np
 import pinocchio as pin
@@ -25,7 +24,7 @@ from . import limits
 from .bezier import PiecewiseBezier
 from .control_law import TASK_DIM
 from .payload import default_delta
-from .robot import BASE_FRAME, EE_FRAME, Robot
+from .robot import DEFAULT_ROBOT, EE_FRAME, robot_names, shared_robot
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 
 _TBAR_TO_MSG = {
@@ -36,19 +35,17 @@ TBAR_FROM_MSG = {v: k for k, v in _TBAR_TO_MSG.items()}  # the defined tbar_kind
 _TIME_TOL_S = 1e-6  # t̄ of a TBAR_FINAL message must equal t_f to this
 
 
-@lru_cache(maxsize=1)
-def _joint_names() -> tuple[str, ...]:
-    return Robot().joint_names
-
-
 def trajectory_to_msg(traj: Trajectory, stamp=None) -> BezierTrajectory:
-    """The trajectory as a BezierTrajectory (frame panda_link0, EE frame panda_hand_tcp)."""
+    """The trajectory as a BezierTrajectory (its robot's base and EE frames, e.g. panda_link0,
+    panda_hand_tcp)."""
+    robot = shared_robot(traj.robot)
     msg = BezierTrajectory()
     if stamp is not None:
         msg.header.stamp = stamp
-    msg.header.frame_id = BASE_FRAME
-    msg.ee_frame = EE_FRAME
-    msg.joint_names = list(_joint_names())
+    msg.header.frame_id = robot.base_frame
+    msg.robot = robot.name
+    msg.ee_frame = robot.ee_frame
+    msg.joint_names = list(robot.joint_names)
     msg.start_positions = [float(x) for x in np.asarray(traj.start_joints).reshape(-1)]
     x, y, z, w = pin.Quaternion(np.asarray(traj.reference_orientation, float)).coeffs()
     msg.reference_orientation.x, msg.reference_orientation.y = float(x), float(y)
@@ -66,16 +63,22 @@ def trajectory_to_msg(traj: Trajectory, stamp=None) -> BezierTrajectory:
 def trajectory_from_msg(
     msg: BezierTrajectory, joint_names: Sequence[str] | None = None
 ) -> Trajectory:
-    """The Trajectory a BezierTrajectory describes; ValueError saying what is wrong otherwise.
+    """The Trajectory a BezierTrajectory describes, for the robot it names (empty: the Panda);
+    ValueError saying what is wrong otherwise. Whether that robot is the one at hand is the
+    executor's check (`TorqueController.check_start`).
 
     Start joints are returned in the order of `joint_names` (default the robot's); an empty
     `joint_names` in the message means that order already.
     """
-    names = tuple(joint_names) if joint_names is not None else _joint_names()
-    if msg.header.frame_id not in ("", BASE_FRAME):
-        raise ValueError(f"trajectory frame must be {BASE_FRAME!r}, got {msg.header.frame_id!r}")
-    if msg.ee_frame not in ("", EE_FRAME):
-        raise ValueError(f"trajectory EE frame must be {EE_FRAME!r}, got {msg.ee_frame!r}")
+    known = {name: name for name in robot_names()}
+    arm = shared_robot(limits.check_choice("robot", msg.robot or DEFAULT_ROBOT, known))
+    names = tuple(joint_names) if joint_names is not None else arm.joint_names
+    if msg.header.frame_id not in ("", arm.base_frame):
+        raise ValueError(
+            f"trajectory frame must be {arm.base_frame!r}, got {msg.header.frame_id!r}"
+        )
+    if msg.ee_frame not in ("", arm.ee_frame):
+        raise ValueError(f"trajectory EE frame must be {arm.ee_frame!r}, got {msg.ee_frame!r}")
     if len(msg.segment_durations) == 0 or len(msg.control_points) == 0:
         raise ValueError("trajectory is empty (no segments or no control points)")
     dimension = limits.check_choice("dimension", msg.dimension, {TASK_DIM: TASK_DIM})
@@ -118,7 +121,7 @@ def trajectory_from_msg(
         degree=spline.degree,
     )
     return Trajectory(
-        spline, coeffs, start, R_ref, spec, bool(msg.integral_action), method="message"
+        spline, coeffs, start, R_ref, spec, bool(msg.integral_action), "message", robot=arm.name
     )
 
 
@@ -131,10 +134,13 @@ def payload_to_msg(
     return PayloadParameters(frame_id=frame_id, values=values.tolist(), delta=delta.tolist())
 
 
-def payload_from_msg(msg: PayloadParameters) -> tuple[np.ndarray, np.ndarray]:
-    """(values, delta) of a PayloadParameters, inside `limits.check_payload`'s ranges."""
-    if msg.frame_id not in ("", EE_FRAME):
-        raise ValueError(f"payload frame must be {EE_FRAME!r}, got {msg.frame_id!r}")
+def payload_from_msg(
+    msg: PayloadParameters, ee_frame: str = EE_FRAME
+) -> tuple[np.ndarray, np.ndarray]:
+    """(values, delta) of a PayloadParameters in the robot's EE frame `ee_frame`, inside
+    `limits.check_payload`'s ranges."""
+    if msg.frame_id not in ("", ee_frame):
+        raise ValueError(f"payload frame must be {ee_frame!r}, got {msg.frame_id!r}")
     return limits.check_payload(msg.values, msg.delta)
 
 

@@ -46,7 +46,7 @@ from .closed_loop import ClosedLoop, Rollout
 from .control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
 from .dynamics import Dynamics
 from .payload import N_PARAMS, UncertainPayload
-from .robot import REACH_M, READY_JOINTS, SHOULDER_M
+from .robot import DEFAULT_ROBOT, Robot
 from .trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
 from .tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
 
@@ -122,6 +122,7 @@ class Progress:
 
 @dataclass(frozen=True)
 class PlannerConfig:
+    robot: str = DEFAULT_ROBOT  # the arm (robot.py)
     gains: Gains = field(default_factory=Gains.paper)
     payload: UncertainPayload = field(default_factory=UncertainPayload)
     exec_dt: float = CONTROL_PERIOD_S
@@ -216,7 +217,9 @@ class Planner:
     def __init__(self, config: PlannerConfig | None = None, dynamics: Dynamics | None = None):
         self.config = config or PlannerConfig()
         _objective(self.config.objective)
-        self.dynamics = dynamics or Dynamics(payload_placement=self.config.payload.placement)
+        self.dynamics = dynamics or Dynamics(
+            Robot(self.config.robot), payload_placement=self.config.payload.placement
+        )
         self.robot = self.dynamics.robot
         self.exec_loop = ClosedLoop(self.dynamics, self.config.exec_dt)
         self.plan_loop = ClosedLoop(self.dynamics, self.config.plan_dt)
@@ -233,8 +236,9 @@ class Planner:
 
     def _warm_up_reference(self) -> Trajectory:
         """Traj1's INIT from the ready pose: what loading the compiled code runs once."""
-        start, _ = self.start_pose(READY_JOINTS)
-        return self.min_snap(TrajectorySpec.preset("traj1", start), READY_JOINTS)
+        ready = self.robot.ready_joints
+        start, _ = self.start_pose(ready)
+        return self.min_snap(TrajectorySpec.preset("traj1", start), ready)
 
     def close(self) -> None:
         if self._workers is not None:
@@ -258,8 +262,9 @@ class Planner:
     ) -> np.ndarray:
         """The cheap checks of a request (milliseconds): the start joints, or PlanningError."""
         q0 = self.robot.check_joints(start_joints)
-        if np.linalg.norm(spec.target - SHOULDER_M) > REACH_M:
-            raise PlanningError(f"target {spec.target.tolist()} is out of reach ({REACH_M} m)")
+        reach = self.robot.reach_m
+        if np.linalg.norm(spec.target - self.robot.shoulder_m) > reach:
+            raise PlanningError(f"target {spec.target.tolist()} is out of reach ({reach} m)")
         if np.linalg.norm(spec.start_position - self.start_pose(q0)[0]) > 1e-9:
             raise PlanningError("spec start position is not the EE position at the start joints")
         if method not in ("init", "opt"):
@@ -267,10 +272,11 @@ class Planner:
         _algorithm(solver or self.config.solver)
         return q0
 
-    def random_targets(self, n: int, seed: int, start_joints=READY_JOINTS) -> list[np.ndarray]:
+    def random_targets(self, n: int, seed: int, start_joints=None) -> list[np.ndarray]:
         """n targets drawn uniformly in RANDOM_TARGET_BOX (m, base frame) whose INIT from
         start_joints exists and keeps the torque and joint limits (the paper's random set)."""
         rng = np.random.default_rng(seed)
+        start_joints = self.robot.ready_joints if start_joints is None else start_joints
         start, _ = self.start_pose(start_joints)
         targets: list[np.ndarray] = []
         while len(targets) < n:
@@ -292,7 +298,14 @@ class Planner:
         except ValueError as err:
             raise PlanningError(f"boundary conditions: {err}") from err
         return Trajectory(
-            spline, coeffs, start_joints, R_ref, spec, self.config.gains.integral, "init"
+            spline,
+            coeffs,
+            start_joints,
+            R_ref,
+            spec,
+            self.config.gains.integral,
+            "init",
+            robot=self.robot.name,
         )
 
     def init(self, spec: TrajectorySpec, start_joints: np.ndarray) -> Trajectory:
@@ -643,6 +656,7 @@ class Planner:
                 "solver": solver,
                 "final_orientation": None if final is None else final.tolist(),
             },
+            init.robot,
         )
 
 

@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -28,7 +29,7 @@ from .limits import TIME_BUDGET_S
 from .messages import payload_from_msg, plan_request_kind, trajectory_to_msg, tube_to_msg
 from .payload import UncertainPayload
 from .planner import Planner, PlannerConfig, Progress
-from .robot import READY_JOINTS
+from .robot import DEFAULT_ROBOT, shared_robot
 from .spinning import answer
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
@@ -40,6 +41,10 @@ SHUTDOWN_ANSWER_S = 8.0  # below sens-bringup's 10 s before SIGKILL
 class PlannerNode(Node):
     def __init__(self):
         super().__init__("sens_planner")
+        robot = self.declare_parameter(
+            "robot", DEFAULT_ROBOT, ParameterDescriptor(description="the arm", read_only=True)
+        ).value
+        self.robot = shared_robot(robot)  # ValueError for an unknown arm, before serving
         self.declare_parameter("duration", 2.2)
         self.declare_parameter("segments", 4)
         self.declare_parameter("degree", 7)
@@ -85,6 +90,7 @@ class PlannerNode(Node):
             if len(self._planners) >= MAX_PLANNERS:  # requests can name any number of payloads
                 self._planners.pop(next(iter(self._planners))).close()
             config = PlannerConfig(
+                robot=self.robot.name,
                 gains=Gains.paper(integral, k_d=self._param("k_d")),
                 payload=payload,
                 plan_dt=self._param("plan_dt"),
@@ -107,13 +113,14 @@ class PlannerNode(Node):
     def _solve(self, request, response):
         kind = plan_request_kind(request)
         if np.any(request.payload.values) or np.any(request.payload.delta):
-            nominal, delta = payload_from_msg(request.payload)
+            nominal, delta = payload_from_msg(request.payload, self.robot.ee_frame)
             payload = UncertainPayload(nominal=nominal, delta=delta)
         else:
             payload = UncertainPayload()
         objective = request.objective or self._param("objective")  # Planner checks it
         planner = self._planner(request.integral, payload, objective)
-        q0 = np.asarray(request.start_joints if len(request.start_joints) else READY_JOINTS)
+        q0 = request.start_joints if len(request.start_joints) else self.robot.ready_joints
+        q0 = np.asarray(q0)
         start, _ = planner.start_pose(q0)
         waypoint = kind == TBAR_WAYPOINT
         velocity = request.velocity

@@ -50,14 +50,16 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from .robot import EE_FRAME, URDF_REPO_PATH, Robot
+from .robot import DEFAULT_ROBOT, shared_robot
 
 CHUNK_SIZE = 128 * 1024  # bytes, about 0.3 s of a 1 kHz run: what a crash can lose
 LIBRARY = f"sensplan (mcap-python {mcap.__version__})"
 ROS_DISTRO = "jazzy"
 ROSBAG2_VERSION = 9  # bag metadata version of Jazzy's rosbag2
 SENSPLAN_RECORD = "sensplan"
-SENSPLAN_KEYS = ("case", "target", "tbar", "payload", "sample", "seed", "urdf", "ee_frame")
+SENSPLAN_KEYS = (
+    "case", "target", "tbar", "payload", "sample", "seed", "robot", "urdf", "ee_frame",
+)  # fmt: skip
 MAGIC = b"\x89MCAP0\r\n"
 
 # The topics the live nodes publish (sim_node, controller_node), as write_run writes them.
@@ -98,7 +100,9 @@ def _floats(values, n: int) -> str:
     return " ".join(repr(float(x)) for x in values)
 
 
-def run_metadata(case, target_m, tbar_s, payload, sample=-1, seed=0, **extra) -> dict[str, str]:
+def run_metadata(
+    case, target_m, tbar_s, payload, sample=-1, seed=0, robot=DEFAULT_ROBOT, **extra
+) -> dict[str, str]:
     """The `sensplan` metadata of one run as strings (target "x y z" in m, base frame)."""
     values = {
         "case": str(case),
@@ -107,17 +111,21 @@ def run_metadata(case, target_m, tbar_s, payload, sample=-1, seed=0, **extra) ->
         "payload": _floats(payload, 10),
         "sample": str(int(sample)),
         "seed": str(int(seed)),
-        "urdf": URDF_REPO_PATH,
-        "ee_frame": EE_FRAME,
+        **_robot_metadata(robot),
     }
     values.update((key, str(value)) for key, value in extra.items())
     return values
 
 
+def _robot_metadata(name: str) -> dict[str, str]:
+    """The arm of a run: its name, URDF (source-tree path) and EE frame. Recordings from
+    before the `robot` key are the Panda's."""
+    robot = shared_robot(name)
+    return {"robot": robot.name, "urdf": robot.urdf_repo_path, "ee_frame": robot.ee_frame}
+
+
 def _checked_metadata(metadata: Mapping[str, str]) -> dict[str, str]:
-    full = dict(metadata)
-    full.setdefault("urdf", URDF_REPO_PATH)
-    full.setdefault("ee_frame", EE_FRAME)
+    full = {**_robot_metadata(metadata.get("robot", DEFAULT_ROBOT)), **metadata}
     missing = [key for key in SENSPLAN_KEYS if key not in full]
     if missing:
         raise ValueError(f"sensplan metadata lacks {missing} (see run_metadata)")
@@ -359,7 +367,7 @@ def write_run(
     stamps = np.round(np.asarray(t, float) * 1e9) if stamps_ns is None else stamps_ns
     stamps = np.asarray(stamps, dtype=np.int64).ravel()
     n = stamps.size
-    names = list(joint_names or Robot().joint_names)
+    names = list(joint_names or shared_robot(metadata.get("robot", DEFAULT_ROBOT)).joint_names)
     q, v = (_rows(x, n, len(names), w) for x, w in ((q, "q"), (v, "v")))
     if q.shape[0] != n or v.shape[0] != n:
         raise ValueError(f"q and v need one row per stamp ({n})")

@@ -1,42 +1,97 @@
-"""The one robot description: the Panda URDF shipped with this package, its limits and frames.
+"""The robot descriptions: one entry per arm in `description/`, its URDF, limits and frames.
 
-Planner (Pinocchio / CasADi) and simulator (MuJoCo) both load `URDF_PATH`; nothing else
-describes the robot.
+Each arm is `description/<name>.toml` (URDF file, base / EE / flange frames, ready pose,
+reach, bridge backend) beside its URDF; `Robot(name)` loads it. Planner (Pinocchio / CasADi),
+controller, simulator (MuJoCo) and bridge all load a `Robot`; nothing else describes an arm,
+and a third arm is one more entry and its URDF. The module constants below are the default
+robot's (the Panda), for code and tests that know no other.
 """
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-URDF_PATH = Path(__file__).resolve().parent / "description" / "panda.urdf"
-URDF_REPO_PATH = "src/sens_planner/sens_planner/description/panda.urdf"
-
-# Frame of the end-effector task point and of the payload parameters: between the fingers,
-# 0.1034 m beyond the hand flange, axes of panda_hand (z out of the hand).
-EE_FRAME = "panda_hand_tcp"
-BASE_FRAME = "panda_link0"
-
-# The Panda's "ready" pose (franka_ros), the default start configuration.
-READY_JOINTS = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
-
+DESCRIPTION_DIR = Path(__file__).resolve().parent / "description"
+DEFAULT_ROBOT = "panda"
 GRAVITY = np.array([0.0, 0.0, -9.81])
+_ENTRY_KEYS = {
+    "urdf", "base_frame", "ee_frame", "flange_frame", "ready_joints", "reach_m",
+    "shoulder_m", "bridge_backend",
+}  # fmt: skip
 
-# Panda reach (m) of the EE frame from the shoulder (joint 2 axis), base frame.
-REACH_M = 0.855
-SHOULDER_M = np.array([0.0, 0.0, 0.333])
+
+def robot_names() -> tuple[str, ...]:
+    """The arms with an entry in description/."""
+    return tuple(sorted(path.stem for path in DESCRIPTION_DIR.glob("*.toml")))
+
+
+@lru_cache
+def _entry(name: str) -> dict:
+    if name not in robot_names():
+        raise ValueError(f"robot must be one of {list(robot_names())}, got {name!r}")
+    path = DESCRIPTION_DIR / f"{name}.toml"
+    entry = tomllib.loads(path.read_text())
+    if set(entry) != _ENTRY_KEYS:
+        raise ValueError(f"{path.name}: keys must be {sorted(_ENTRY_KEYS)}, got {sorted(entry)}")
+    return entry
 
 
 @dataclass(frozen=True)
 class Robot:
-    """Frozen robot description: the Pinocchio model and what the rest of the stack reads off it."""
+    """Frozen description of arm `name`: its Pinocchio model and what the stack reads off it."""
 
-    urdf_path: Path = URDF_PATH
-    ee_frame: str = EE_FRAME
+    name: str = DEFAULT_ROBOT
+
+    def __post_init__(self):
+        _entry(self.name)  # ValueError for an unknown name, at construction
+
+    @property
+    def urdf_path(self) -> Path:
+        return DESCRIPTION_DIR / _entry(self.name)["urdf"]
+
+    @property
+    def urdf_repo_path(self) -> str:
+        """The URDF's path in the source tree (what recordings name)."""
+        return f"src/sens_planner/sens_planner/description/{_entry(self.name)['urdf']}"
+
+    @property
+    def base_frame(self) -> str:
+        return _entry(self.name)["base_frame"]
+
+    @property
+    def ee_frame(self) -> str:
+        """Frame of the end-effector task point and of the payload parameters."""
+        return _entry(self.name)["ee_frame"]
+
+    @property
+    def flange_frame(self) -> str:
+        """libfranka's flange frame F, where setLoad's CoM is given."""
+        return _entry(self.name)["flange_frame"]
+
+    @property
+    def ready_joints(self) -> np.ndarray:
+        """The default start configuration, rad."""
+        return np.array(_entry(self.name)["ready_joints"], dtype=float)
+
+    @property
+    def reach_m(self) -> float:
+        """Reach of the EE frame from the shoulder, m."""
+        return float(_entry(self.name)["reach_m"])
+
+    @property
+    def shoulder_m(self) -> np.ndarray:
+        return np.array(_entry(self.name)["shoulder_m"], dtype=float)
+
+    @property
+    def bridge_backend(self) -> str:
+        """The franka_bridge_node backend that drives the real arm."""
+        return _entry(self.name)["bridge_backend"]
 
     @cached_property
     def model(self) -> pin.Model:
@@ -115,3 +170,20 @@ class Robot:
                 f"[{self.q_min[j]:.4f}, {self.q_max[j]:.4f}]"
             )
         return q
+
+
+@lru_cache
+def shared_robot(name: str = DEFAULT_ROBOT) -> Robot:
+    """One Robot per name in this process: its Pinocchio model is built once."""
+    return Robot(name)
+
+
+# The default robot's values (the Panda's).
+_DEFAULT = Robot()
+URDF_PATH = _DEFAULT.urdf_path
+URDF_REPO_PATH = _DEFAULT.urdf_repo_path
+EE_FRAME = _DEFAULT.ee_frame
+BASE_FRAME = _DEFAULT.base_frame
+READY_JOINTS = _DEFAULT.ready_joints
+REACH_M = _DEFAULT.reach_m
+SHOULDER_M = _DEFAULT.shoulder_m

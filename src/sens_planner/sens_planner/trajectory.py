@@ -28,7 +28,7 @@ import pinocchio as pin
 from . import limits
 from .bezier import PiecewiseBezier, stack
 from .control_law import TASK_DIM
-from .robot import READY_JOINTS
+from .robot import DEFAULT_ROBOT, Robot, robot_names
 
 FORMAT = "sensplan-trajectory"
 FORMAT_VERSION = 1
@@ -172,6 +172,7 @@ class Trajectory:
     integral: bool = False  # plan made for K_I != 0
     method: str = "init"
     info: dict = field(default_factory=dict)  # norms, tubes at t̄, solve time, ...
+    robot: str = DEFAULT_ROBOT  # the arm it was planned for (robot.py); only its controller runs it
 
     @property
     def duration(self) -> float:
@@ -211,6 +212,7 @@ class Trajectory:
         return {
             "format": FORMAT,
             "version": FORMAT_VERSION,
+            "robot": self.robot,
             "method": self.method,
             "integral_action": self.integral,
             "degree": self.spline.degree,
@@ -244,6 +246,7 @@ class Trajectory:
         quat = limits.check_unit_quaternion(
             "reference_orientation_xyzw", data["reference_orientation_xyzw"]
         )
+        robot = Robot(data.get("robot", DEFAULT_ROBOT))  # files before the field: the Panda's
         spec = TrajectorySpec(**data["spec"])
         if abs(spec.duration - spline.t_final) > 1e-9 * spline.t_final:
             raise limits.InvalidInput(
@@ -254,13 +257,14 @@ class Trajectory:
             spline=spline,
             coeffs=coeffs,
             start_joints=limits.check_vector(
-                "start_joints", data["start_joints"], READY_JOINTS.size
+                "start_joints", data["start_joints"], robot.ready_joints.size
             ),
             reference_orientation=pin.Quaternion(quat).toRotationMatrix(),
             spec=spec,
             integral=data["integral_action"],
             method=data.get("method", "init"),
             info=data.get("info", {}),
+            robot=robot.name,
         )
 
     def save(self, path: str | Path) -> Path:
@@ -302,6 +306,7 @@ FILE_SCHEMA = {
     "properties": {
         "format": {"const": FORMAT},
         "version": {"const": FORMAT_VERSION},
+        "robot": {"enum": list(robot_names())},  # absent: the Panda (files before the field)
         "method": {"type": "string"},
         "integral_action": {"type": "boolean"},
         "degree": {"type": "integer"},
