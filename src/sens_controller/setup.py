@@ -19,6 +19,7 @@ setup(
     entry_points={
         "console_scripts": [
             "controller_node = sens_controller.controller_node:main",
+            "sens-execute = sens_controller.execute:main",
         ],
     },
 )

@@ -1,0 +1,150 @@
+"""`sens-execute FILE [--json]`: run a trajectory file on the controller, for users without `ros2`.
+
+Reads and checks the file (`Trajectory.load`), asks the controller which robot it drives (its
+`robot` parameter) and refuses a trajectory planned for another one, sends the goal to
+`/sens_controller/execute`, shows the progress on stderr and prints the result: `success`,
+`message`, `position_error_norm` (m) and `velocity_error_norm` (m/s) at t̄, as a line or, with
+`--json`, one JSON object. Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+
+Exit codes: 0 the run succeeded; 1 it failed, was aborted or the goal was rejected (the
+controller's log says why); 2 bad input (unreadable or invalid file, a trajectory for another
+robot, no controller within --timeout).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
+
+import rclpy  # noqa: E402
+from action_msgs.msg import GoalStatus  # noqa: E402
+from rcl_interfaces.srv import GetParameters  # noqa: E402
+from rclpy.action import ActionClient  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import parameter_value_to_python  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+
+from sens_msgs.action import ExecuteTrajectory  # noqa: E402
+from sens_planner.limits import InvalidInput  # noqa: E402
+from sens_planner.messages import trajectory_to_msg  # noqa: E402
+from sens_planner.trajectory import Trajectory  # noqa: E402
+
+CONTROLLER = "/sens_controller"
+RESULT_MARGIN_S = 30.0  # beyond the trajectory's duration, before giving up on the result
+STATUS = {
+    GoalStatus.STATUS_SUCCEEDED: "succeeded",
+    GoalStatus.STATUS_ABORTED: "aborted",
+    GoalStatus.STATUS_CANCELED: "canceled",
+}
+
+
+class Refused(Exception):
+    """Bad input: exit code 2."""
+
+
+class ExecuteClient:
+    """One client node: the controller's robot parameter and its execute action."""
+
+    def __init__(self):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("sens_execute", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.action = ActionClient(self.node, ExecuteTrajectory, f"{CONTROLLER}/execute")
+
+    def close(self) -> None:
+        self.action.destroy()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+    def _wait(self, done, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > deadline:
+                raise Refused(f"no {what} within {timeout:g} s")
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def controller_robot(self, timeout: float) -> str:
+        client = self.node.create_client(GetParameters, f"{CONTROLLER}/get_parameters")
+        self._wait(client.service_is_ready, timeout, f"controller ({CONTROLLER})")
+        future = client.call_async(GetParameters.Request(names=["robot"]))
+        self._wait(future.done, timeout, "answer to the robot parameter")
+        (value,) = future.result().values
+        return parameter_value_to_python(value)
+
+    def run(self, traj: Trajectory, timeout: float, progress) -> tuple[str, object]:
+        """(status name, ExecuteTrajectory.Result) of the trajectory's run."""
+        self._wait(self.action.server_is_ready, timeout, "execute action server")
+        goal = ExecuteTrajectory.Goal(trajectory=trajectory_to_msg(traj))
+        sent = self.action.send_goal_async(goal, feedback_callback=progress)
+        self._wait(sent.done, timeout, "goal response")
+        handle = sent.result()
+        if not handle.accepted:
+            return "rejected", ExecuteTrajectory.Result(
+                message="goal rejected by the controller (its log says why)"
+            )
+        future = handle.get_result_async()
+        self._wait(future.done, traj.duration + RESULT_MARGIN_S, "result")
+        response = future.result()
+        return STATUS.get(response.status, f"status {response.status}"), response.result
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="sens-execute", description=__doc__.splitlines()[0])
+    parser.add_argument("file", help="trajectory file (sens-plan, sens-campaign)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--timeout", type=float, default=20.0, help="s to find the controller")
+    args = parser.parse_args(argv)
+    client = None
+    try:
+        traj = Trajectory.load(args.file)
+        client = ExecuteClient()
+        robot = client.controller_robot(args.timeout)
+        if traj.robot != robot:
+            raise Refused(
+                f"{args.file} was planned for robot {traj.robot!r}; the controller drives {robot!r}"
+            )
+
+        def progress(feedback):
+            f = feedback.feedback
+            sys.stderr.write(
+                f"\r  {100 * f.progress:5.1f} %  t = {f.time_from_start:5.2f} s  "
+                f"tracking error {1e3 * f.tracking_error:6.2f} mm"
+            )
+
+        status, result = client.run(traj, args.timeout, progress)
+        sys.stderr.write("\n")
+    except (InvalidInput, Refused) as err:
+        print(f"sens-execute: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 1
+    finally:
+        if client is not None:
+            client.close()
+    out = {
+        "success": bool(result.success),
+        "status": status,
+        "message": result.message,
+        "position_error_norm": result.position_error_norm,
+        "velocity_error_norm": result.velocity_error_norm,
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"{status}: {out['message']}; position error {1e3 * out['position_error_norm']:.3f} "
+            f"mm, velocity error {1e3 * out['velocity_error_norm']:.3f} mm/s at t̄"
+        )
+    return 0 if out["success"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
