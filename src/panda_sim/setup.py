@@ -20,6 +20,7 @@ setup(
             "sens-check = panda_sim.check:main",
             "sim_node = panda_sim.sim_node:main",
             "franka_bridge_node = panda_sim.franka_bridge_node:main",
+            "sens-fr3-sim = panda_sim.fr3_sim:main",
         ],
     },
 )

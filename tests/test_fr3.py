@@ -1,0 +1,275 @@
+"""An FR3 over the real libfranka protocol: pylibfranka against franky-sim, real processes.
+
+`sens-fr3-sim` (franky-sim with the nominal box in its hand, on a free loopback address
+127.0.0.N, N >= 20, slowed 4x: the machine's two cores are shared), `franka_bridge_node`
+(backend fr3) and `controller_node` (robot fr3) on their own ROS domain:
+
+* `sens-execute` runs an FR3 INIT to success through the action; the bridge's loop log is read;
+* a Panda trajectory is refused: by sens-execute (exit 2) and by the controller itself;
+* killing the controller mid-run: the bridge stops the robot and exits 1 within its watchdog;
+* killing the simulator: a fresh bridge exits 1 with libfranka's error in its log.
+
+And, offline, the FR3 backend's calls against a stand-in pylibfranka (the call order libfranka
+requires: one command per read cycle, motion_finished at the end). Skipped only when
+pylibfranka or franky-sim is not installed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import sys
+import time
+import types
+
+import numpy as np
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
+
+from ros_harness import (  # noqa: E402
+    DISCOVERY_S,
+    RELIABLE,
+    Client,
+    claim_domains,
+    node_env,
+    processes,
+    stop,
+)
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from panda_sim.franka_bridge import BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
+from sens_planner.dynamics import Dynamics  # noqa: E402
+from sens_planner.messages import trajectory_to_msg  # noqa: E402
+from sens_planner.robot import Robot  # noqa: E402
+from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
+
+SLOWDOWN = 4.0  # wall ms per simulated ms
+WATCHDOG_S = 0.5  # the bridge's command_timeout here (wall time: 125 robot cycles)
+_DOMAINS = claim_domains(2)
+
+
+def _min_snap(robot: Robot, offset, duration: float, q0=None) -> Trajectory:
+    """The minimum-snap reference from joints q0 (default the ready pose) to EE + offset (m)."""
+    q0 = robot.ready_joints if q0 is None else np.asarray(q0, dtype=float)
+    pos, R = (np.asarray(o) for o in Dynamics(robot).ee_pose(q0))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + np.asarray(offset), duration)
+    spline = spec.spline()
+    coeffs = spline.min_cost(*spec.constraints(spline))
+    return Trajectory(spline, coeffs, q0, R, spec, robot=robot.name)
+
+
+def _start_sim(log_path) -> tuple[subprocess.Popen, str]:
+    """sens-fr3-sim on a free 127.0.0.N, N >= 20 (a taken address ends it: try another)."""
+    for n in random.SystemRandom().sample(range(20, 250), 10):
+        host = f"127.0.0.{n}"
+        log = open(log_path, "w")
+        cmd = [sys.executable, "-m", "panda_sim.fr3_sim", "--hostname", host]
+        proc = subprocess.Popen(
+            [*cmd, "--slowdown", str(SLOWDOWN)], env=node_env(0), stdout=log, stderr=log
+        )
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and proc.poll() is None:
+            if "FR3 at" in log_path.read_text():
+                return proc, host
+            time.sleep(0.1)
+        proc.kill()
+        proc.wait()
+    raise RuntimeError(f"sens-fr3-sim did not start: {log_path.read_text()}")
+
+
+def _bridge_args(host: str) -> list[str]:
+    return [
+        *("-p", "robot:=fr3", "-p", "backend:=fr3", "-p", f"robot_ip:={host}"),
+        *("-p", "enable_torque_control:=true", "-p", f"command_timeout:={WATCHDOG_S}"),
+    ]
+
+
+@pytest.fixture(scope="module")
+def fr3_sim(tmp_path_factory):
+    pytest.importorskip("pylibfranka", reason="pylibfranka (pip install pylibfranka) missing")
+    pytest.importorskip("franky_sim", reason="franky-sim (pip install franky-sim) missing")
+    log_dir = tmp_path_factory.mktemp("fr3")
+    proc, host = _start_sim(log_dir / "fr3_sim.log")
+    try:
+        yield proc, host, log_dir
+    finally:
+        stop(proc)
+
+
+def _current_joints(client: Client) -> np.ndarray:
+    """The arm's joints now (a fresh subscription: the client's own queue lags behind)."""
+    latest = []
+    sub = client.node.create_subscription(
+        JointState, "joint_states", lambda m: latest.append(np.array(m.position)), RELIABLE
+    )
+    client.spin_until(lambda: len(latest) > 5, 10.0, "a fresh joint state")
+    client.node.destroy_subscription(sub)
+    return latest[-1]
+
+
+def _execute(domain: int, path, *extra) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "sens_controller.execute", str(path), "--json", *extra]
+    return subprocess.run(cmd, env=node_env(domain), capture_output=True, text=True, timeout=90)
+
+
+def test_fr3_runs_refuses_a_panda_trajectory_and_stops_when_its_controller_dies(fr3_sim):
+    sim, host, log_dir = fr3_sim
+    domain = _DOMAINS[0]
+    fr3, panda = Robot("fr3"), Robot("panda")
+    traj = _min_snap(fr3, (0.05, 0.10, -0.08), 1.5)
+    panda_traj = _min_snap(panda, (0.05, 0.10, -0.08), 1.5)
+    traj.save(log_dir / "fr3.traj.json")
+    panda_traj.save(log_dir / "panda.traj.json")
+    # A slowed simulator's states come late by wall time; their stamps stay 1 ms apart.
+    controller = ["-p", "robot:=fr3", "-p", "stale_timeout:=0.02"]
+    with processes(
+        domain,
+        log_dir,
+        ("panda_sim.franka_bridge_node", _bridge_args(host)),
+        ("sens_controller.controller_node", controller),
+    ) as (bridge, ctl):
+        client = Client(domain, record_commands=False)
+        try:
+            client.wait_for_controller()
+            done = _execute(domain, log_dir / "fr3.traj.json")
+            assert done.returncode == 0, done.stdout + done.stderr
+            result = json.loads(done.stdout)
+            assert result["success"] and result["status"] == "succeeded"
+            # franky-sim's joint friction (~1 N·m) holds the arm off the target: mm, not µm
+            assert 1e-5 < result["position_error_norm"] < 0.01
+
+            refused = _execute(domain, log_dir / "panda.traj.json")
+            assert refused.returncode == 2 and "planned for robot 'panda'" in refused.stderr
+            handle = client.send(trajectory_to_msg(panda_traj))  # past sens-execute's check
+            assert not handle.accepted
+            client.spin_until(
+                lambda: (
+                    "planned for robot 'panda', this controller drives 'fr3'"
+                    in (log_dir / "controller_node.log").read_text()
+                ),
+                5.0,
+                "the controller's refusal",
+            )
+
+            # Kill the controller mid-run: the bridge's watchdog stops the robot and exits 1.
+            here = _current_joints(client)  # where the first run left the arm
+            handle = client.send(trajectory_to_msg(_min_snap(fr3, (0.0, 0.0, 0.03), 5.0, here)))
+            assert handle.accepted
+            client.spin_until(lambda: len(client.states) > 300, 30.0, "the run to go on")
+            ctl.kill()
+            killed = time.monotonic()
+            bridge.wait(timeout=10)
+            exited = time.monotonic() - killed
+        finally:
+            client.close()
+    log = (log_dir / "franka_bridge_node.log").read_text()
+    assert bridge.returncode == 1 and "no valid torque command" in log and "robot stopped" in log
+    assert exited < WATCHDOG_S + 2.0, exited  # the watchdog, then the process's exit
+    loop = json.loads(log.split("torque control loop: ")[-1].splitlines()[0])
+    print(f"FR3 on franky-sim (slowed {SLOWDOWN:g}x): {result['message']}; loop {loop}")
+    assert loop["steps"] > 500 and loop["period_p50_ms"] < 20 * SLOWDOWN
+
+
+def test_a_dead_simulator_ends_the_bridge_with_libfranka_s_error(fr3_sim):
+    sim, host, log_dir = fr3_sim
+    with processes(_DOMAINS[1], log_dir, ("panda_sim.franka_bridge_node", _bridge_args(host))) as (
+        bridge,
+    ):
+        client = Client(_DOMAINS[1], record_commands=False)
+        try:
+            client.spin_until(lambda: len(client.states) > 10, DISCOVERY_S, "the bridge's states")
+        finally:
+            client.close()
+        sim.kill()
+        sim.wait()
+        bridge.wait(timeout=15)  # libfranka gives up after ~1 s without the robot's packets
+    log = (log_dir / "franka_bridge_node.log").read_text()
+    assert bridge.returncode == 1 and "libfranka" in log, log
+
+
+# ---- offline: the backend's libfranka calls ----------------------------------------------------
+def _stand_in_pylibfranka(monkeypatch):
+    """A `pylibfranka` module with the calls the bindings have, recording them."""
+    log = []
+
+    class State:
+        def __init__(self, ms):
+            self.q, self.dq, self.tau_J = [0.1] * 7, [0.0] * 7, [1.0] * 7
+            self.time = types.SimpleNamespace(to_sec=lambda: ms / 1e3)
+
+    class Torques:
+        def __init__(self, tau):
+            self.tau, self.motion_finished = list(tau), False
+
+    class Control:
+        ms = 10
+
+        def readOnce(self):
+            log.append(("readOnce",))
+            Control.ms += 1
+            return State(Control.ms), None
+
+        def writeOnce(self, command):
+            log.append(("writeOnce", command.tau, command.motion_finished))
+
+    class Robot:
+        def __init__(self, ip, realtime):
+            log.append(("Robot", ip, realtime))
+
+        def read_once(self):
+            log.append(("read_once",))
+            return State(5)
+
+        def set_load(self, mass, com, inertia):
+            log.append(("set_load", mass))
+
+        def start_torque_control(self):
+            log.append(("start_torque_control",))
+            return Control()
+
+    module = types.ModuleType("pylibfranka")
+    module.Robot, module.Torques = Robot, Torques
+    module.RealtimeConfig = types.SimpleNamespace(kIgnore="kIgnore")
+    monkeypatch.setitem(sys.modules, "pylibfranka", module)
+    return log
+
+
+def test_fr3_backend_sends_one_command_per_cycle(monkeypatch):
+    log = _stand_in_pylibfranka(monkeypatch)
+    fr3 = Robot("fr3")
+    backend = FR3Backend("127.0.0.20")
+    bridge = TorqueBridge(backend, BridgeConfig(enable_torque_control=True), Dynamics(fr3))
+    bridge.start()
+    bridge.read()
+    bridge.command(np.ones(7), 0.0)  # starts torque control; no cycle read yet: kept
+    bridge.read()  # cycle 1
+    bridge.command(np.ones(7), 0.001)  # its answer
+    bridge.read()  # cycle 2: nothing came for it ...
+    bridge.read()  # ... so the last command went out again before cycle 3 was read
+    bridge.stop()
+    sent = np.ones(7) - np.asarray(bridge.gravity(np.full(7, 0.1))).ravel()
+    calls = [c[0] for c in log]
+    assert calls == [
+        "Robot",
+        "read_once",  # the stale first state
+        "set_load",
+        "read_once",
+        "start_torque_control",
+        "readOnce",
+        "writeOnce",  # the answer to cycle 1
+        "readOnce",
+        "writeOnce",  # held for cycle 2
+        "readOnce",
+        "writeOnce",  # the bridge's zero torque for cycle 3
+        "readOnce",
+        "writeOnce",  # zero, motion_finished
+    ]
+    writes = [c for c in log if c[0] == "writeOnce"]
+    np.testing.assert_allclose(writes[0][1], sent, atol=1e-12)
+    np.testing.assert_allclose(writes[1][1], sent, atol=1e-12)
+    assert writes[2][1] == [0.0] * 7 and not writes[2][2]
+    assert writes[3][1] == [0.0] * 7 and writes[3][2]
+    assert backend.late == 1 and backend.cycles == 3
