@@ -273,3 +273,36 @@ def test_fr3_backend_sends_one_command_per_cycle(monkeypatch):
     assert writes[2][1] == [0.0] * 7 and not writes[2][2]
     assert writes[3][1] == [0.0] * 7 and writes[3][2]
     assert backend.late == 1 and backend.cycles == 3
+
+
+# ---- the robot travels with the trajectory -------------------------------------------------------
+def test_the_robot_is_in_files_messages_and_bags(tmp_path):
+    from sens_planner.limits import InvalidInput
+    from sens_planner.messages import trajectory_from_msg
+    from sens_planner.recording import run_metadata
+
+    fr3 = Robot("fr3")
+    traj = _min_snap(fr3, (0.05, 0.10, -0.08), 1.5)
+    msg = trajectory_to_msg(traj)
+    assert msg.robot == "fr3" and msg.header.frame_id == "fr3_link0"
+    assert msg.ee_frame == "fr3_hand_tcp" and msg.joint_names[0] == "fr3_joint1"
+    assert trajectory_from_msg(msg).robot == "fr3"
+    msg.robot = "ur5"
+    with pytest.raises(InvalidInput, match="robot = 'ur5' is not one of"):
+        trajectory_from_msg(msg)
+    path = traj.save(tmp_path / "fr3.json")
+    assert Trajectory.load(path).robot == "fr3"
+    data = json.loads(path.read_text())
+    del data["robot"]  # a file from before the field: the Panda's
+    assert Trajectory.from_dict(data).robot == "panda"
+    with pytest.raises(InvalidInput, match="robot"):
+        Trajectory.from_dict({**data, "robot": "ur5"})
+    meta = run_metadata(
+        "init",
+        [0.4, 0.2, 0.3],
+        1.5,
+        np.r_[2.0, np.zeros(3), 0.01, 0, 0, 0.01, 0, 0.01],
+        robot="fr3",
+    )
+    assert meta["robot"] == "fr3" and meta["urdf"].endswith("description/fr3.urdf")
+    assert meta["ee_frame"] == "fr3_hand_tcp"
