@@ -21,7 +21,7 @@ $(VENV)/.deps: requirements.lock
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps -r requirements.lock
 	@touch $@
 
-$(VENV)/.msgs: $(VENV)/.deps tools/build_msgs.py $(shell find src/sens_msgs -type f)
+$(VENV)/.msgs: $(VENV)/.deps tools/build_msgs.py $(shell find src/sens_msgs tools/interfaces -type f)
 	$(BIN)/python tools/build_msgs.py
 	@touch $@
 

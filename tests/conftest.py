@@ -1,6 +1,7 @@
 """Shared fixtures: the frozen robot description and the CasADi model are built once per run."""
 
 import gc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,29 @@ def dynamics(robot) -> Dynamics:
 @pytest.fixture(scope="session")
 def uncertain_payload() -> UncertainPayload:
     return UncertainPayload()
+
+
+@pytest.fixture(scope="session")
+def recorded_campaign(tmp_path_factory) -> Path:
+    """A campaign folder as sens-campaign records it: Traj1 INIT and INIT_i, 2 runs each,
+    run in this process (no worker start-up), with a report.md."""
+    from sens_experiments.campaign import CASES, _planner, plan_case, simulate_run, tube_markers
+    from sens_planner.robot import READY_JOINTS
+    from sens_planner.trajectory import TrajectorySpec
+
+    out = tmp_path_factory.mktemp("campaign")
+    samples = UncertainPayload().sample(2, np.random.default_rng(0))
+    spec = TrajectorySpec.preset("traj1", _planner(False).start_pose(READY_JOINTS)[0])
+    for name in ("init", "init_i"):
+        case = CASES[name]
+        traj, tubes, _ = plan_case(case, spec, READY_JOINTS, "gradient")
+        traj.save(out / f"{name}.traj.json")
+        (out / name).mkdir()
+        for i, p in enumerate(samples):
+            bag = out / name / f"run_{i:03d}.mcap"
+            simulate_run(case, traj, i, p, bag, 0, tube_markers(tubes, traj.spec))
+    (out / "report.md").write_text("# a campaign report\n")
+    return out
 
 
 @pytest.fixture

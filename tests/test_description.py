@@ -1,18 +1,15 @@
 """The shipped URDF is example-robot-data's Panda with fingers fixed and geometry removed."""
 
 import xml.etree.ElementTree as ET
-from importlib.metadata import distribution
 
 import numpy as np
 import pinocchio as pin
 
-from sens_planner.robot import EE_FRAME, URDF_PATH
+from sens_planner.robot import EE_FRAME, UPSTREAM_URDF, URDF_PATH, mesh_package_share
 
 
 def upstream_urdf():
-    dist = distribution("example-robot-data")
-    (path,) = [f for f in dist.files if str(f).endswith("panda_description/urdf/panda.urdf")]
-    return dist.locate_file(path)
+    return mesh_package_share() / UPSTREAM_URDF
 
 
 def test_arm_is_upstream_panda(robot):

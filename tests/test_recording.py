@@ -32,6 +32,7 @@ from rosbags.rosbag2.metadata import parse_qos
 from sens_msgs.msg import BezierTrajectory, PayloadParameters
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import (
+    RUN_TOPICS,
     SENSPLAN_KEYS,
     BagWriter,
     message_definition,
@@ -43,6 +44,9 @@ from sens_planner.recording import (
 from sens_planner.robot import EE_FRAME, URDF_REPO_PATH
 
 N_STATES = 2201  # Traj1 at 1 kHz
+N_TF = 221  # /tf at 100 Hz over 2.2 s
+N_MESSAGES = 4 * N_STATES - 3 + N_TF + 2  # the run's topics, /tf, /robot_description, /tf_static
+LATCHED = {"/robot_description", "/tf_static"}
 METADATA = run_metadata("traj1", [0.45, 0.3, 0.3], 2.2, NOMINAL, sample=7, seed=3, method="opt")
 
 
@@ -153,7 +157,12 @@ def test_layout_schemas_channels_statistics_and_metadata(run):
         records = {m.name: m.metadata for m in reader.iter_metadata()}
     assert header.profile == "ros2"
     schemas = {s.name: s for s in summary.schemas.values()}
-    assert set(schemas) == {"sensor_msgs/msg/JointState", "std_msgs/msg/Float64MultiArray"}
+    assert set(schemas) == {
+        "sensor_msgs/msg/JointState",
+        "std_msgs/msg/Float64MultiArray",
+        "std_msgs/msg/String",
+        "tf2_msgs/msg/TFMessage",
+    }
     for name, schema in schemas.items():
         assert schema.encoding == "ros2msg"
         assert schema.data.decode() == message_definition(name)
@@ -171,13 +180,17 @@ def test_layout_schemas_channels_statistics_and_metadata(run):
         "/effort_commands": N_STATES - 1,
         "/sens_controller/reference": N_STATES - 1,
         "/sens_controller/ee_state": N_STATES - 1,
+        "/tf": N_TF,
+        "/robot_description": 1,
+        "/tf_static": 1,
     }
-    assert summary.statistics.message_count == 4 * N_STATES - 3
+    assert summary.statistics.message_count == N_MESSAGES
     assert len(summary.chunk_indexes) > 3  # small chunks
-    for channel in channels.values():
+    for topic, channel in channels.items():
         assert channel.message_encoding == "cdr"
         (offer,) = parse_qos(channel.metadata["offered_qos_profiles"])
-        assert offer.reliability.name == "RELIABLE" and offer.durability.name == "VOLATILE"
+        durability = "TRANSIENT_LOCAL" if topic in LATCHED else "VOLATILE"
+        assert offer.reliability.name == "RELIABLE" and offer.durability.name == durability
         assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
 
     assert records["sensplan"] == METADATA
@@ -202,7 +215,7 @@ def test_rosbag2_record_is_a_valid_metadata_yaml(run, tmp_path):
     shutil.copy(path, tmp_path / path.name)
     (tmp_path / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}))
     with AnyReader([tmp_path]) as reader:  # checks the type hashes against the schema texts
-        assert reader.message_count == 4 * N_STATES - 3
+        assert reader.message_count == N_MESSAGES
         assert {c.topic: c.msgcount for c in reader.connections}["/joint_states"] == N_STATES
         assert all(c.digest.startswith("RIHS01_") for c in reader.connections)
 
@@ -226,7 +239,7 @@ def test_truncated_bag_reads_up_to_its_last_whole_chunk(run, tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(0.6 * len(data))])
     expected = _messages_of_whole_chunks(path, int(0.6 * len(data)))
-    assert 0 < expected < 4 * N_STATES - 3
+    assert 0 < expected < N_MESSAGES
 
     got = read_run(cut)
     assert not got["complete"]
@@ -234,7 +247,8 @@ def test_truncated_bag_reads_up_to_its_last_whole_chunk(run, tmp_path):
     n_read = sum(len(t["log_time_ns"]) for t in got["topics"].values())
     assert n_read == expected
     full = read_run(path)["topics"]
-    for topic, columns in got["topics"].items():  # a prefix of each topic
+    for topic in got["topics"].keys() & RUN_TOPICS:  # a prefix of each topic
+        columns = got["topics"][topic]
         n = len(columns["log_time_ns"])
         key = "position" if topic == "/joint_states" else "data"
         np.testing.assert_array_equal(columns[key], full[topic][key][:n])

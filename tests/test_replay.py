@@ -3,7 +3,9 @@
 A synthetic bag (two topics, 50 messages each, 10 ms apart, interleaved 5 ms) is replayed and
 recorded again by this test with `TopicRecorder`; every message must arrive with its recorded
 bytes, spaced as recorded (median within 2 ms; halved at --rate 2); --topics, --start-offset,
---clock, --loop with Ctrl-C and a bad file are checked too.
+--clock, --loop with Ctrl-C and a bad file are checked too. A run's robot for viewers
+(/robot_description, /tf_static, /tf, plan markers) is republished, the latched ones transient
+local.
 """
 
 from __future__ import annotations
@@ -23,13 +25,26 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts
 
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import DurabilityPolicy  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
 from ros_harness import DISCOVERY_S, claim_domains, node_env  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
+from std_msgs.msg import Float64MultiArray, String  # noqa: E402
+from tf2_msgs.msg import TFMessage  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from sens_planner.payload import NOMINAL  # noqa: E402
-from sens_planner.recording import BagWriter, TopicRecorder, read_run, run_metadata  # noqa: E402
+from sens_planner.recording import (  # noqa: E402
+    BagWriter,
+    TopicRecorder,
+    load_bag,
+    read_run,
+    run_metadata,
+    write_run,
+)
+from sens_planner.robot import READY_JOINTS  # noqa: E402
+from sens_planner.scene import PLAN_MARKERS_TOPIC, plan_markers  # noqa: E402
 
 SENS_REPLAY = Path(sys.prefix) / "bin" / "sens-replay"
 N = 50
@@ -38,7 +53,7 @@ START_NS = 1_700_000_000 * 10**9  # an epoch-like start, as a wall-clock recordi
 A, B = "/replay_test/a", "/replay_test/b"
 TOPICS = [(A, Float64MultiArray), (B, JointState)]
 
-_DOMAINS = claim_domains(3)
+_DOMAINS = claim_domains(4)
 
 
 @pytest.fixture(scope="module")
@@ -83,11 +98,11 @@ def replay(domain: int, log_dir: Path, *args: str):
 class Recording:
     """This test's node: a TopicRecorder writing what arrives to `path`, plus /clock."""
 
-    def __init__(self, domain: int, path: Path):
+    def __init__(self, domain: int, path: Path, topics=TOPICS):
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.writer = BagWriter(path, run_metadata("re-recorded", [0, 0, 0], 0.5, NOMINAL))
-        self.node = TopicRecorder(self.writer, TOPICS, "test_recorder", context=self.context)
+        self.node = TopicRecorder(self.writer, topics, "test_recorder", context=self.context)
         self.clock: list[int] = []
         self.node.create_subscription(
             Clock, "/clock", lambda m: self.clock.append(m.clock.sec * 10**9 + m.clock.nanosec), 100
@@ -116,8 +131,8 @@ class Recording:
 
 
 @contextmanager
-def recording(domain: int, path: Path):
-    rec = Recording(domain, path)
+def recording(domain: int, path: Path, topics=TOPICS):
+    rec = Recording(domain, path, topics)
     try:
         yield rec
     finally:
@@ -202,6 +217,58 @@ def test_loop_until_ctrl_c(bag, log_dir):
     data = got[A]["data"][:, 0]
     np.testing.assert_array_equal(data[N : N + 10], np.arange(10))  # the bag again
     assert "Traceback" not in (log_dir / "replay.log").read_text()
+
+
+SCENE = [
+    ("/robot_description", String),
+    ("/tf_static", TFMessage),
+    ("/tf", TFMessage),
+    (PLAN_MARKERS_TOPIC, MarkerArray),
+]
+
+
+def _scene(path) -> dict[str, list]:
+    """The SCENE topics' messages of a bag, decoded (DDS may pad the CDR bytes it forwards)."""
+    loaded, types = load_bag(path), dict(SCENE)
+    out: dict[str, list] = {topic: [] for topic in types}
+    for m in loaded.messages:
+        topic = loaded.channels[m.channel_id].topic
+        if topic in out:
+            out[topic].append(deserialize_message(m.data, types[topic]))
+    return out
+
+
+@pytest.mark.timeout(60)
+def test_the_robot_and_the_plan_are_republished(tmp_path, log_dir):
+    n = 301  # 0.3 s of 1 kHz states: 31 /tf messages
+    t = 1e-3 * np.arange(n)
+    q = READY_JOINTS + 0.1 * np.sin(t)[:, None]
+    path = np.c_[0.3 + 0.1 * t, 0.1 * t, 0.4 + 0 * t]
+    markers = plan_markers(t, path, np.full((n, 3), 1e-3), path[-1], t[-1])
+    meta = run_metadata("scene", path[-1], t[-1], NOMINAL)
+    bag = write_run(tmp_path / "scene.mcap", t, q, q, None, None, None, meta, markers=markers)
+    original = _scene(bag)
+    with recording(_DOMAINS[3], log_dir / "out.mcap", SCENE) as rec:
+        topics = ["--topics", *(topic for topic, _ in SCENE), "--wait-for-subscribers", "20"]
+        with replay(_DOMAINS[3], log_dir, str(bag), *topics) as proc:
+            rec.spin_until(
+                lambda: (
+                    rec.node.counts["/tf"] == len(original["/tf"])
+                    and all(rec.node.counts[topic] == 1 for topic, _ in SCENE if topic != "/tf")
+                ),
+                DISCOVERY_S,
+                "the replayed scene",
+            )
+            assert proc.wait(timeout=10) == 0
+        rec.close()
+    assert _scene(log_dir / "out.mcap") == original  # once each, /tf in order
+    offers = {
+        c.topic: c.metadata["offered_qos_profiles"]
+        for c in load_bag(log_dir / "out.mcap").channels.values()
+    }
+    transient = DurabilityPolicy.TRANSIENT_LOCAL.name.lower()
+    for topic in ("/robot_description", "/tf_static", PLAN_MARKERS_TOPIC):
+        assert f"durability: {transient}" in offers[topic]
 
 
 def test_bad_files_end_with_one_error_line(tmp_path, bag):

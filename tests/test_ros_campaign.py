@@ -85,6 +85,12 @@ def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
     states = topics["/joint_states"]
     assert states["stamp_ns"][0] == 0 and np.allclose(states["position"][0], traj.start_joints)
     assert np.all(np.diff(states["stamp_ns"]) >= 0)  # nothing of the previous run
+    # ... and the robot for viewers: /tf of the recorded states at 100 Hz, the latched ones.
+    tf = topics["/tf"]["messages"]
+    assert len(tf) == (states["stamp_ns"][-1] - states["stamp_ns"][0]) // 10_000_000 + 1
+    assert tf[0].transforms[0].header.stamp.sec == 0 and len(tf[0].transforms) == 7
+    for topic in ("/robot_description", "/tf_static", "/sens_planner/plan_markers"):
+        assert len(topics[topic]["messages"]) == 1
 
 
 def test_ros_campaign_attaches_to_running_nodes(tmp_path, log_dir):

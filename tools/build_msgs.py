@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Build and install the sens_msgs interface package into the running venv.
+"""Build and install the interface packages (sens_msgs, tf2_msgs) into the running venv.
 
 Run with the venv's interpreter, from anywhere:
 
@@ -8,14 +8,16 @@ Run with the venv's interpreter, from anywhere:
 The venv needs the ``ros-jazzy-*`` wheels from PyPI (rclpy, common interfaces and the
 rosidl/ament_cmake build wheels) plus numpy.  After this script,
 ``from sens_msgs.msg import ...`` works in the venv without sourcing anything.
+``tools/interfaces/tf2_msgs`` (TFMessage only, for the recordings' /tf: no wheel ships
+tf2_msgs) is built first.
 
 Steps:
 1. The wheels' exported CMake files name the build farm's Python and numpy include
    directories; rewrite them to this venv's own (idempotent: once rewritten, nothing
    matches any more).
-2. Drop ``build/sens_msgs`` if it was configured for another venv.
-3. Configure ``src/sens_msgs`` with plain CMake into ``build/sens_msgs`` (Release),
-   build with ``-j2`` and install into the venv (``sys.prefix``).
+2. Per package, drop ``build/<package>`` if it was configured for another venv.
+3. Configure the package with plain CMake into ``build/<package>`` (Release), build with
+   ``-j2`` and install into the venv (``sys.prefix``).
 """
 
 import os
@@ -26,8 +28,7 @@ import sysconfig
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-SOURCE = REPO / "src" / "sens_msgs"
-BUILD = REPO / "build" / "sens_msgs"
+SOURCES = [REPO / "tools" / "interfaces" / "tf2_msgs", REPO / "src" / "sens_msgs"]
 
 # Include directories of the manylinux build farm that produced the wheels.
 FARM_PYTHON_INCLUDE = "/opt/python/cp311-cp311/include/python3.11"
@@ -54,19 +55,19 @@ def fix_exported_cmake(prefix: Path) -> int:
     return changed
 
 
-def drop_stale_build(prefix: Path) -> None:
+def drop_stale_build(prefix: Path, build: Path) -> None:
     """Remove the build dir if it was configured for another venv.
 
     CMake caches every ``<pkg>_DIR`` it found, so reusing a build dir from another
     venv would silently build against that venv's packages.
     """
-    cache = BUILD / "CMakeCache.txt"
+    cache = build / "CMakeCache.txt"
     if not cache.exists():
         return
     expected = f"ament_cmake_DIR:PATH={prefix / 'share' / 'ament_cmake' / 'cmake'}\n"
     if expected not in cache.read_text():
-        print(f"build_msgs: {BUILD} was configured for another prefix, removing it")
-        shutil.rmtree(BUILD)
+        print(f"build_msgs: {build} was configured for another prefix, removing it")
+        shutil.rmtree(build)
 
 
 class StepFailed(Exception):
@@ -98,33 +99,35 @@ def main() -> int:
         return 1
     print(f"build_msgs: rewrote include paths in {changed} exported CMake file(s)")
 
-    drop_stale_build(prefix)
     env = dict(os.environ)
     env["AMENT_PREFIX_PATH"] = str(prefix)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-
-    try:
-        run(
-            "configure",
-            [
-                "cmake",
-                "-S",
-                str(SOURCE),
-                "-B",
-                str(BUILD),
-                "-DCMAKE_BUILD_TYPE=Release",
-                f"-DCMAKE_PREFIX_PATH={prefix}",
-                f"-DCMAKE_INSTALL_PREFIX={prefix}",
-                f"-DPython3_EXECUTABLE={python}",
-            ],
-            env,
-        )
-        run("build", ["cmake", "--build", str(BUILD), "-j2"], env)
-        run("install", ["cmake", "--install", str(BUILD)], env)
-    except StepFailed as exc:
-        print(f"build_msgs: sens_msgs {exc}", file=sys.stderr)
-        return 1
-    print(f"build_msgs: sens_msgs installed into {prefix}")
+    for source in SOURCES:
+        package = source.name
+        build = REPO / "build" / package
+        drop_stale_build(prefix, build)
+        try:
+            run(
+                "configure",
+                [
+                    "cmake",
+                    "-S",
+                    str(source),
+                    "-B",
+                    str(build),
+                    "-DCMAKE_BUILD_TYPE=Release",
+                    f"-DCMAKE_PREFIX_PATH={prefix}",
+                    f"-DCMAKE_INSTALL_PREFIX={prefix}",
+                    f"-DPython3_EXECUTABLE={python}",
+                ],
+                env,
+            )
+            run("build", ["cmake", "--build", str(build), "-j2"], env)
+            run("install", ["cmake", "--install", str(build)], env)
+        except StepFailed as exc:
+            print(f"build_msgs: {package} {exc}", file=sys.stderr)
+            return 1
+        print(f"build_msgs: {package} installed into {prefix}")
     return 0
 
 

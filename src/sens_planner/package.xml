@@ -17,6 +17,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <!-- pin, casadi, nlopt, mujoco, mcap, mcap-ros2-support come from PyPI (not in rosdep):
        see requirements.in. -->
   <!-- sens-bringup and launch/sensplan.launch.py also start panda_sim and sens_controller

@@ -40,6 +40,7 @@ from sens_planner.planner import (
 )
 from sens_planner.recording import run_metadata, write_run
 from sens_planner.robot import READY_JOINTS
+from sens_planner.scene import plan_markers
 from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
 
 from .executors import open_pool
@@ -186,6 +187,13 @@ def _worker_controller(integral: bool, extra_time: float) -> TorqueController:
     return TorqueController(config)
 
 
+def tube_markers(tubes: dict, spec: TrajectorySpec):
+    """The plan's markers for the bags: nominal path, target, predicted position tube."""
+    return plan_markers(
+        tubes["t"], tubes["ee_nominal"], tubes["ee_radius"], spec.target, tubes["tbar"]
+    )
+
+
 def simulate_run(
     case: Case,
     traj: Trajectory,
@@ -193,10 +201,12 @@ def simulate_run(
     payload: np.ndarray,
     bag: Path | None = None,
     seed: int = 0,
+    markers=None,
 ) -> RunResult:
     """One run: MuJoCo with `payload`, the controller core with the nominal model.
 
-    With `bag`, the whole 1 kHz run is recorded there as the live nodes publish it.
+    With `bag`, the whole 1 kHz run is recorded there as the live nodes publish it, with the
+    robot and the plan's `markers` for viewers.
     """
     sim = _worker_sim()
     controller = _worker_controller(case.integral, case.extra_time)
@@ -222,7 +232,8 @@ def simulate_run(
         vs.append(sim.v)
         meta = case.metadata(traj, payload, sample, seed)
         t = np.arange(len(qs)) * STEP_NS * 1e-9
-        write_run(bag, t, np.array(qs), np.array(vs), taus, np.array(refs), ees, meta)
+        qs = np.array(qs)
+        write_run(bag, t, qs, np.array(vs), taus, np.array(refs), ees, meta, markers=markers)
     return RunResult.of(
         case,
         sample,
@@ -235,9 +246,11 @@ def simulate_run(
     )
 
 
-def ros_run(client, case: Case, traj: Trajectory, sample: int, payload, bag, seed) -> RunResult:
+def ros_run(
+    client, case: Case, traj: Trajectory, sample: int, payload, bag, seed, markers=None
+) -> RunResult:
     """simulate_run through the nodes: the sim node carries `payload`, the controller runs."""
-    result, ees, taus = client.run(case, traj, sample, payload, bag, seed)
+    result, ees, taus = client.run(case, traj, sample, payload, bag, seed, markers)
     dr, dv = result.final_position_error, result.velocity_error
     dr, dv = [dr.x, dr.y, dr.z], [dv.x, dv.y, dv.z]
     return RunResult.of(case, sample, payload, dr, dv, ees, taus, traj.spec.target)
@@ -458,9 +471,11 @@ def _run_pool(pool, jobs, plans, samples, bags, seed):
     failures: list[dict] = []
     start = time.perf_counter()
     futures = {}
+    markers = {key: tube_markers(tubes, traj.spec) for key, (traj, tubes) in plans.items()}
     for u, c, i in jobs:
         traj, bag = plans[u, c.name][0], bags[u, c.name, i]
-        futures[pool.submit(simulate_run, c, traj, i, samples[i], bag, seed)] = (u, c, i)
+        job = (c, traj, i, samples[i], bag, seed, markers[u, c.name] if bag else None)
+        futures[pool.submit(simulate_run, *job)] = (u, c, i)
     try:
         for done, future in enumerate(as_completed(futures), 1):
             u, c, i = futures[future]
@@ -468,7 +483,7 @@ def _run_pool(pool, jobs, plans, samples, bags, seed):
                 results[u, c.name].append(future.result())
             except RunFailed as err:
                 _failed(failures, u, c, i, err)
-            _progress(done, len(jobs), start)
+            progress(done, len(jobs), start)
     except KeyboardInterrupt:
         pool.cancel()
         return results, failures, True
@@ -481,15 +496,17 @@ def _run_ros(client, jobs, plans, samples, bags, seed):
     results: dict[tuple, list[RunResult]] = {key: [] for key in plans}
     failures: list[dict] = []
     start = time.perf_counter()
+    markers = {key: tube_markers(tubes, traj.spec) for key, (traj, tubes) in plans.items()}
     try:
         for done, (u, c, i) in enumerate(jobs, 1):
             client.configure(c.integral, c.extra_time)
             traj, bag = plans[u, c.name][0], bags[u, c.name, i]
+            job = (c, traj, i, samples[i], bag, seed, markers[u, c.name])
             try:
-                results[u, c.name].append(ros_run(client, c, traj, i, samples[i], bag, seed))
+                results[u, c.name].append(ros_run(client, *job))
             except RunFailed as err:
                 _failed(failures, u, c, i, err)
-            _progress(done, len(jobs), start)
+            progress(done, len(jobs), start)
     except KeyboardInterrupt:
         return results, failures, True
     return results, failures, False
@@ -500,11 +517,11 @@ def _failed(failures: list, target: int, case: Case, sample: int, err: Exception
     sys.stderr.write(f"\n  {case.name} sample {sample} failed: {err}\n")
 
 
-def _progress(done: int, total: int, start: float) -> None:
+def progress(done: int, total: int, start: float, unit: str = "runs") -> None:
     """A bar redrawn in place on a terminal; one line per 10 % into a log file."""
     rate = done / max(time.perf_counter() - start, 1e-9)
     eta = (total - done) / rate if rate > 0 else 0
-    text = f"{done}/{total} runs, {rate:.1f}/s, {eta:.0f} s left"
+    text = f"{done}/{total} {unit}, {rate:.1f}/s, {eta:.0f} s left"
     if sys.stderr.isatty():
         filled = int(30 * done / total)
         sys.stderr.write(f"\r  [{'#' * filled}{'.' * (30 - filled)}] {text} ")

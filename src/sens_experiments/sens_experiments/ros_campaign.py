@@ -6,7 +6,8 @@ and `hold_when_idle` off, so that between runs the lockstep sim stands still); p
 sim gets the true payload and is reset to the trajectory's start by `~/set_payload`, then
 the trajectory goes to `/sens_controller/execute`. The run therefore starts at rest exactly
 at the start joints, at sim time 0, like the in-process path, and gives the same errors to
-round-off. One `TopicRecorder` (sim time) writes `RUN_TOPICS` into each run's bag.
+round-off. One `TopicRecorder` (sim time) writes `RUN_TOPICS` into each run's bag, and the
+robot and the plan for viewers (`write_scene`, /tf from the recorded joint states) at its end.
 """
 
 from __future__ import annotations
@@ -28,13 +29,19 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 from sens_msgs.srv import PlanTrajectory, SetPayload  # noqa: E402
 from sens_planner import bringup  # noqa: E402
 from sens_planner.messages import trajectory_from_msg, trajectory_to_msg  # noqa: E402
-from sens_planner.recording import RUN_TOPICS, BagWriter, TopicRecorder  # noqa: E402
+from sens_planner.recording import (  # noqa: E402
+    RUN_TOPICS,
+    BagWriter,
+    TopicRecorder,
+    write_scene,
+)
 from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec  # noqa: E402
 
 from .campaign import RunFailed  # noqa: E402
@@ -42,6 +49,7 @@ from .campaign import RunFailed  # noqa: E402
 CONTROLLER = "/sens_controller"
 SIM = "/panda_sim"
 EE_TOPIC = "/sens_controller/ee_state"
+STATE_TOPIC = "/joint_states"
 COMMAND_TOPIC = "/effort_commands"
 CALL_TIMEOUT_S = 10.0
 PLAN_TIMEOUT_S = 600.0
@@ -85,7 +93,7 @@ class CampaignClient:
             None,
             RUN_TOPICS.items(),
             "sens_campaign_recorder",
-            keep=(EE_TOPIC, COMMAND_TOPIC),
+            keep=(EE_TOPIC, COMMAND_TOPIC, STATE_TOPIC),
             context=self.context,
             parameter_overrides=[Parameter("use_sim_time", value=True)],
         )
@@ -182,8 +190,11 @@ class CampaignClient:
         return traj, response
 
     # ---- one run ---------------------------------------------------------------------------
-    def run(self, case, traj: Trajectory, sample: int, payload, bag: Path | None, seed: int):
-        """Execute `traj` on the sim carrying `payload`; (result, ee rows, torque rows)."""
+    def run(
+        self, case, traj: Trajectory, sample: int, payload, bag: Path | None, seed: int, markers
+    ):
+        """Execute `traj` on the sim carrying `payload`; (result, ee rows, torque rows).
+        The bag also gets the robot and the plan's `markers` (MarkerArray or None)."""
         request = SetPayload.Request(
             values=np.asarray(payload, float).tolist(),
             reset=True,
@@ -203,10 +214,17 @@ class CampaignClient:
         finally:
             self.recorder.pause()
             if writer is not None:
+                self._write_scene(writer, markers)
                 writer.close()
         if not result.success:
             raise RunFailed(result.message)
         return result, ee, tau
+
+    def _write_scene(self, writer: BagWriter, markers) -> None:
+        states = [deserialize_message(m, JointState) for m in self.recorder.kept[STATE_TOPIC]]
+        stamps = [s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec for s in states]
+        q = np.array([s.position for s in states], float).reshape(len(states), -1)
+        write_scene(writer, stamps, q, markers)
 
     def _execute(self, traj: Trajectory, timeout: float):
         goal = ExecuteTrajectory.Goal(trajectory=trajectory_to_msg(traj))

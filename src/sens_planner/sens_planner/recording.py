@@ -11,6 +11,12 @@ its last whole chunk. The metadata record `sensplan` (written first) describes t
 close come the record `rosbag2` (`serialized_metadata`: what rosbag2 writes as metadata.yaml)
 and the summary (Statistics, indexes).
 
+Every run also carries what a viewer needs to show the robot (`write_scene`):
+`/robot_description` (std_msgs/String, transient local, once: the one URDF with the meshes
+of example-robot-data by package:// URI), `/tf_static` (transient local, once) and `/tf` at
+100 Hz from the recorded joints (tf2_msgs/TFMessage), and the plan on `PLAN_MARKERS_TOPIC`
+(visualization_msgs/MarkerArray, transient local, once; see `scene.py`).
+
 ROS-free except for rclpy's serialization, QoS and message classes, and `TopicRecorder`.
 """
 
@@ -48,9 +54,10 @@ from rclpy.qos import (
 )
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
-from .robot import EE_FRAME, URDF_REPO_PATH, Robot
+from .robot import EE_FRAME, URDF_REPO_PATH, Robot, description_with_meshes
+from .scene import PLAN_MARKERS_TOPIC, TF_PERIOD_NS, TfTree
 
 CHUNK_SIZE = 128 * 1024  # bytes, about 0.3 s of a 1 kHz run: what a crash can lose
 LIBRARY = f"sensplan (mcap-python {mcap.__version__})"
@@ -84,6 +91,11 @@ RECORDER_DEPTH = 10_000  # messages queued per subscription: 10 s of 1 kHz state
 # writer drops what falls out of its history unacknowledged, and a recorder on a loaded
 # machine can fall seconds behind (with 1000 it lost a fifth of a run under a CPU hog).
 HISTORY_QOS = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+# What robot_state_publisher offers for /robot_description and /tf_static: late subscribers
+# (RViz, Foxglove, sens-replay's) get the one message.
+LATCHED_OFFER = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
 
 
 class BagError(ValueError):
@@ -343,8 +355,45 @@ def _rows(values, n_max: int, width: int, what: str) -> np.ndarray:
     return rows
 
 
+@lru_cache
+def _tf_tree() -> TfTree:
+    return TfTree()
+
+
+def write_scene(bag: BagWriter, stamps_ns, q, markers=None) -> None:
+    """The robot for viewers: /robot_description, /tf_static and `markers` (a MarkerArray of
+    the plan, or None) once at the first stamp, /tf of joints q[k] (rad) every TF_PERIOD_NS."""
+    stamps_ns = np.asarray(stamps_ns, np.int64).ravel()
+    if stamps_ns.size == 0:
+        return
+    tree, first = _tf_tree(), int(stamps_ns[0])
+    latched = [("/robot_description", String(data=description_with_meshes()))]
+    latched.append(("/tf_static", tree.message(q[0], first, fixed=True)))
+    if markers is not None:
+        latched.append((PLAN_MARKERS_TOPIC, markers))
+    for topic, msg in latched:
+        bag.add_topic(topic, type_name(type(msg)), [LATCHED_OFFER])
+        bag.write(topic, msg, first)
+    due = first
+    for k, stamp in enumerate(stamps_ns.tolist()):
+        if stamp >= due:
+            bag.write("/tf", tree.message(q[k], stamp), stamp)
+            due = stamp + TF_PERIOD_NS
+
+
 def write_run(
-    path, t, q, v, tau, reference, ee_state, metadata, *, stamps_ns=None, joint_names=None
+    path,
+    t,
+    q,
+    v,
+    tau,
+    reference,
+    ee_state,
+    metadata,
+    *,
+    stamps_ns=None,
+    joint_names=None,
+    markers=None,
 ) -> Path:
     """Write an in-process closed-loop run as the live nodes publish it; returns the path.
 
@@ -354,7 +403,7 @@ def write_run(
     topics. tau, reference, ee_state have one row per answered state, from state 0 (so one
     fewer than q for a Rollout; reference/ee_state may be None). Every message has the log time
     of its state, stamps_ns (default round(t·1e9)): sim time, as `ros2 bag record
-    --use-sim-time` records.
+    --use-sim-time` records. `write_scene` adds the robot, its /tf and the plan `markers`.
     """
     stamps = np.round(np.asarray(t, float) * 1e9) if stamps_ns is None else stamps_ns
     stamps = np.asarray(stamps, dtype=np.int64).ravel()
@@ -368,6 +417,7 @@ def write_run(
     ee_state = _rows(ee_state, n, 7, "ee_state")
     effort = np.vstack([np.zeros(len(names)), tau])  # effort of state k: tau[k - 1]
     with BagWriter(path, metadata) as bag:
+        write_scene(bag, stamps, q, markers)
         for k, stamp in enumerate(stamps.tolist()):
             state = JointState(name=names, position=q[k].tolist(), velocity=v[k].tolist())
             state.effort = effort[min(k, len(effort) - 1)].tolist()
@@ -531,8 +581,10 @@ COLUMNS = {  # schema name -> decoded messages -> arrays (other types: the decod
 }
 
 
-def read_run(path) -> dict:
+def read_run(path, topics=None) -> dict:
     """A recording as arrays: {"metadata": sensplan values, "complete": bool, "topics": {...}}.
+
+    `topics`: decode only these (default all; those the bag lacks are left out).
 
     topics[name]: "type", "log_time_ns", "publish_time_ns" (n,), and for JointState
     "stamp_ns", "names", "position", "velocity", "effort" (n, nq); for Float64MultiArray
@@ -544,16 +596,19 @@ def read_run(path) -> dict:
     for m in bag.messages:
         by_channel.setdefault(m.channel_id, []).append(m)
     factory = DecoderFactory()
-    topics = {}
+    wanted = None if topics is None else set(topics)
+    out = {}
     for channel_id, msgs in by_channel.items():
         channel = bag.channels[channel_id]
+        if wanted is not None and channel.topic not in wanted:
+            continue
         schema = bag.schemas[channel.schema_id]
         decode = factory.decoder_for(channel.message_encoding, schema)
         if decode is None:
             raise BagError(f"{path}: no ROS 2 decoder for {channel.topic} ({schema.name})")
         decoded = [decode(m.data) for m in msgs]
         columns = COLUMNS.get(schema.name, lambda d: {"messages": d})(decoded)
-        topics[channel.topic] = {
+        out[channel.topic] = {
             "type": schema.name,
             "log_time_ns": np.array([m.log_time for m in msgs], np.int64),
             "publish_time_ns": np.array([m.publish_time for m in msgs], np.int64),
@@ -562,5 +617,5 @@ def read_run(path) -> dict:
     return {
         "metadata": bag.metadata.get(SENSPLAN_RECORD, {}),
         "complete": bag.complete,
-        "topics": topics,
+        "topics": out,
     }

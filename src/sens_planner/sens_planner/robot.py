@@ -1,13 +1,16 @@
 """The one robot description: the Panda URDF shipped with this package, its limits and frames.
 
 Planner (Pinocchio / CasADi) and simulator (MuJoCo) both load `URDF_PATH`; nothing else
-describes the robot.
+describes the robot. Pictures (bags' /robot_description, rendered videos) add the meshes of
+example-robot-data's Panda, the URDF ours derives from, link by link (`link_geometry`).
 """
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from functools import cached_property
+from importlib.metadata import distribution
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +28,11 @@ BASE_FRAME = "panda_link0"
 READY_JOINTS = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
+
+# The installed description package whose meshes the pictures use; its URDF names them by
+# package://example-robot-data/robots/panda_description/meshes/{visual/*.dae,collision/*.stl}.
+MESH_PACKAGE = "example-robot-data"
+UPSTREAM_URDF = "robots/panda_description/urdf/panda.urdf"  # in its share folder
 
 # Panda reach (m) of the EE frame from the shoulder (joint 2 axis), base frame.
 REACH_M = 0.855
@@ -115,3 +123,33 @@ class Robot:
                 f"[{self.q_min[j]:.4f}, {self.q_max[j]:.4f}]"
             )
         return q
+
+
+def mesh_package_share() -> Path:
+    """share/example-robot-data of the installed distribution (where package:// resolves)."""
+    dist = distribution(MESH_PACKAGE)
+    (urdf,) = [f for f in dist.files if str(f).endswith(UPSTREAM_URDF)]
+    return Path(dist.locate_file(urdf)).parents[UPSTREAM_URDF.count("/")]
+
+
+def package_file(uri: str) -> Path:
+    """The file a `package://example-robot-data/...` URI names."""
+    prefix = f"package://{MESH_PACKAGE}/"
+    if not uri.startswith(prefix):
+        raise ValueError(f"{uri!r} is not a file of {prefix}")
+    return mesh_package_share() / uri[len(prefix) :]
+
+
+def link_geometry(kind: str = "visual") -> dict[str, list[ET.Element]]:
+    """example-robot-data's <visual> or <collision> elements, by link name (meshes by URI)."""
+    root = ET.parse(mesh_package_share() / UPSTREAM_URDF).getroot()
+    return {link.get("name"): link.findall(kind) for link in root.iter("link")}
+
+
+def description_with_meshes(urdf_path: Path = URDF_PATH) -> str:
+    """The URDF text of `urdf_path` with upstream's visual meshes on its links (package:// URIs)."""
+    root = ET.parse(urdf_path).getroot()
+    geometry = link_geometry("visual")
+    for link in root.iter("link"):
+        link.extend(geometry.get(link.get("name"), []))
+    return ET.tostring(root, encoding="unicode")
