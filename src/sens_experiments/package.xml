@@ -13,6 +13,7 @@
   <exec_depend>sens_controller</exec_depend>
   <exec_depend>panda_sim</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- imageio-ffmpeg (sens-render's encoder) comes from PyPI: see requirements.in. -->
 
   <test_depend>python3-pytest</test_depend>
 

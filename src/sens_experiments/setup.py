@@ -19,6 +19,7 @@ setup(
         "console_scripts": [
             "sens-campaign = sens_experiments.campaign:main",
             "sens-tubes = sens_experiments.tubes:main",
+            "sens-render = sens_experiments.render:main",
         ],
     },
 )

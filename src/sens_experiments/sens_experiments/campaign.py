@@ -44,6 +44,7 @@ from sens_planner.scene import plan_markers
 from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
 
 from .executors import open_pool
+from .progress import progress
 from .report import PAIRS, write_report
 from .tubes import coverage, predicted_tubes
 
@@ -515,21 +516,6 @@ def _run_ros(client, jobs, plans, samples, bags, seed):
 def _failed(failures: list, target: int, case: Case, sample: int, err: Exception) -> None:
     failures.append({"target": target, "case": case.name, "sample": sample, "reason": str(err)})
     sys.stderr.write(f"\n  {case.name} sample {sample} failed: {err}\n")
-
-
-def progress(done: int, total: int, start: float, unit: str = "runs") -> None:
-    """A bar redrawn in place on a terminal; one line per 10 % into a log file."""
-    rate = done / max(time.perf_counter() - start, 1e-9)
-    eta = (total - done) / rate if rate > 0 else 0
-    text = f"{done}/{total} {unit}, {rate:.1f}/s, {eta:.0f} s left"
-    if sys.stderr.isatty():
-        filled = int(30 * done / total)
-        sys.stderr.write(f"\r  [{'#' * filled}{'.' * (30 - filled)}] {text} ")
-        if done == total:
-            sys.stderr.write("\n")
-    elif done == total or done % max(total // 10, 1) == 0:
-        sys.stderr.write(f"  {text}\n")
-    sys.stderr.flush()
 
 
 def build_parser() -> argparse.ArgumentParser:

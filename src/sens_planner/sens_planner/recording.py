@@ -581,10 +581,11 @@ COLUMNS = {  # schema name -> decoded messages -> arrays (other types: the decod
 }
 
 
-def read_run(path, topics=None) -> dict:
+def read_run(path, topics=None, every: int = 1) -> dict:
     """A recording as arrays: {"metadata": sensplan values, "complete": bool, "topics": {...}}.
 
-    `topics`: decode only these (default all; those the bag lacks are left out).
+    `topics`: decode only these (default all; those the bag lacks are left out); `every`:
+    only every `every`-th message of each topic, from its first (decoding is most of the time).
 
     topics[name]: "type", "log_time_ns", "publish_time_ns" (n,), and for JointState
     "stamp_ns", "names", "position", "velocity", "effort" (n, nq); for Float64MultiArray
@@ -602,6 +603,7 @@ def read_run(path, topics=None) -> dict:
         channel = bag.channels[channel_id]
         if wanted is not None and channel.topic not in wanted:
             continue
+        msgs = msgs[::every]
         schema = bag.schemas[channel.schema_id]
         decode = factory.decoder_for(channel.message_encoding, schema)
         if decode is None:

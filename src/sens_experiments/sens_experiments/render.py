@@ -1,0 +1,519 @@
+"""`sens-render`: a video and a still of recorded runs, the arm in MuJoCo with its tubes.
+
+    sens-render PATH [--out FILE.mp4] [--still FILE.png] [--case NAME] [--magnify M]
+                [--size W H] [--fps F] [--speed S]
+
+PATH is one recorded run (MCAP) or a campaign folder (one sub-folder of run_*.mcap per case).
+The video shows the arm of the case's first run (MuJoCo, the one URDF with example-robot-data's
+meshes as visual geometry only), the nominal EE path, the target, the predicted position tube
+as translucent ellipsoids and the recorded EE trace of every run of the case. Tubes, traces
+and final points are drawn about the reference magnified M times (default 50): a point r_e
+is drawn at r_d + M·(r_e − r_d), a tube radius r as M·r, because they are millimetres. The
+still ("paper Fig. 1") puts the cases `init` and the video's OPT case side by side at t̄:
+the final points of all runs around the target and the tube at t̄, magnified alike.
+
+Everything comes from the bags: joints from /joint_states, r_e and r_d from the controller's
+topics, path, target and tube from the plan markers (older bags without them: the path is
+the reference, and no tube is drawn). Rendering is offscreen through EGL (`MUJOCO_GL=egl`,
+the default here); the video is H.264 MP4 through imageio-ffmpeg's own ffmpeg.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering; read by `import mujoco`
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
+
+from panda_sim.mujoco_model import build_spec  # noqa: E402
+from sens_planner.recording import BagError, read_run  # noqa: E402
+from sens_planner.robot import Robot, link_geometry, package_file  # noqa: E402
+from sens_planner.scene import (  # noqa: E402
+    PATH_NS,
+    PLAN_MARKERS_TOPIC,
+    TARGET_NS,
+    TUBE_MAGNIFICATION,
+    TUBE_NS,
+    TUBE_TBAR_NS,
+    tube_markers_radius,
+)
+
+from .progress import progress  # noqa: E402
+
+SIZE = (1024, 576)  # px, 16:9 and multiples of 16 (H.264 macroblocks)
+FPS = 30
+SPEED = 0.5  # video seconds per run second: half speed
+HOLD_S = 1.0  # the last frame stays this long
+TRACE_PERIOD_S = 0.05  # one trace segment per 50 ms of a run (smooth: the errors are)
+EVERY = 10  # of the 1 kHz messages, the render reads every 10th: t̄ (a multiple of 10 ms) too
+OPT_CASES = ("opt", "opt_wc", "opt_i", "opt_wc_i")  # the video's default: the first there is
+TOPICS = ["/joint_states", "/sens_controller/ee_state", "/sens_controller/reference"]
+
+ARM_RGBA = (0.92, 0.92, 0.95, 1.0)
+PATH_RGBA = (1.0, 0.6, 0.0, 1.0)
+TARGET_RGBA = (1.0, 0.1, 0.1, 1.0)
+TUBE_RGBA = (0.2, 0.5, 1.0, 0.25)
+TUBE_TBAR_RGBA = (0.2, 0.5, 1.0, 0.3)
+TRACE_RGBA = (0.1, 0.9, 0.3, 1.0)
+FINAL_RGBA = (1.0, 0.15, 0.7, 1.0)
+STILL_ARM_ALPHA = 0.2  # the hand sits on the final points: see them through it
+
+
+class RenderError(RuntimeError):
+    """Rendering cannot start (no EGL) or the input cannot be drawn."""
+
+
+@dataclass
+class Run:
+    """One recorded run: joints over time, r_e and r_d (m, base frame) over time."""
+
+    t_q: np.ndarray | None  # s from the first state (None: joints not loaded)
+    q: np.ndarray | None  # (n, 7) rad
+    t_ee: np.ndarray  # s
+    r_e: np.ndarray  # (m, 3)
+    r_d: np.ndarray  # (m, 3)
+    tbar_s: float
+    markers: list | None  # the plan markers of the bag, or None (older bags)
+
+    @classmethod
+    def load(cls, path: Path, joints: bool = True) -> Run:
+        """The run of `path`: r_e, r_d every EVERY-th message; joints (all of them: the video
+        lasts as long as they do) only with `joints`, else t_q and q are None."""
+        data = read_run(path, [*TOPICS[1:], PLAN_MARKERS_TOPIC], every=EVERY)
+        topics = data["topics"]
+        if joints:
+            topics.update(read_run(path, TOPICS[:1])["topics"])
+        missing = [t for t in (TOPICS if joints else TOPICS[1:]) if t not in topics]
+        if missing:
+            raise BagError(f"{path} has no {', '.join(missing)}")
+        states = topics.get("/joint_states")
+        ee = topics["/sens_controller/ee_state"]["data"]
+        ref = topics["/sens_controller/reference"]["data"]
+        n = min(len(ee), len(ref))
+        markers = topics.get(PLAN_MARKERS_TOPIC, {}).get("messages")
+        return cls(
+            t_q=None if states is None else (states["stamp_ns"] - states["stamp_ns"][0]) * 1e-9,
+            q=None if states is None else np.asarray(states["position"], float),
+            t_ee=ee[:n, 0] - ee[0, 0],
+            r_e=ee[:n, 1:4],
+            r_d=ref[:n, 1:4],
+            tbar_s=float(data["metadata"].get("tbar", ee[n - 1, 0])),
+            markers=list(markers[0].markers) if markers else None,
+        )
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_q[-1])
+
+    def joints_at(self, t_s: float) -> np.ndarray:
+        return self.q[min(np.searchsorted(self.t_q, t_s), len(self.q) - 1)]
+
+    def magnified(self, magnify: float) -> np.ndarray:
+        """r_d + M (r_e − r_d): the trace drawn, (m, 3)."""
+        return self.r_d + magnify * (self.r_e - self.r_d)
+
+    def index_at(self, t_s: float) -> int:
+        """The row of r_e, r_d nearest to t_s."""
+        return int(np.argmin(np.abs(self.t_ee - t_s)))
+
+    def final_error_m(self) -> float:
+        k = self.index_at(self.tbar_s)
+        return float(np.linalg.norm(self.r_e[k] - self.r_d[k]))
+
+
+@dataclass
+class Plan:
+    """What is drawn of the plan: path, target, tube ellipsoids (centre, radius), tube at t̄."""
+
+    path: np.ndarray
+    target: np.ndarray
+    tube: list[tuple[np.ndarray, np.ndarray]]
+    tube_tbar: tuple[np.ndarray, np.ndarray] | None
+
+    @classmethod
+    def of(cls, run: Run) -> Plan:
+        if run.markers is None:
+            k = run.index_at(run.tbar_s)
+            return cls(run.r_d, run.r_d[k], [], None)
+        by_ns: dict[str, list] = {}
+        for m in run.markers:
+            by_ns.setdefault(m.ns, []).append(m)
+
+        def center(m) -> np.ndarray:
+            return np.array([m.pose.position.x, m.pose.position.y, m.pose.position.z])
+
+        tube = [(center(m), tube_markers_radius(m)) for m in by_ns.get(TUBE_NS, [])]
+        at_tbar = [(center(m), tube_markers_radius(m)) for m in by_ns.get(TUBE_TBAR_NS, [])]
+        return cls(
+            np.array([[p.x, p.y, p.z] for p in by_ns[PATH_NS][0].points]),
+            center(by_ns[TARGET_NS][0]),
+            tube,
+            at_tbar[0] if at_tbar else None,
+        )
+
+
+def _rgba(values) -> np.ndarray:
+    return np.asarray(values, np.float32)
+
+
+class Picture:
+    """The render model (the one URDF plus mesh geoms) and an offscreen renderer."""
+
+    def __init__(self, size=SIZE, max_geom: int = 20000):
+        self.robot = Robot()
+        spec = build_spec(self.robot)
+        spec.compiler.discardvisual = False  # the URDF importer's default drops visual-only geoms
+        _add_meshes(spec)
+        spec.visual.global_.offwidth, spec.visual.global_.offheight = size
+        spec.visual.quality.offsamples = 0  # multisampling costs 5x the frame in software GL
+        spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+        spec.worldbody.add_light(pos=[0.5, -0.5, 2.5], dir=[-0.2, 0.2, -1.0])
+        floor = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.01])
+        floor.rgba = [0.35, 0.37, 0.4, 1.0]
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self._qpos = [self.model.joint(n).qposadr[0] for n in self.robot.joint_names]
+        self._arm = self.model.geom_bodyid > 0  # all but the floor
+        try:
+            self.renderer = mujoco.Renderer(self.model, size[1], size[0], max_geom=max_geom)
+        except Exception as err:  # the GL back-ends raise ImportError, RuntimeError, OSError...
+            raise RenderError(
+                f"offscreen rendering failed ({type(err).__name__}: {err}); sens-render needs "
+                f"EGL: MUJOCO_GL=egl (now {os.environ.get('MUJOCO_GL')!r}) and Mesa's libEGL "
+                "(Debian/Ubuntu: apt install libegl1 libgl1-mesa-dri)"
+            ) from err
+        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False  # 5x the frame too
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def frame(self, q, camera: mujoco.MjvCamera, draw, arm_alpha: float = 1.0) -> np.ndarray:
+        """An RGB image (h, w, 3) of the arm at joints q with the geoms `draw(scene)` adds."""
+        self.model.geom_rgba[self._arm, 3] = arm_alpha
+        self.data.qpos[self._qpos] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        self.renderer.update_scene(self.data, camera)
+        draw(self.renderer.scene)
+        return self.renderer.render()
+
+
+def _origin(element, key: str) -> list[float]:
+    """`xyz` or `rpy` of a URDF element's <origin> (zeros without one)."""
+    origin = element.find("origin")
+    return [float(x) for x in ("0 0 0" if origin is None else origin.get(key, "0 0 0")).split()]
+
+
+def _add_meshes(spec: mujoco.MjSpec) -> None:
+    """example-robot-data's collision meshes (STL: MuJoCo reads no DAE) and boxes, visual only."""
+    for link, elements in link_geometry("collision").items():
+        body = spec.body(link)
+        if body is None:
+            continue
+        for i, element in enumerate(elements):
+            xyz, rpy = _origin(element, "xyz"), _origin(element, "rpy")
+            quat = np.empty(4)
+            mujoco.mju_mat2Quat(quat, pin.rpy.rpyToMatrix(*rpy).reshape(-1))
+            geom = body.add_geom(pos=xyz, quat=quat, rgba=ARM_RGBA, contype=0, conaffinity=0)
+            geom.density = 0.0  # no mass: the dynamics stay the URDF's
+            mesh, box = element.find("geometry/mesh"), element.find("geometry/box")
+            if mesh is not None:
+                name = f"{link}_{i}"
+                spec.add_mesh(name=name, file=str(package_file(mesh.get("filename"))))
+                geom.type, geom.meshname = mujoco.mjtGeom.mjGEOM_MESH, name
+            elif box is not None:
+                geom.type = mujoco.mjtGeom.mjGEOM_BOX
+                geom.size = [float(x) / 2 for x in box.get("size").split()]
+
+
+def _add_geom(scene, kind, size, pos, rgba) -> None:
+    if scene.ngeom >= scene.maxgeom:
+        return  # a full scene drops what does not fit rather than fail
+    mujoco.mjv_initGeom(
+        scene.geoms[scene.ngeom],
+        kind,
+        np.asarray(size, float),
+        np.asarray(pos, float),
+        np.eye(3).reshape(-1),
+        _rgba(rgba),
+    )
+    scene.ngeom += 1
+
+
+def _add_polyline(scene, points, rgba, width_px: float) -> None:
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        if scene.ngeom >= scene.maxgeom:
+            return
+        geom = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(
+            geom,
+            mujoco.mjtGeom.mjGEOM_LINE,
+            np.zeros(3),
+            np.zeros(3),
+            np.eye(3).reshape(-1),
+            _rgba(rgba),
+        )
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, width_px, a, b)
+        scene.ngeom += 1
+
+
+@dataclass
+class Overlay:
+    """The geoms drawn over the arm: plan, tubes and the runs' traces, magnified M times."""
+
+    plan: Plan
+    runs: list[Run]
+    magnify: float
+
+    def __post_init__(self):
+        self._traces = [r.magnified(self.magnify) for r in self.runs]
+        self._scale = self.magnify / TUBE_MAGNIFICATION  # markers carry TUBE_MAGNIFICATION
+
+    def draw(self, scene, t_s: float, final_points: bool = False) -> None:
+        ellipsoid, sphere = mujoco.mjtGeom.mjGEOM_ELLIPSOID, mujoco.mjtGeom.mjGEOM_SPHERE
+        _add_polyline(scene, self.plan.path[::2], PATH_RGBA, 3.0)
+        _add_geom(scene, sphere, [0.006] * 3, self.plan.target, TARGET_RGBA)
+        if not final_points:  # at the end only the tube at t̄, around the final points
+            for center, radius in self.plan.tube:
+                _add_geom(scene, ellipsoid, self.magnify * radius, center, TUBE_RGBA)
+        if self.plan.tube_tbar is not None:
+            center, radius = self.plan.tube_tbar
+            _add_geom(scene, ellipsoid, self.magnify * radius, center, TUBE_TBAR_RGBA)
+        for run, trace in zip(self.runs, self._traces, strict=True):
+            step = max(1, round(TRACE_PERIOD_S / max(run.t_ee[1] - run.t_ee[0], 1e-9)))
+            k = run.index_at(t_s)
+            _add_polyline(scene, np.vstack([trace[:k:step], trace[k]]), TRACE_RGBA, 2.0)
+            if final_points:
+                _add_geom(scene, sphere, [0.005] * 3, trace[run.index_at(run.tbar_s)], FINAL_RGBA)
+            else:
+                _add_geom(scene, sphere, [0.004] * 3, trace[k], TRACE_RGBA)
+
+
+def framing(plan: Plan, close: bool = False) -> mujoco.MjvCamera:
+    """A free camera on the motion, from beside the path (about 70° off the direction from
+    the base to it, where the arm is not in front of it), a little from above."""
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    lo, hi = plan.path.min(axis=0), plan.path.max(axis=0)
+    center = 0.5 * (lo + hi)
+    if close:  # the still: the target and the final points, the arm around them
+        camera.lookat[:] = plan.target
+        camera.distance = 0.4
+    else:
+        camera.lookat[:] = 0.7 * center + 0.3 * np.array([0.0, 0.0, 0.4])
+        camera.distance = 1.1 + float(np.linalg.norm(hi - lo))
+    toward = np.degrees(np.arctan2(center[1], center[0]))
+    camera.azimuth, camera.elevation = toward - 110.0, -20.0
+    return camera
+
+
+def cases_of(path: Path) -> dict[str, list[Path]]:
+    """{case: its run bags} of a run file, a folder of runs, or a campaign folder."""
+    if path.is_file():
+        return {path.stem: [path]}
+    if not path.is_dir():
+        raise BagError(f"{path} is neither an MCAP file nor a folder")
+    own = sorted(path.glob("*.mcap"))
+    if own:
+        return {path.name: own}
+    cases = {d.name: sorted(d.glob("*.mcap")) for d in sorted(path.iterdir()) if d.is_dir()}
+    cases = {name: bags for name, bags in cases.items() if bags}
+    if not cases:
+        raise BagError(f"{path} has no .mcap files, nor folders of them")
+    return cases
+
+
+def video_case(cases: dict[str, list[Path]], case: str | None) -> str:
+    """The case of the video: `case`, else the first of OPT_CASES there is, else the first."""
+    if case is not None:
+        if case not in cases:
+            raise BagError(f"no case {case!r} here (there are {', '.join(cases)})")
+        return case
+    return next((c for c in OPT_CASES if c in cases), next(iter(cases)))
+
+
+def video_frames(duration_s: float, fps: float, speed: float) -> np.ndarray:
+    """Run times (s) of the video's frames: the run at `speed`, then HOLD_S on its end."""
+    n_run = int(np.floor(duration_s / speed * fps)) + 1
+    times = np.minimum(np.arange(n_run) * speed / fps, duration_s)
+    return np.r_[times, np.full(round(HOLD_S * fps), duration_s)]
+
+
+def render_video(picture: Picture, runs: list[Run], out: Path, magnify, fps, speed, log) -> int:
+    """Write the video of `runs` (the arm: the first) to `out`; returns the frame count."""
+    import imageio_ffmpeg  # only here: the still needs no encoder
+
+    overlay = Overlay(Plan.of(runs[0]), runs, magnify)
+    camera = framing(overlay.plan)
+    times = video_frames(runs[0].duration_s, fps, speed)
+    width, height = picture.renderer.width, picture.renderer.height
+    writer = imageio_ffmpeg.write_frames(
+        str(out),
+        (width, height),
+        fps=fps,
+        quality=7,
+        macro_block_size=16,
+        ffmpeg_log_level="error",
+    )
+    writer.send(None)
+    start, held = time.perf_counter(), len(times) - round(HOLD_S * fps)
+    try:
+        for i, t in enumerate(times, 1):
+            if i <= held + 1:  # the held frames are all the same
+                image = picture.frame(
+                    runs[0].joints_at(t), camera, lambda s, t=t, f=i > held: overlay.draw(s, t, f)
+                )
+            writer.send(np.ascontiguousarray(image))
+            progress(i, len(times), start, "frames")
+    finally:
+        writer.close()
+    log(f"wrote {out} ({len(times)} frames, {len(times) / fps:.2f} s at {fps:g} fps)")
+    return len(times)
+
+
+def render_still(picture: Picture, cases: dict[str, list[Run]], out: Path, magnify, log) -> None:
+    """Side by side, one panel per case at t̄: the arm, the tube and every run's final point."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(cases), figsize=(5.6 * len(cases), 3.6), squeeze=False)
+    for ax, (name, runs) in zip(axes[0], cases.items(), strict=True):
+        overlay = Overlay(Plan.of(runs[0]), runs, magnify)
+        end = runs[0].tbar_s
+        image = picture.frame(
+            runs[0].joints_at(end),
+            framing(overlay.plan, close=True),
+            lambda s, o=overlay, e=end: o.draw(s, e, final_points=True),
+            STILL_ARM_ALPHA,
+        )
+        error_mm = 1e3 * np.mean([r.final_error_m() for r in runs])
+        ax.imshow(image)
+        ax.set_title(f"{name}: {len(runs)} runs, mean final error {error_mm:.3f} mm", fontsize=10)
+        ax.axis("off")
+    fig.suptitle(
+        f"final points and position tube at t̄, magnified {magnify:g}x about the reference",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    log(f"wrote {out}")
+
+
+REPORT_SECTION = "## Pictures (sens-render)"
+
+
+def link_in_report(report: Path, files: list[Path], magnify: float) -> None:
+    """Add (or replace) the section of `report` that links the pictures beside it."""
+    text = report.read_text().split(f"\n{REPORT_SECTION}\n")[0].rstrip("\n")
+    lines = [f"Tubes, traces and final points magnified {magnify:g}x about the reference.", ""]
+    for f in files:
+        rel = os.path.relpath(f, report.parent)
+        lines.append(f"![{f.stem}]({rel})" if f.suffix == ".png" else f"- video: [{rel}]({rel})")
+    report.write_text(f"{text}\n\n{REPORT_SECTION}\n\n" + "\n".join(lines) + "\n")
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sens-render", description=__doc__.splitlines()[0])
+    p.add_argument("path", type=Path, help="a recorded run (.mcap) or a campaign folder")
+    p.add_argument(
+        "--out", type=Path, help="the video, .mp4 (default PATH/render.mp4, or beside a run file)"
+    )
+    p.add_argument(
+        "--still",
+        type=Path,
+        help="the INIT vs OPT still, .png (default: beside the video, render_fig1.png)",
+    )
+    p.add_argument("--no-still", dest="make_still", action="store_false")
+    p.add_argument("--no-video", dest="make_video", action="store_false")
+    p.add_argument("--case", help="the case of the video (default: the first OPT case)")
+    p.add_argument(
+        "--magnify",
+        type=float,
+        default=TUBE_MAGNIFICATION,
+        help=f"magnification of tubes, traces and final points (default {TUBE_MAGNIFICATION:g})",
+    )
+    p.add_argument(
+        "--size",
+        type=int,
+        nargs=2,
+        default=SIZE,
+        metavar=("W", "H"),
+        help=f"pixels (default {SIZE[0]} {SIZE[1]})",
+    )
+    p.add_argument("--fps", type=float, default=FPS, help=f"frames per second (default {FPS})")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=SPEED,
+        help=f"run seconds per video second (default {SPEED:g})",
+    )
+    return p
+
+
+def main(argv=None) -> int:
+    cli = parser()
+    args = cli.parse_args(argv)
+    for name in ("magnify", "fps", "speed"):
+        if not getattr(args, name) > 0:
+            cli.error(f"--{name} must be positive, got {getattr(args, name)}")
+    if min(args.size) < 16 or max(args.size) > 4096:
+        cli.error(f"--size must be within 16..4096 px, got {args.size}")
+    folder = args.path if args.path.is_dir() else args.path.parent
+    out = args.out or folder / (f"{args.path.stem}.mp4" if args.path.is_file() else "render.mp4")
+    still = args.still or out.with_name("render_fig1.png")
+
+    def log(*a):
+        print(*a, file=sys.stderr, flush=True)
+
+    picture = None
+    try:
+        bags = cases_of(args.path)
+        shown = video_case(bags, args.case)
+        loaded: dict[str, list[Run]] = {}
+
+        def runs_of(case: str) -> list[Run]:
+            if case not in loaded:  # the arm is the first run's
+                loaded[case] = [Run.load(p, joints=i == 0) for i, p in enumerate(bags[case])]
+            return loaded[case]
+
+        picture = Picture(tuple(args.size))
+        written = []
+        if args.make_still:
+            panels = [c for c in ("init", shown) if c in bags] or [shown]
+            still.parent.mkdir(parents=True, exist_ok=True)
+            render_still(
+                picture, {c: runs_of(c) for c in dict.fromkeys(panels)}, still, args.magnify, log
+            )
+            written.append(still)
+        if args.make_video:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            render_video(picture, runs_of(shown), out, args.magnify, args.fps, args.speed, log)
+            written.append(out)
+        report = folder / "report.md"
+        if report.is_file() and written:
+            link_in_report(report, written, args.magnify)
+            log(f"linked them in {report}")
+    except (BagError, RenderError, OSError, ValueError, KeyError) as err:
+        print(f"sens-render: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 1
+    finally:
+        if picture is not None:
+            picture.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
