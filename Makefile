@@ -44,10 +44,11 @@ test: lint
 # campaign through the node stack (sim in lockstep, controller and planner as processes):
 # INIT, OPT with the paper's worst case (14) and OPT with the expected error, with and
 # without integral action, planned by the service, 30 payloads per case executed by the
-# controller.
+# controller. Then the pictures beside the report: the INIT vs OPT still and OPT's video.
 demo: setup
 	$(BIN)/sens-check
 	$(BIN)/sens-campaign --ros --preset traj1 --runs 30 --out bags/demo
+	MUJOCO_GL=egl $(BIN)/sens-render bags/demo
 
 bench: setup
 	@ls bench/*.py >/dev/null 2>&1 || { echo "no benchmarks yet"; exit 0; }
