@@ -66,7 +66,7 @@ class RecordedRun:
     """The parts of a bag the comparison needs: times, EE state and torques per sample."""
 
     def __init__(self, path: Path):
-        data = read_run(path)
+        data = read_run(path, ["/sens_controller/ee_state", "/effort_commands"])
         self.path, self.metadata = path, data["metadata"]
         ee = data["topics"]["/sens_controller/ee_state"]["data"]
         tau = data["topics"]["/effort_commands"]["data"]
