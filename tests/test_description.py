@@ -8,13 +8,18 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from sens_planner.robot import EE_FRAME, URDF_PATH, Robot, robot_names
+from sens_planner.robot import (
+    EE_FRAME,
+    UPSTREAM_URDF,
+    URDF_PATH,
+    Robot,
+    mesh_package_share,
+    robot_names,
+)
 
 
 def upstream_urdf():
-    dist = distribution("example-robot-data")
-    (path,) = [f for f in dist.files if str(f).endswith("panda_description/urdf/panda.urdf")]
-    return dist.locate_file(path)
+    return mesh_package_share() / UPSTREAM_URDF
 
 
 def test_arm_is_upstream_panda(robot):

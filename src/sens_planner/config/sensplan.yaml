@@ -2,7 +2,7 @@
 #   sens-bringup [--robot panda|fr3] [--plant sim|real|fake] [--mode lockstep|realtime] --params <this file>
 #   ros2 launch sens_planner sensplan.launch.py params_file:=<this file>
 # Payloads are [m, rcx, rcy, rcz, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] (kg, m, kg*m^2 about the CoM)
-# in the robot's EE frame (panda_hand_tcp, fr3_hand_tcp); the nominal one is the paper's with Izz raised (README).
+# in the robot's EE frame (panda_hand_tcp, fr3_hand_tcp); the nominal one is the paper's with Izz raised (docs/model.md).
 
 panda_sim:                # sim_node (--plant sim)
   ros__parameters:
@@ -24,7 +24,7 @@ franka_bridge:            # franka_bridge_node (--plant real / fake)
     enable_torque_control: false   # the bridge refuses to command torques until this is true
     # payload announced with setLoad and subtracted as g(q, p) from the full torques
     payload: [2.0, 0.0, 0.0, 0.025, 0.0074, -1.0e-07, 0.0001, 0.0114, -5.0e-06, 0.0075]
-    command_timeout: 0.05 # s without a valid command before zero torque and stop (README)
+    command_timeout: 0.05 # s without a valid command before zero torque and stop (docs/real-robot.md)
 
 sens_controller:          # controller_node: law (6)-(7) with the paper's gains
   ros__parameters:
@@ -53,7 +53,7 @@ sens_planner:             # planner_node: /sens_planner/plan
     segments: 4           # Bezier segments per task coordinate
     degree: 7
     solver: gradient      # gradient (SLSQP) | mma | ccsaq | cobyla
-    objective: expected   # expected (mean error) | worst-case (the paper's norm (14)), README
+    objective: expected   # expected (mean error) | worst-case (the paper's norm (14)), docs/planning.md
     workers: 2            # processes for OPT's local searches (0: in the node's process)
     time_budget: 60.0     # s per OPT solve, unless the request gives one
     max_iterations: 20    # per local search of OPT (3 times that for a t_w trajectory)

@@ -26,7 +26,7 @@ BOX_HEIGHT_M = 0.07  # h in the paper
 # The paper's nominal inertia [7.4, -0.0001, 0.1, 11.4, -0.005, 1.6]e-3 breaks the triangle
 # inequality (Ixx + Izz < Iyy): no body has it. We keep the paper's Ixx, Iyy and products and
 # raise Izz to 7.5e-3, the smallest round value for which the whole uncertainty ellipsoid
-# (delta_i = 0.2 |i_c|) stays physical (the bound is about 7.1e-3; see README).
+# (delta_i = 0.2 |i_c|) stays physical (the bound is about 7.1e-3; see docs/model.md).
 NOMINAL = np.array([2.0, 0.0, 0.0, 0.025, 7.4e-3, -1e-7, 1e-4, 11.4e-3, -5e-6, 7.5e-3])
 
 

@@ -1,6 +1,6 @@
 """INIT (17) and OPT (16): plan a Bézier reference whose closed-loop sensitivity is minimal at t̄.
 
-Two objectives of ᵡΠ_p(t̄) (README, "Which objective"):
+Two objectives of ᵡΠ_p(t̄) (docs/planning.md, "Which objective"):
   * "worst-case", the paper's norm (14): λmax(ᵡΠ W ᵡΠᵀ), the worst direction of the error
     ellipsoid. At t_f that is the payload mass's vertical gravity, which no trajectory removes.
   * "expected" (the default): the first-order expected squared error under the uniform
@@ -133,7 +133,7 @@ class PlannerConfig:
     exec_dt: float = CONTROL_PERIOD_S
     plan_dt: float = 5e-3
     objective: str = EXPECTED
-    velocity_time_scale: float = 3.0  # s: τ of the expected objective at t_w (README)
+    velocity_time_scale: float = 3.0  # s: τ of the expected objective at t_w (docs/planning.md)
     solver: str = "gradient"
     max_iterations: int = 20  # per local OPT; WAYPOINT_ITERATIONS times that at t_w
     time_budget: float = 60.0  # s
@@ -754,7 +754,7 @@ class _OptProblem:
             V = cs.DM((1 - cfg.speed_margin) * robot.v_max)
             G = [cs.vec(v / V - 1), cs.vec(-v / V - 1)]
             if spec.max_tilt is not None and 0 < spec.max_tilt < np.pi:
-                # The reference's tilt on every sample; the loop tracks it to 1e-6 (README).
+                # The reference's tilt on every sample; the loop tracks it to 1e-6 (docs/planning.md).
                 c_max = np.cos(spec.max_tilt)
                 G.append(cs.vec((c_max - tilt_cosine(refs[3:6, :], cs)) / (1 - c_max)))
             return _smooth_max(cs.vertcat(*G), cfg.ks_rho)

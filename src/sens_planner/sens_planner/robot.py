@@ -5,13 +5,18 @@ reach, bridge backend) beside its URDF; `Robot(name)` loads it. Planner (Pinocch
 controller, simulator (MuJoCo) and bridge all load a `Robot`; nothing else describes an arm,
 and a third arm is one more entry and its URDF. The module constants below are the default
 robot's (the Panda), for code and tests that know no other.
+
+Pictures (bags' /robot_description, rendered videos) add the meshes of example-robot-data's
+Panda, the URDF ours derives from, link by link (`link_geometry`); other arms go without.
 """
 
 from __future__ import annotations
 
 import tomllib
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
+from importlib.metadata import distribution
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +29,11 @@ _ENTRY_KEYS = {
     "urdf", "base_frame", "ee_frame", "flange_frame", "ready_joints", "reach_m",
     "shoulder_m", "bridge_backend",
 }  # fmt: skip
+
+# The installed description package whose meshes the pictures use; its URDF names them by
+# package://example-robot-data/robots/panda_description/meshes/{visual/*.dae,collision/*.stl}.
+MESH_PACKAGE = "example-robot-data"
+UPSTREAM_URDF = "robots/panda_description/urdf/panda.urdf"  # in its share folder
 
 
 def robot_names() -> tuple[str, ...]:
@@ -187,3 +197,33 @@ BASE_FRAME = _DEFAULT.base_frame
 READY_JOINTS = _DEFAULT.ready_joints
 REACH_M = _DEFAULT.reach_m
 SHOULDER_M = _DEFAULT.shoulder_m
+
+
+def mesh_package_share() -> Path:
+    """share/example-robot-data of the installed distribution (where package:// resolves)."""
+    dist = distribution(MESH_PACKAGE)
+    (urdf,) = [f for f in dist.files if str(f).endswith(UPSTREAM_URDF)]
+    return Path(dist.locate_file(urdf)).parents[UPSTREAM_URDF.count("/")]
+
+
+def package_file(uri: str) -> Path:
+    """The file a `package://example-robot-data/...` URI names."""
+    prefix = f"package://{MESH_PACKAGE}/"
+    if not uri.startswith(prefix):
+        raise ValueError(f"{uri!r} is not a file of {prefix}")
+    return mesh_package_share() / uri[len(prefix) :]
+
+
+def link_geometry(kind: str = "visual") -> dict[str, list[ET.Element]]:
+    """example-robot-data's <visual> or <collision> elements, by link name (meshes by URI)."""
+    root = ET.parse(mesh_package_share() / UPSTREAM_URDF).getroot()
+    return {link.get("name"): link.findall(kind) for link in root.iter("link")}
+
+
+def description_with_meshes(urdf_path: Path = URDF_PATH) -> str:
+    """The URDF text of `urdf_path` with upstream's visual meshes on its links (package:// URIs)."""
+    root = ET.parse(urdf_path).getroot()
+    geometry = link_geometry("visual")
+    for link in root.iter("link"):
+        link.extend(geometry.get(link.get("name"), []))
+    return ET.tostring(root, encoding="unicode")
