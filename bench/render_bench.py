@@ -4,7 +4,8 @@ Run by `make bench` (or `.venv/bin/python bench/render_bench.py [--runs N]`): an
 Traj1 campaign, INIT and OPT (expected), N runs each (default 30), recorded to a temporary
 folder; then `sens-render FOLDER` as a process, default settings, wall-clock time measured.
 The time and the outputs' sizes go to bench/results/render.json, and the still and the video's
-first frame to bench/results/render_fig1.png and render_first_frame.png (docs/recordings.md shows them).
+first frame to bench/results/render_fig1.png and render_first_frame.png (docs/recordings.md
+shows them).
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def main() -> int:
         first = next(reader)
         width, height = meta["size"]
         image = np.frombuffer(first, np.uint8).reshape(height, width, 3)
-        plt.imsave(RESULTS / "render_first_frame.png", image[::2, ::2])  # half size: docs/recordings.md
+        plt.imsave(RESULTS / "render_first_frame.png", image[::2, ::2])  # half size, for the docs
         shutil.copy(still, RESULTS / "render_fig1.png")
         result = {
             "runs_per_case": args.runs,

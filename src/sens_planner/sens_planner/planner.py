@@ -754,7 +754,7 @@ class _OptProblem:
             V = cs.DM((1 - cfg.speed_margin) * robot.v_max)
             G = [cs.vec(v / V - 1), cs.vec(-v / V - 1)]
             if spec.max_tilt is not None and 0 < spec.max_tilt < np.pi:
-                # The reference's tilt on every sample; the loop tracks it to 1e-6 (docs/planning.md).
+                # The reference's tilt on every sample; the loop tracks it to 1e-6 (docs/planning).
                 c_max = np.cos(spec.max_tilt)
                 G.append(cs.vec((c_max - tilt_cosine(refs[3:6, :], cs)) / (1 - c_max)))
             return _smooth_max(cs.vertcat(*G), cfg.ks_rho)
