@@ -165,3 +165,19 @@ def test_worker_processes_give_the_in_process_result():
     b = Planner(replace(config, workers=0)).plan(spec, READY_JOINTS, "opt", time_budget=600)
     assert a.trajectory.info["search_starts"] == 2
     assert np.allclose(a.trajectory.coeffs, b.trajectory.coeffs, rtol=0, atol=1e-12)
+
+
+def test_perturbed_speed_peak_flags_payloads_that_overspeed_the_arm():
+    """The true-payload runs at the ellipsoid's worst points for the joint speeds: Traj1's INIT
+    stays inside the limits with the paper's uncertainty (no campaign run of it aborts), and
+    leaves them once the uncertainty is large enough for the null-space motion to run away."""
+    peaks = []
+    for scale in (1.0, 10.0):
+        payload = UncertainPayload()
+        planner = Planner(PlannerConfig(payload=replace(payload, delta=scale * payload.delta)))
+        init = planner.init(_spec(planner), READY_JOINTS)
+        ev = planner.evaluate(init)
+        nominal = np.max(np.abs(ev.rollout.v) / planner.robot.v_max)
+        peaks.append(planner.perturbed_speed_peak(init, ev))
+        assert peaks[-1] >= nominal
+    assert peaks[0] <= 1.0 < peaks[1]

@@ -140,11 +140,10 @@ class PlannerConfig:
     ftol_rel: float = 1e-5  # stop when an iteration improves the norm by less than this
     ks_rho: float = 200.0
     joint_margin: float = 0.05  # rad kept from each joint limit
-    # Fraction of each joint's speed limit the nominal run keeps free: the controller aborts
-    # a run beyond the limit, and perturbed runs of a reoriented Traj1 reach more than 0.2
-    # rad/s above their nominal (with 10 % kept, 1 of 30 runs aborted at 2.18 of 2.175 rad/s;
-    # with 20 %, none). Not a tube: the first-order speed tubes of joints 1 and 3 are ~2.2
-    # rad/s wide (null-space self-motion), far beyond what runs show.
+    # Fraction of each joint's speed limit OPT keeps free on the nominal run (its constraint;
+    # with 10 % kept, 1 of 30 Traj1 runs aborted at 2.18 of 2.175 rad/s; with 20 %, none).
+    # Not a guarantee: an OPT result is also run at the payloads its first-order speed tubes
+    # say are worst (`perturbed_speed_peak`) and dropped when a joint leaves its limit there.
     speed_margin: float = 0.20
     # OPT's snap cost (17) may grow to this many times its start's: without a bound the
     # optimizer buys sensitivity with high-frequency references (snap x1000) that the 5 ms
@@ -460,10 +459,46 @@ class Planner:
         objective = cfg.objective
         for traj in results:
             ev = self.evaluate(traj)
-            if ev.constraints_ok and ev.cost(objective) < best_ev.cost(objective):
+            if (
+                ev.constraints_ok
+                and ev.cost(objective) < best_ev.cost(objective)
+                and self.perturbed_speed_peak(traj, ev) <= 1.0
+            ):
                 best, best_ev = traj, ev
         best.info.update(search_starts=len(starts))
         return best, best_ev
+
+    def perturbed_speed_peak(self, traj: Trajectory, ev: Evaluation) -> float:
+        """Largest |q̇_i| / V_i of the closed loop with the payload at the ellipsoid's worst
+        points for the joint speeds: for each joint i, where its first-order speed tube comes
+        nearest the limit, Δp = ±W s / √(sᵀ W s) with s = ∂q̇_i/∂p there (14 nominal-cost
+        runs; a few joints chosen by the tube missed Traj1's worst one).
+
+        The first-order tube alone misjudges: Traj1's INIT tube exceeds the limits by 41 %
+        and no run aborts (true-payload peak 0.77), while a random target's OPT whose tube
+        exceeds them 6-fold diverges (peak 5.4) and 20 of 30 of its runs aborted.
+        """
+        robot, loop, ro = self.robot, self.exec_loop, ev.rollout
+        W = self.config.payload.W
+        p_c, gains = self._law_inputs()
+        v, S = ro.v, ro.Pi[:, robot.nq : 2 * robot.nq]
+        reach = (np.abs(v) + tube_radii(S, W)) / robot.v_max
+        refs = traj.references(loop.dt)
+        run = loop.rollout_function(len(refs), sensitivity=False)
+        x0 = np.r_[traj.start_joints, np.zeros(loop.nx - robot.nq)]
+        peak = float(np.max(np.abs(v) / robot.v_max))
+        for i in range(robot.nq):
+            s = S[int(np.argmax(reach[:, i])), i]
+            dp = W @ s / np.sqrt(s @ W @ s + 1e-300)
+            for sign in (1.0, -1.0):
+                xs = np.asarray(
+                    run(
+                        x0, refs.T, traj.reference_orientation, p_c + sign * dp, p_c, gains, loop.dt
+                    )[0]
+                )
+                speeds = np.abs(xs[robot.nq : 2 * robot.nq]).T / robot.v_max
+                peak = max(peak, float(np.max(speeds)) if np.all(np.isfinite(xs)) else np.inf)
+        return peak
 
     def starts(
         self, init: Trajectory, should_stop: Callable[[], bool] | None = None
