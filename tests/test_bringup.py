@@ -155,7 +155,8 @@ def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
         ),
         bringup.Child("failing", _python("import time, sys; time.sleep(0.5); sys.exit(3)")),
     ]
-    supervisor = bringup.Supervisor(children, bringup.child_env(), stop_timeout=1.0)
+    # 5 s: on a loaded machine the sleeper took over 1 s to die of its SIGINT
+    supervisor = bringup.Supervisor(children, bringup.child_env(), stop_timeout=5.0)
     supervisor.start()
     try:
         deadline = time.monotonic() + 20

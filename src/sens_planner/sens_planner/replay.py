@@ -24,6 +24,7 @@ import rclpy
 import yaml
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
@@ -245,6 +246,9 @@ def main(argv=None) -> int:
         player.flush()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:  # Ctrl-C shut the context down between the check and a publish
+        if node is None or node.context.ok():
+            raise
     finally:
         print(file=sys.stderr)  # end the progress line
         if node is not None:
