@@ -16,6 +16,17 @@ print(*{workers._pool.submit(os.getpid).result() for _ in range(8)}, flush=True)
 input()
 """
 
+# The parent dies while its workers are still starting (before their initializer runs).
+EARLY_DEATH = """
+import multiprocessing, os, signal
+from concurrent.futures import ProcessPoolExecutor
+from sens_planner.processes import exit_with_parent
+pool = ProcessPoolExecutor(2, multiprocessing.get_context("spawn"), initializer=exit_with_parent)
+pool.submit(os.getpid)
+print(*pool._processes, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
 CAMPAIGN_WORKERS = """
 import os
 from sens_experiments.executors import open_pool
@@ -34,14 +45,18 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.timeout(180)
-@pytest.mark.parametrize("code", [PLANNER_WORKERS, CAMPAIGN_WORKERS], ids=["planner", "campaign"])
+@pytest.mark.parametrize(
+    "code",
+    [PLANNER_WORKERS, CAMPAIGN_WORKERS, EARLY_DEATH],
+    ids=["planner", "campaign", "parent dies while they start"],
+)
 def test_workers_exit_when_their_parent_is_killed(code):
     parent = subprocess.Popen(
         [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )
     try:
         pids = [int(p) for p in parent.stdout.readline().split()]
-        assert pids and all(_alive(p) for p in pids)
+        assert pids and (code is EARLY_DEATH or all(_alive(p) for p in pids))
         parent.send_signal(signal.SIGKILL)
         parent.wait(10)
         deadline = time.monotonic() + 10

@@ -2,25 +2,29 @@
 
 A spawned pool worker blocks on its task queue; when the parent is killed (SIGKILL, OOM),
 nothing wakes it and it lives on, holding ~250 MB of models. Each worker of the planner and
-of a campaign watches its parent instead and exits within PARENT_POLL_S of its death.
+of a campaign watches its parent instead and exits as soon as the parent is gone.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import threading
 
-PARENT_POLL_S = 0.5
-
 
 def exit_with_parent() -> None:
-    """In a worker process: a daemon thread that ends the process once its parent is gone
-    (it is re-parented, so getppid() changes)."""
-    parent = os.getppid()
+    """In a worker process: a daemon thread that ends the process when its parent exits.
+
+    It waits on the parent's sentinel (a pipe only the parent holds open), which also works
+    when the parent died before this runs (a worker still importing its models); re-reading
+    getppid() would take the new parent for the old one then.
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:  # not a multiprocessing child
+        return
 
     def watch() -> None:
-        while os.getppid() == parent:
-            threading.Event().wait(PARENT_POLL_S)
+        parent.join()  # returns once the sentinel closes: the parent has exited
         os._exit(1)
 
     threading.Thread(target=watch, name="exit_with_parent", daemon=True).start()
