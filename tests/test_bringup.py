@@ -146,7 +146,15 @@ def _python(code: str) -> list[str]:
 @pytest.mark.timeout(30)
 def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
     children = [
-        bringup.Child("sleeper", _python("import time; time.sleep(60)")),
+        # Its own SIGINT handler, as every node has: a shell's background job (`cmd &`)
+        # inherits SIGINT ignored, and so would a child relying on the default.
+        bringup.Child(
+            "sleeper",
+            _python(
+                "import signal, time; signal.signal(signal.SIGINT, signal.default_int_handler);"
+                " time.sleep(60)"
+            ),
+        ),
         bringup.Child(
             "stubborn",
             _python(
@@ -155,7 +163,7 @@ def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
         ),
         bringup.Child("failing", _python("import time, sys; time.sleep(0.5); sys.exit(3)")),
     ]
-    # 5 s: on a loaded machine the sleeper took over 1 s to die of its SIGINT
+    # 5 s: on a loaded machine a child took over 1 s to die of its SIGINT
     supervisor = bringup.Supervisor(children, bringup.child_env(), stop_timeout=5.0)
     supervisor.start()
     try:
