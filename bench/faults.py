@@ -35,6 +35,7 @@ from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
 from sens_planner.dynamics import Dynamics  # noqa: E402
 from sens_planner.messages import trajectory_to_msg  # noqa: E402
+from sens_planner.processes import alive  # noqa: E402
 from sens_planner.robot import READY_JOINTS  # noqa: E402
 from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 
@@ -99,7 +100,7 @@ def one_fault(victim: str, goal_msg, wait_s: float, log: Path) -> dict:
                 exited = time.monotonic() - killed
             if exited is not None and result.done() and answer.done():
                 break
-        gone = all(_gone(pid) for pid in pids.values())
+        gone = all(not alive(pid) for pid in pids.values())
         goal = result.result().result.message if result.done() else None
         planned = answer.result().message if answer.done() else None
         return {
@@ -123,14 +124,6 @@ def one_fault(victim: str, goal_msg, wait_s: float, log: Path) -> dict:
                 proc.kill()
                 proc.wait()
         out.close()
-
-
-def _gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
 
 
 def main() -> int:

@@ -29,6 +29,7 @@ from ros_harness import Client, claim_domains, node_env  # noqa: E402
 
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
 from sens_planner import bringup  # noqa: E402
+from sens_planner.processes import alive  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "src/sens_planner/config/sensplan.yaml"
@@ -73,14 +74,6 @@ class Bringup:
                 self.proc.wait()
 
 
-def _gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
-
-
 @pytest.fixture
 def log_dir(tmp_path):
     yield tmp_path
@@ -121,7 +114,7 @@ def test_lockstep_bringup_serves_and_stops_on_sigint(log_dir):
         run.close()
     assert code == 0, run.output()
     assert "stopped: panda_sim 0, sens_controller 0, sens_planner 0" in run.output()
-    assert all(_gone(pid) for pid in pids.values())
+    assert all(not alive(pid) for pid in pids.values())
 
 
 @pytest.mark.timeout(150)
@@ -135,7 +128,7 @@ def test_a_dead_child_stops_the_rest(log_dir):
         run.close()
     assert code == 1, run.output()
     assert f"sens_planner ended with exit code {-signal.SIGKILL}: stopping all" in run.output()
-    assert all(_gone(pid) for pid in pids.values())
+    assert all(not alive(pid) for pid in pids.values())
 
 
 # ---- ROS-free parts --------------------------------------------------------------------------

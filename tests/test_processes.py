@@ -1,12 +1,13 @@
 """Worker processes end with their parent: a SIGKILLed planner or campaign leaves none."""
 
-import os
 import signal
 import subprocess
 import sys
 import time
 
 import pytest
+
+from sens_planner.processes import alive
 
 PLANNER_WORKERS = """
 import os
@@ -36,14 +37,6 @@ with open_pool(2, None) as pool:
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize(
     "code",
@@ -56,13 +49,13 @@ def test_workers_exit_when_their_parent_is_killed(code):
     )
     try:
         pids = [int(p) for p in parent.stdout.readline().split()]
-        assert pids and (code is EARLY_DEATH or all(_alive(p) for p in pids))
+        assert pids and (code is EARLY_DEATH or all(alive(p) for p in pids))
         parent.send_signal(signal.SIGKILL)
         parent.wait(10)
         deadline = time.monotonic() + 10
-        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        while any(alive(p) for p in pids) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not any(_alive(p) for p in pids)
+        assert not any(alive(p) for p in pids)
     finally:
         parent.kill()
         parent.wait(10)
