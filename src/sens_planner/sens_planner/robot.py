@@ -220,6 +220,7 @@ def link_geometry(kind: str = "visual") -> dict[str, list[ET.Element]]:
     return {link.get("name"): link.findall(kind) for link in root.iter("link")}
 
 
+@lru_cache
 def description_with_meshes(urdf_path: Path = URDF_PATH) -> str:
     """The URDF text of `urdf_path` with upstream's visual meshes on its links (package:// URIs)."""
     root = ET.parse(urdf_path).getroot()
