@@ -180,4 +180,7 @@ def test_perturbed_speed_peak_flags_payloads_that_overspeed_the_arm():
         nominal = np.max(np.abs(ev.rollout.v) / planner.robot.v_max)
         peaks.append(planner.perturbed_speed_peak(init, ev))
         assert peaks[-1] >= nominal
+        if scale == 1.0:  # a plan reports the peak of what it returns (CLI, service)
+            result = planner.plan(_spec(planner), READY_JOINTS, "init")
+            assert result.trajectory.info["speed_peak"] == pytest.approx(peaks[0], rel=1e-9)
     assert peaks[0] <= 1.0 < peaks[1]

@@ -15,7 +15,15 @@ import numpy as np
 from . import limits
 from .control_law import Gains
 from .payload import InvalidPayload, UncertainPayload
-from .planner import OBJECTIVES, SOLVERS, Planner, PlannerConfig, PlanningError, Progress
+from .planner import (
+    OBJECTIVES,
+    SOLVERS,
+    Planner,
+    PlannerConfig,
+    PlanningError,
+    Progress,
+    speed_warning,
+)
 from .robot import DEFAULT_ROBOT, robot_names
 from .trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
@@ -191,6 +199,7 @@ def _plan(args, planner: Planner) -> dict:
         "torque_margin": ev.torque_margin,
         "joint_margin": ev.joint_margin,
         "constraints_ok": ev.constraints_ok,
+        "speed_peak": result.trajectory.info["speed_peak"],
         "solve_seconds": result.solve_seconds,
         "iterations": result.trajectory.info.get("iterations", 0),
         "trajectory_file": str(path),
@@ -224,6 +233,8 @@ def print_table(r: dict) -> None:
         f"of the limit, joints {r['joint_margin']:.3f} rad; constraints "
         f"{'met' if r['constraints_ok'] else 'VIOLATED'}"
     )
+    if r["speed_peak"] > 1.0:
+        print(f"WARNING: {speed_warning(r['speed_peak'])}")
     print(f"wrote {r['trajectory_file']}")
 
 

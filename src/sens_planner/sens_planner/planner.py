@@ -196,6 +196,14 @@ class Evaluation:
         return self.norm if objective == WORST_CASE else self.expected
 
 
+def speed_warning(peak: float) -> str:
+    """What a speed peak over 1 (`Planner.perturbed_speed_peak`) means for a user."""
+    return (
+        f"at the payload ellipsoid's worst points the joint speeds reach {peak:.2f}x their "
+        "limits: runs with such payloads may abort (no better trajectory was found)"
+    )
+
+
 @dataclass
 class PlanResult:
     """INIT, the returned trajectory (INIT or OPT) and both evaluated on the 1 kHz loop."""
@@ -401,6 +409,8 @@ class Planner:
         traj, ev = init, init_ev
         if method == "opt":
             traj, ev = self.search(init, init_ev, solver, progress, should_stop, time_budget)
+        if "speed_peak" not in traj.info:  # INIT: checked like OPT's results, and reported
+            traj.info.update(speed_peak=self.perturbed_speed_peak(traj, ev))
         solve_seconds = time.perf_counter() - start
         objective = self.config.objective
         traj.info.update(
@@ -459,12 +469,10 @@ class Planner:
         objective = cfg.objective
         for traj in results:
             ev = self.evaluate(traj)
-            if (
-                ev.constraints_ok
-                and ev.cost(objective) < best_ev.cost(objective)
-                and self.perturbed_speed_peak(traj, ev) <= 1.0
-            ):
-                best, best_ev = traj, ev
+            if ev.constraints_ok and ev.cost(objective) < best_ev.cost(objective):
+                traj.info.update(speed_peak=self.perturbed_speed_peak(traj, ev))
+                if traj.info["speed_peak"] <= 1.0:
+                    best, best_ev = traj, ev
         best.info.update(search_starts=len(starts))
         return best, best_ev
 

@@ -28,7 +28,7 @@ from .control_law import NULL_SPACE_DAMPING, Gains
 from .limits import TIME_BUDGET_S
 from .messages import payload_from_msg, plan_request_kind, trajectory_to_msg, tube_to_msg
 from .payload import UncertainPayload
-from .planner import Planner, PlannerConfig, Progress
+from .planner import Planner, PlannerConfig, Progress, speed_warning
 from .robot import DEFAULT_ROBOT, shared_robot
 from .spinning import answer
 from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
@@ -151,6 +151,8 @@ class PlannerNode(Node):
         ev = result.evaluation
         response.success = True
         response.message = "constraints met" if ev.constraints_ok else "constraints violated"
+        if result.trajectory.info["speed_peak"] > 1.0:
+            response.message += f"; {speed_warning(result.trajectory.info['speed_peak'])}"
         response.trajectory = trajectory_to_msg(result.trajectory, self.get_clock().now().to_msg())
         response.norm_init = result.init_evaluation.norm
         response.norm_opt = ev.norm
