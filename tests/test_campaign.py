@@ -21,7 +21,9 @@ from sens_planner.trajectory import Trajectory
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(dynamics, tmp_path):
+def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(
+    dynamics, tmp_path, capsys
+):
     args = build_parser().parse_args(
         ["--cases", "init", "--runs", "3", "--workers", "1", "--out", str(tmp_path)]
     )
@@ -89,6 +91,15 @@ def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(dynamic
         json.loads((tmp_path / "tubes" / "tubes.json").read_text())["panda_joint4"]["inside"] > 0.99
     )
     assert tubes_main([str(tmp_path / "nothing.mcap"), "--trajectory", "x.json"]) == 2
+    # A bag its recorder did not finish (killed: no footer) is refused unless asked for.
+    data = (tmp_path / "init" / "run_001.mcap").read_bytes()
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / "run.mcap").write_bytes(data[: len(data) * 2 // 3])
+    cut = [str(tmp_path / "cut"), "--trajectory", str(tmp_path / "init.traj.json")]
+    capsys.readouterr()
+    assert tubes_main(cut) == 2
+    assert "cut short" in capsys.readouterr().err
+    assert tubes_main([*cut, "--allow-incomplete"]) == 0
 
 
 def test_random_targets_give_one_campaign_each_and_an_aggregate(tmp_path):

@@ -62,22 +62,39 @@ def coverage(
     return inside / max(total, 1), np.maximum(excess, 0.0)
 
 
-class RecordedRun:
-    """The parts of a bag the comparison needs: times, EE state and torques per sample."""
+RUN_TOPICS = ("/sens_controller/ee_state", "/effort_commands")
 
-    def __init__(self, path: Path):
-        data = read_run(path, ["/sens_controller/ee_state", "/effort_commands"])
+
+class RecordedRun:
+    """The parts of a bag the comparison needs: times, EE state and torques per sample.
+
+    A bag cut short (a killed recorder: no footer) is refused unless `allow_incomplete`,
+    since its run may have stopped anywhere; then it is read up to its last whole chunk.
+    """
+
+    def __init__(self, path: Path, allow_incomplete: bool = False):
+        data = read_run(path, RUN_TOPICS)
+        if not (data["complete"] or allow_incomplete):
+            raise BagError(
+                f"{path} was cut short (no MCAP footer: its recorder died); "
+                "--allow-incomplete uses it up to its last whole chunk"
+            )
+        missing = [t for t in RUN_TOPICS if t not in data["topics"]]
+        if missing:
+            raise BagError(f"{path} has no messages on {', '.join(missing)}")
         self.path, self.metadata = path, data["metadata"]
-        ee = data["topics"]["/sens_controller/ee_state"]["data"]
-        tau = data["topics"]["/effort_commands"]["data"]
+        ee = data["topics"][RUN_TOPICS[0]]["data"]
+        tau = data["topics"][RUN_TOPICS[1]]["data"]
         n = min(len(ee), len(tau))
         self.t, self.ee, self.tau = ee[:n, 0], ee[:n, 1:], tau[:n]
 
 
-def compare(bags: list[Path], traj: Trajectory) -> tuple[dict, dict, list[RecordedRun]]:
-    runs = [RecordedRun(p) for p in bags]
+def compare(
+    bags: list[Path], traj: Trajectory, allow_incomplete: bool = False
+) -> tuple[dict, dict, list[RecordedRun]]:
+    runs = [RecordedRun(p, allow_incomplete) for p in bags]
     integral = runs[0].metadata.get("integral", str(traj.integral)) == "True"
-    planner = Planner(PlannerConfig(gains=Gains.paper(integral)))
+    planner = Planner(PlannerConfig(robot=traj.robot, gains=Gains.paper(integral)))
     tubes = predicted_tubes(planner.evaluate(traj), traj.spec)
     ee_in, ee_over = coverage(runs, tubes, slice(0, 6))
     tau_in, tau_over = coverage(runs, tubes, slice(0, 7), "tau")
@@ -94,19 +111,24 @@ def main(argv=None) -> int:
     parser.add_argument("bags", nargs="+", type=Path, help="MCAP files, or folders of them")
     parser.add_argument("--trajectory", type=Path, required=True, help="the executed plan")
     parser.add_argument("--out", type=Path, help="write tubes.json and the plots here")
+    parser.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="also use bags cut short (no footer), up to their last whole chunk",
+    )
     args = parser.parse_args(argv)
     files = sorted(f for b in args.bags for f in (b.glob("*.mcap") if b.is_dir() else [b]))
     try:
         if not files:
             raise ValueError("no .mcap files given")
-        table, tubes, runs = compare(files, Trajectory.load(args.trajectory))
+        table, tubes, runs = compare(files, Trajectory.load(args.trajectory), args.allow_incomplete)
     except (BagError, ValueError, KeyError, OSError) as err:
         print(f"sens-tubes: error: {err}", file=sys.stderr)
         return 2
     print(f"{len(runs)} runs against the tubes of {args.trajectory}")
     print(f"{'component':14} {'inside':>8} {'largest excess':>16}")
     for name, row in table.items():
-        unit = "N·m" if name.startswith("panda") else ("mm/s" if name.startswith("v") else "mm")
+        unit = "N·m" if name not in EE_NAMES else ("mm/s" if name.startswith("v") else "mm")
         scale = 1.0 if unit == "N·m" else 1e3
         print(f"{name:14} {100 * row['inside']:7.1f} % {scale * row['excess']:12.3f} {unit}")
     if args.out:
