@@ -5,12 +5,14 @@
 * custom (sens_msgs) types round-trip the same way;
 * layout: profile ros2, ros2msg schemas with their dependencies, cdr channels with offered
   QoS, Statistics, the `sensplan` record with every key, the `rosbag2` record as metadata.yaml;
-* a bag cut at 60 % (and one whose writer was killed) reads up to its last whole chunk.
+* a bag cut at 60 % (and one whose writer was killed) reads up to its last whole chunk;
+* a full disk (a file size limit) gives a clear error and a bag that reads back.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import signal
 import subprocess
@@ -280,6 +282,63 @@ def test_bag_of_a_killed_writer_reads_its_whole_chunks(tmp_path):
     data = got["topics"]["/effort_commands"]["data"]
     assert 18000 < len(data) < 20000  # all but the open chunk (about 1600 messages)
     np.testing.assert_array_equal(data[:, 0], np.arange(len(data)))
+
+
+FULL_DISK = """
+import resource, signal, sys, time
+import rclpy
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64MultiArray
+from sens_planner.payload import NOMINAL
+from sens_planner.recording import BagError, BagWriter, TopicRecorder, run_metadata
+context = rclpy.Context()  # before the limit: DDS's shared memory files must not hit it
+rclpy.init(context=context, domain_id=int(sys.argv[3]))
+topics = [("/effort_commands", Float64MultiArray)]
+recorder = TopicRecorder(None, topics, "full_disk_recorder", context=context)
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[2]), resource.RLIM_INFINITY))
+meta = run_metadata("full", [0, 0, 0], 1.0, NOMINAL)
+try:
+    with BagWriter(sys.argv[1] + "/direct.mcap", meta) as bag:
+        for k in range(20000):
+            bag.write("/effort_commands", Float64MultiArray(data=[float(k)] * 7), k * 1_000_000)
+except BagError as err:
+    print("direct:", err)
+bag = BagWriter(sys.argv[1] + "/recorder.mcap", meta)
+recorder.record(bag)
+info = {"source_timestamp": time.time_ns() + 10**12}
+for k in range(20000):  # what the subscription hands the callback
+    data = serialize_message(Float64MultiArray(data=[float(k)] * 7))
+    recorder._on_message("/effort_commands", "std_msgs/msg/Float64MultiArray", data, info)
+print("recorder:", recorder.error, bag.closed, recorder.counts["/effort_commands"])
+recorder.destroy_node()
+rclpy.shutdown(context=context)
+"""
+
+
+def test_full_disk_gives_a_clear_error_and_a_readable_bag(tmp_path):
+    """Writes past a file size limit fail as on a full disk: BagError names the file and the
+    cause, the recorder node keeps the error and lives on, and both bags read back."""
+    limit = 150_000
+    domain = 100 + os.getpid() % 100  # no messages are sent; the node just needs a context
+    out = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(tmp_path), str(limit), str(domain)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    lines = dict(line.split(": ", 1) for line in out.stdout.splitlines() if ": " in line)
+    assert "cannot write" in lines["direct"] and "File too large" in lines["direct"]
+    error, closed, written = lines["recorder"].rsplit(" ", 2)
+    assert "recorder.mcap" in error and closed == "True"
+    for name in ("direct.mcap", "recorder.mcap"):
+        assert (tmp_path / name).stat().st_size <= limit
+        got = read_run(tmp_path / name)
+        assert not got["complete"] and got["metadata"]["case"] == "full"
+        data = got["topics"]["/effort_commands"]["data"]
+        assert 0 < len(data) <= int(written if name == "recorder.mcap" else 20000)
+        np.testing.assert_array_equal(data[:, 0], np.arange(len(data)))
 
 
 def test_metadata_is_checked(tmp_path):

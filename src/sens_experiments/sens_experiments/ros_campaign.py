@@ -217,9 +217,11 @@ class CampaignClient:
             ee, tau = self._drain(expected)
         finally:
             self.recorder.pause()
-            if writer is not None:
+            if writer is not None and not writer.closed:
                 self._write_scene(writer, markers)
                 writer.close()
+        if self.recorder.error is not None:  # the bag could not be written: stop the campaign
+            raise self.recorder.error
         if not result.success:
             raise RunFailed(result.message)
         return result, ee, tau

@@ -29,6 +29,7 @@ import struct
 import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from functools import lru_cache, partial
 from pathlib import Path
@@ -249,19 +250,39 @@ class _Topic:
 
 
 class BagWriter:
-    """One ROS 2 MCAP file being written; a context manager (the file is complete after close)."""
+    """One ROS 2 MCAP file being written; a context manager (the file is complete after close).
+
+    A failed write (a full disk) raises BagError naming the file and the cause; what was
+    written before then reads back up to its last whole chunk (`read_run`, complete False),
+    and the writer refuses further writes.
+    """
 
     def __init__(self, path, metadata: Mapping[str, str], *, chunk_size: int = CHUNK_SIZE):
         self.path = Path(path)
         self.metadata = _checked_metadata(metadata)
-        self._mcap = Writer(str(self.path), chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._mcap.start(profile="ros2", library=LIBRARY)
-        self._mcap.add_metadata(SENSPLAN_RECORD, self.metadata)
+        self._file = open(self.path, "wb")  # closed by close(), or by a failed write
+        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, _Topic] = {}
         self._start_ns: int | None = None  # first and last log time
         self._end_ns: int | None = None
         self._closed = False
+        with self._writing():
+            self._mcap.start(profile="ros2", library=LIBRARY)
+            self._mcap.add_metadata(SENSPLAN_RECORD, self.metadata)
+
+    @contextmanager
+    def _writing(self):
+        try:
+            yield
+        except OSError as err:
+            self._closed = True
+            with suppress(OSError):  # its flush fails again; the file ends at its last write
+                self._file.close()
+            raise BagError(
+                f"cannot write {self.path}: {err.strerror or err} (it reads back up to its "
+                "last whole chunk)"
+            ) from err
 
     def __enter__(self) -> BagWriter:
         return self
@@ -278,11 +299,13 @@ class BagWriter:
         schema_id = self._schemas.get(type_name)
         if schema_id is None:
             text = message_definition(type_name).encode()
-            schema_id = self._mcap.register_schema(type_name, "ros2msg", text)
+            with self._writing():
+                schema_id = self._mcap.register_schema(type_name, "ros2msg", text)
             self._schemas[type_name] = schema_id
         qos = [_qos_dict(p) for p in offered_qos]
         channel_meta = {"offered_qos_profiles": _yaml(qos), "topic_type_hash": type_hash(type_name)}
-        channel_id = self._mcap.register_channel(topic, "cdr", schema_id, channel_meta)
+        with self._writing():
+            channel_id = self._mcap.register_channel(topic, "cdr", schema_id, channel_meta)
         self._topics[topic] = _Topic(channel_id, type_name, qos)
 
     def write(self, topic: str, msg, stamp_ns: int, publish_time_ns: int | None = None) -> None:
@@ -305,17 +328,25 @@ class BagWriter:
         entry.count += 1
         stamp_ns = int(stamp_ns)
         publish_ns = stamp_ns if publish_time_ns is None else int(publish_time_ns)
-        self._mcap.add_message(entry.channel_id, stamp_ns, data, publish_ns, entry.count)
+        with self._writing():
+            self._mcap.add_message(entry.channel_id, stamp_ns, data, publish_ns, entry.count)
         if self._start_ns is None:
             self._start_ns = self._end_ns = stamp_ns
         self._start_ns, self._end_ns = min(self._start_ns, stamp_ns), max(self._end_ns, stamp_ns)
 
+    @property
+    def closed(self) -> bool:
+        """Closed, or failed (a full disk): no more writes."""
+        return self._closed
+
     def close(self) -> None:
         if self._closed:
             return
+        with self._writing():
+            self._mcap.add_metadata("rosbag2", {"serialized_metadata": self._rosbag2_metadata()})
+            self._mcap.finish()
+            self._file.close()
         self._closed = True
-        self._mcap.add_metadata("rosbag2", {"serialized_metadata": self._rosbag2_metadata()})
-        self._mcap.finish()
 
     def _rosbag2_metadata(self) -> str:
         """What rosbag2 writes as metadata.yaml (without its top-level key)."""
@@ -455,7 +486,8 @@ class TopicRecorder(Node):
     `record(bag)` switches to another bag (None: no bag) and `pause()` drops what arrives,
     without re-subscribing, so a campaign loses nothing to discovery between runs; from
     `record` on, only messages published after it count (a backlog still being delivered is
-    dropped), and the raw messages of the `keep` topics are in `kept[topic]`.
+    dropped), and the raw messages of the `keep` topics are in `kept[topic]`. A write that
+    fails (BagError) stops the recording into that bag and is kept in `error`.
     """
 
     def __init__(
@@ -468,6 +500,7 @@ class TopicRecorder(Node):
     ):
         super().__init__(node_name, **node_kwargs)
         self.bag, self.active, self.since_ns = bag, True, 0
+        self.error: BagError | None = None  # the write that failed, if one did
         self.counts: dict[str, int] = {}
         self.kept = {self.resolve_topic_name(t): [] for t in keep}
         qos = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
@@ -480,6 +513,7 @@ class TopicRecorder(Node):
     def record(self, bag: BagWriter | None) -> None:
         """Record into `bag` what is published from now on; counts and kept messages anew."""
         self.bag, self.active, self.since_ns = bag, True, time.time_ns()
+        self.error = None
         self.counts = dict.fromkeys(self.counts, 0)
         for messages in self.kept.values():
             messages.clear()
@@ -495,11 +529,15 @@ class TopicRecorder(Node):
             self.kept[topic].append(data)
         if self.bag is None:
             return
-        if self.counts[topic] == 0:
-            offers = [e.qos_profile for e in self.get_publishers_info_by_topic(topic)]
-            self.bag.add_topic(topic, type_, offers or [LIVE_OFFER])
-        now_ns = self.get_clock().now().nanoseconds
-        self.bag.write_serialized(topic, type_, data, now_ns, info["source_timestamp"])
+        try:
+            if self.counts[topic] == 0:
+                offers = [e.qos_profile for e in self.get_publishers_info_by_topic(topic)]
+                self.bag.add_topic(topic, type_, offers or [LIVE_OFFER])
+            now_ns = self.get_clock().now().nanoseconds
+            self.bag.write_serialized(topic, type_, data, now_ns, info["source_timestamp"])
+        except BagError as err:  # a full disk: the owner reads `error`; the node lives on
+            self.error, self.bag = err, None
+            return
         self.counts[topic] += 1
 
 
