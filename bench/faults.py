@@ -1,12 +1,15 @@
 """Faults: kill -9 of each node of a running stack, mid-run, and what everyone else sees.
 
-Run by `make bench` (or `.venv/bin/python bench/faults.py [--victims sim controller planner]`).
+Run by `make bench` (or `.venv/bin/python bench/faults.py [--victims sim controller planner
+campaign]`).
 For each victim, `sens-bringup` (lockstep sim, controller, planner) starts in a private ROS
 domain on loopback; a Traj1 goal runs on the controller and an OPT request is being solved
 by the planner; the victim gets SIGKILL. Measured from the kill: when bringup reports which
 node died, when bringup has stopped every process (its exit), and what this client got: the
 goal's result, the plan's answer, or nothing within `--wait` s (a client's own timeout is
-then what ends its call). Writes `bench/results/faults.json` and prints a table.
+then what ends its call). The "campaign" victim is a recording `sens-campaign --ros` killed
+in its last run: when every process it started is gone, and what its bags read back.
+Writes `bench/results/faults.json` and prints a table.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ from sens_msgs.srv import PlanTrajectory  # noqa: E402
 from sens_planner.dynamics import Dynamics  # noqa: E402
 from sens_planner.messages import trajectory_to_msg  # noqa: E402
 from sens_planner.processes import alive  # noqa: E402
+from sens_planner.recording import BagError, read_run  # noqa: E402
 from sens_planner.robot import READY_JOINTS  # noqa: E402
 from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 
@@ -126,16 +130,84 @@ def one_fault(victim: str, goal_msg, wait_s: float, log: Path) -> dict:
         out.close()
 
 
+def descendants(pid: int) -> list[int]:
+    """Every process below `pid` (from /proc), children first."""
+    parents = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # gone meanwhile
+        parents.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [pid]
+    while todo:
+        children = parents.get(todo.pop(), [])
+        out += children
+        todo += children
+    return out
+
+
+def campaign_fault(wait_s: float, tmp: Path) -> dict:
+    """kill -9 of a recording `sens-campaign --ros` during its last run: its stack and
+    workers must end, and the bags written read back (the open one up to its last chunk)."""
+    domain = random.SystemRandom().randint(150, 199)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), OPENBLAS_NUM_THREADS="1")
+    out_dir, log = tmp / "campaign", tmp / "campaign.log"
+    argv = [str(Path(sys.prefix) / "bin/sens-campaign"), "--ros", "--cases", "init"]
+    argv += ["--runs", "3", "--out", str(out_dir)]
+    with open(log, "w") as out:
+        proc = subprocess.Popen(argv, env=env, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 300
+        while not (out_dir / "init" / "run_002.mcap").exists():
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError(f"the campaign never reached its last run:\n{log.read_text()}")
+            time.sleep(0.05)
+        time.sleep(1.0)  # mid-run
+        pids = descendants(proc.pid)
+        killed = time.monotonic()
+        proc.kill()
+        proc.wait()
+        gone = None
+        while time.monotonic() - killed < wait_s:
+            if not any(alive(pid) for pid in pids):
+                gone = time.monotonic() - killed
+                break
+            time.sleep(0.01)
+    finally:
+        for pid in descendants(proc.pid) if proc.poll() is None else []:
+            os.kill(pid, signal.SIGKILL)
+    bags = {}
+    for bag in sorted((out_dir / "init").glob("*.mcap")):
+        try:
+            run = read_run(bag)
+            count = sum(len(t["log_time_ns"]) for t in run["topics"].values())
+            bags[bag.name] = f"{'complete' if run['complete'] else 'cut short'}, {count} messages"
+        except BagError as err:
+            bags[bag.name] = f"unreadable: {err}"
+    return {
+        "victim": "campaign",
+        "processes": len(pids),
+        "all_processes_gone": gone is not None,
+        "processes_gone_s": gone,
+        "bags": bags,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--victims", nargs="+", choices=sorted(NODE), default=sorted(NODE))
+    victims = [*sorted(NODE), "campaign"]
+    parser.add_argument("--victims", nargs="+", choices=victims, default=victims)
     parser.add_argument("--wait", type=float, default=15.0, help="s watched after the kill")
     args = parser.parse_args()
     goal = trajectory_to_msg(traj1(Dynamics(), duration=20.0))  # still running at the kill
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for victim in args.victims:
-            row = one_fault(victim, goal, args.wait, Path(tmp) / f"{victim}.log")
+            if victim == "campaign":
+                row = campaign_fault(args.wait, Path(tmp))
+            else:
+                row = one_fault(victim, goal, args.wait, Path(tmp) / f"{victim}.log")
             rows.append(row)
             print(json.dumps(row), flush=True)
     RESULTS.write_text(json.dumps({"faults": rows}, indent=1) + "\n")

@@ -148,6 +148,11 @@ class Client:
                 raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.01)
 
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
     def future(self, future, timeout: float, what: str):
         self.spin_until(future.done, timeout, what)
         return future.result()

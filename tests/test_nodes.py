@@ -43,7 +43,7 @@ DT = 1e-3
 STEP_NS = 1_000_000
 
 
-_DOMAINS = claim_domains(4)
+_DOMAINS = claim_domains(5)
 CONTROLLER_YAML = Path(__file__).resolve().parents[1] / "src/sens_controller/config/controller.yaml"
 
 
@@ -148,6 +148,49 @@ def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir, nois
     assert np.abs(q_final - nominal.q[-1]).max() <= 1e-6
     assert np.linalg.norm(pos_rec - pos_cl) <= 1e-6
     assert np.linalg.norm(pos_rec - traj.spec.target) <= 1e-3
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("victim", ["controller", "sim"])
+def test_a_restarted_node_rejoins_the_lockstep_loop(dynamics, log_dir, victim):
+    """kill -9 of the controller or the sim: the loop stops (the sim holds its state until
+    a command comes; a dead sim sends nothing), the node started anew rejoins, the loop
+    steps again (a new sim from stamp 0), and a goal runs to the target."""
+    nodes = {
+        "sim": ("panda_sim.sim_node", ["-p", "mode:=lockstep"]),
+        "controller": ("sens_controller.controller_node", []),
+    }
+    with processes(_DOMAINS[4], log_dir, *nodes.values()) as procs:
+        client = Client(_DOMAINS[4], record_commands=False)
+        try:
+            client.wait_for_action()
+            client.spin_until(lambda: len(client.states) > 100, DISCOVERY_S, "the loop stepping")
+            procs[list(nodes).index(victim)].kill()
+            procs[list(nodes).index(victim)].wait()
+            client.spin_for(0.5)  # what was on its way
+            n = len(client.states)
+            client.spin_for(1.0)
+            stamps = [s[0] for s in client.states[n:]]
+            assert all(stamp <= client.states[n - 1][0] for stamp in stamps)  # no step
+            (log_dir / "restarted").mkdir()
+            with processes(_DOMAINS[4], log_dir / "restarted", nodes[victim]):
+                n = len(client.states)
+                stepping = lambda: len({s[0] for s in client.states[n:]}) > 100  # noqa: E731
+                client.spin_until(stepping, DISCOVERY_S, f"the restarted {victim}")
+                goal = trajectory_to_msg(_traj1(dynamics, start=client.states[-1][1]))
+                for attempt in range(4):  # a goal sent before its server matched is lost
+                    try:
+                        handle = client.send(goal)
+                        break
+                    except TimeoutError:
+                        if attempt == 3:
+                            raise
+                assert handle.accepted
+                status, result = client.result(handle, 30.0)
+        finally:
+            client.close()
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    assert result.position_error_norm <= 1e-3
 
 
 # ---- (c) the sim alone, driven by this test --------------------------------------------------
