@@ -80,10 +80,13 @@ def _target_ok(r) -> bool:
 def plan_request_valid(req) -> bool:
     t, v, p = req.target, req.velocity, req.payload
     numbers = [t.x, t.y, t.z, v.x, v.y, v.z, req.t_w, req.duration, req.time_budget]
-    numbers += [*req.start_joints, *p.values, *p.delta]
+    numbers += [*req.start_joints, *p.values, *p.delta, req.max_tilt]
     return (
         _finite(*numbers)
         and req.tbar_kind in (0, 1)
+        and req.objective in ("", "expected", "worst-case")
+        and req.solver in ("", "gradient", "mma", "ccsaq", "cobyla")
+        and (not req.limit_tilt or 0 <= req.max_tilt <= math.pi)
         and (req.duration == 0 or 0.1 < req.duration <= 60)
         and (req.time_budget == 0 or 0 < req.time_budget <= 600)
         and _target_ok([t.x, t.y, t.z])
@@ -184,6 +187,9 @@ PLAN_FIELDS = {
     "duration": number(0, 70),
     "payload": PAYLOADS,
     "method": st.sampled_from(["bogus", "INIT", "init\x00"]),
+    "objective": st.sampled_from(["", "expected", "worst-case", "worst_case", "Expected"]),
+    "solver": st.sampled_from(["", "gradient", "cobyla", "snopt", "gradient "]),
+    "tilt": st.tuples(st.booleans(), number(-0.5, 3.5)),  # limit_tilt, max_tilt
     "time_budget": number(0, 700),
     "start_joints": st.one_of(
         st.lists(number(-0.1, 0.1), min_size=7, max_size=7).map(
@@ -206,6 +212,9 @@ def plan_requests(draw):
             value = Point(x=value[0], y=value[1], z=value[2])
         elif name == "velocity":
             value = Vector3(x=value[0], y=value[1], z=value[2])
+        elif name == "tilt":
+            req.limit_tilt, req.max_tilt = value
+            continue
         setattr(req, name, value)
     return req
 
@@ -264,6 +273,14 @@ FIELDS = {
     "tbar_kind": st.integers(0, 255),
     "tbar": number(0, 3),
     "start_positions": st.lists(number(-3, 3), max_size=9),
+    # the arm and its frames: this controller's, the other arm's, unknown or garbage
+    "robot": st.sampled_from(["", "panda", "fr3", "ur5", "Panda", "panda\t", "x" * 300]),
+    "ee_frame": st.sampled_from(["", "panda_hand_tcp", "fr3_hand_tcp", "world"]),
+    "joint_names": st.one_of(
+        st.just([f"panda_joint{i}" for i in (7, 6, 5, 4, 3, 2, 1)]),
+        st.just([f"fr3_joint{i}" for i in range(1, 8)]),
+        st.lists(st.text(max_size=12), max_size=8),
+    ),
     "quaternion": st.tuples(number(-1, 1), number(-1, 1), number(-1, 1), number(-1, 1)),
     "shift": st.tuples(number(-0.05, 0.05), number(-0.05, 0.05), number(-0.05, 0.05)),
 }
@@ -311,6 +328,7 @@ def test_fuzz_execute_action(controller, traj1, dynamics, data, tmp_path_factory
             else trajectory_from_msg(goal.trajectory)
         )
         assert trajectory_valid(traj)
+        assert traj.robot == "panda"  # the controller's arm (an FR3 goal is refused)
         pos = np.asarray(dynamics.ee_pose(READY_JOINTS)[0]).ravel()
         assert np.linalg.norm(traj.sample([0.0])[0, :3] - pos) <= 0.01  # starts at the hand
         for _ in range(3):
