@@ -226,3 +226,61 @@ def test_file_reader_refuses_what_is_not_a_regular_file(traj1, tmp_path):
         Trajectory.load(nested)
     good = traj1.save(tmp_path / "good.json")
     assert np.array_equal(Trajectory.load(good).coeffs, traj1.coeffs)
+
+
+# ---- command lines: numbers of every option through limits.argument -------------------------
+def _command_lines():
+    from panda_sim import fr3_sim
+    from sens_controller import execute
+    from sens_experiments import campaign, render
+    from sens_planner import bringup, replay
+
+    return {  # option -> (main, the arguments before it)
+        "sens-execute --timeout": (execute.main, ["x.json"]),
+        "sens-bringup --ready-timeout": (bringup.parse_args, []),
+        "sens-bringup --stop-timeout": (bringup.parse_args, []),
+        "sens-fr3-sim --slowdown": (fr3_sim.main, []),
+        "sens-fr3-sim --sample": (fr3_sim.main, []),
+        "sens-fr3-sim --n-samples": (fr3_sim.main, []),
+        "sens-fr3-sim --seed": (fr3_sim.main, []),
+        "sens-render --fps": (render.main, ["bags"]),
+        "sens-render --speed": (render.main, ["bags"]),
+        "sens-render --magnify": (render.main, ["bags"]),
+        "sens-replay --rate": (replay.main, ["sens-replay", "x.mcap"]),
+        "sens-replay --clock": (replay.main, ["sens-replay", "x.mcap"]),
+        "sens-replay --delay": (replay.main, ["sens-replay", "x.mcap"]),
+        "sens-replay --start-offset": (replay.main, ["sens-replay", "x.mcap"]),
+        "sens-campaign --runs": (campaign.main, []),
+        "sens-campaign --workers": (campaign.main, []),
+        "sens-campaign --seed": (campaign.main, []),
+        "sens-campaign --max-tilt": (campaign.main, []),
+        "sens-campaign --random-targets": (campaign.main, []),
+    }
+
+
+BAD_NUMBERS = ["nan", "inf", "-1", "1e300", "0", "x"]
+VALID = {  # the bad numbers that are good for these options
+    **dict.fromkeys(["--seed", "--delay", "--start-offset", "--max-tilt"], {"0"}),
+    "--sample": {"-1", "0"},
+}
+
+
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        (o, v)
+        for o in sorted(_command_lines())
+        for v in BAD_NUMBERS
+        if v not in VALID.get(o.split()[1], set())
+    ],
+)
+def test_command_lines_refuse_numbers_out_of_range(option, value, capsys, tmp_path, monkeypatch):
+    """A usage error (exit 2) naming the option and its range, before any work starts."""
+    monkeypatch.chdir(tmp_path)  # where an accepted command would write
+    main, before = _command_lines()[option]
+    flag = option.split()[1]
+    with pytest.raises(SystemExit) as stop:
+        main([*before, flag, value])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}" in err and ("is outside" in err or "is not" in err), err

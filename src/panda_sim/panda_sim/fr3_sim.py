@@ -26,6 +26,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 
+from sens_planner.limits import N_SAMPLES, SEED, Range, argument
 from sens_planner.payload import NOMINAL
 from sens_planner.robot import Robot
 
@@ -73,18 +74,25 @@ def main(argv=None) -> int:
     parser.add_argument("--hostname", help="loopback address to serve on (127.0.0.N)")
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--payload", nargs=10, type=float, metavar="P", help="payload.py layout")
-    which.add_argument("--sample", type=int, default=-1, help="draw K of the campaign's payloads")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the draws (with --sample)")
-    parser.add_argument("--n-samples", type=int, default=DEFAULT_CAMPAIGN_SIZE)
+    which.add_argument(
+        "--sample",
+        type=argument(Range(-1, N_SAMPLES.high), integer=True),
+        default=-1,
+        help="draw K of the campaign's payloads",
+    )
+    parser.add_argument(
+        "--seed", type=argument(SEED, integer=True), default=0, help="seed of the draws"
+    )
+    parser.add_argument(
+        "--n-samples", type=argument(N_SAMPLES, integer=True), default=DEFAULT_CAMPAIGN_SIZE
+    )
     parser.add_argument(
         "--slowdown",
-        type=float,
+        type=argument(Range(1.0, 100.0)),
         default=1.0,
         help="wall-clock ms per 1 ms step (default 1: real time; >1 where the CPU is shared)",
     )
     args = parser.parse_args(argv)
-    if not 1.0 <= args.slowdown <= 100.0:
-        parser.error(f"--slowdown must be in [1, 100], got {args.slowdown:g}")
     robot = Robot("fr3")
     try:
         payload = select_payload(

@@ -30,7 +30,7 @@ from rclpy.parameter import parameter_value_to_python  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
-from sens_planner.limits import InvalidInput  # noqa: E402
+from sens_planner.limits import WAIT_S, InvalidInput, argument  # noqa: E402
 from sens_planner.messages import trajectory_to_msg  # noqa: E402
 from sens_planner.trajectory import Trajectory  # noqa: E402
 
@@ -100,7 +100,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="sens-execute", description=__doc__.splitlines()[0])
     parser.add_argument("file", help="trajectory file (sens-plan, sens-campaign)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--timeout", type=float, default=20.0, help="s to find the controller")
+    parser.add_argument(
+        "--timeout", type=argument(WAIT_S), default=20.0, help="s to find the controller"
+    )
     args = parser.parse_args(argv)
     client = None
     try:

@@ -30,6 +30,7 @@ from panda_sim.mujoco_model import PandaSim
 from sens_controller.execution import RUNNING, ControllerConfig, TorqueController
 from sens_planner.control_law import Gains
 from sens_planner.dynamics import Dynamics
+from sens_planner.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
 from sens_planner.payload import UncertainPayload
 from sens_planner.planner import (
     EXPECTED,
@@ -548,7 +549,7 @@ def build_parser() -> argparse.ArgumentParser:
     what.add_argument("--preset", choices=sorted(PRESETS), default="traj1")
     what.add_argument(
         "--random-targets",
-        type=int,
+        type=argument(Range(1, 1000), integer=True),
         metavar="N",
         help="N reachable targets drawn at random (seed --target-seed), one campaign each in "
         "OUT/target_NN/, all planned and run on the same workers; OUT/summary.json and "
@@ -562,13 +563,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--max-tilt",
-        type=float,
+        type=argument(MAX_TILT_DEG),
         metavar="DEG",
         help="keep the EE z-axis within DEG of its start direction (default: free)",
     )
-    p.add_argument("--runs", type=int, default=30, help="perturbed runs per case (default 30)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the payload draws")
-    p.add_argument("--target-seed", type=int, default=1, help="seed of --random-targets")
+    count, seed = argument(N_SAMPLES, integer=True), argument(SEED, integer=True)
+    p.add_argument("--runs", type=count, default=30, help="perturbed runs per case (default 30)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the payload draws")
+    p.add_argument("--target-seed", type=seed, default=1, help="seed of --random-targets")
     p.add_argument("--solver", default="gradient")
     p.add_argument(
         "--objective",
@@ -577,7 +579,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="OPT objective of the opt* cases (opt_wc* always use the paper's worst case) "
         f"(default {EXPECTED})",
     )
-    p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    p.add_argument(
+        "--workers",
+        type=argument(Range(1, 64), integer=True),
+        default=2,
+        help="local worker processes (default 2)",
+    )
     p.add_argument(
         "--ray",
         metavar="ADDRESS",
@@ -612,12 +619,6 @@ def main(argv=None) -> int:
     unknown = [c for c in args.cases if c not in CASES]
     if unknown:
         parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
-    if args.runs < 1 or args.workers < 1:
-        parser.error("--runs and --workers must be at least 1")
-    if args.random_targets is not None and args.random_targets < 1:
-        parser.error("--random-targets must be at least 1")
-    if args.max_tilt is not None and not 0 <= args.max_tilt <= 180:
-        parser.error(f"--max-tilt must be in [0, 180] degrees, got {args.max_tilt}")
     if args.attach and not args.ros:
         parser.error("--attach needs --ros")
     if args.ray and args.ros:

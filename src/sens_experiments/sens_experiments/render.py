@@ -35,6 +35,7 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 
 from panda_sim.mujoco_model import build_spec  # noqa: E402
+from sens_planner.limits import Range, argument  # noqa: E402
 from sens_planner.recording import BagError, read_run  # noqa: E402
 from sens_planner.robot import Robot, link_geometry, package_file  # noqa: E402
 from sens_planner.scene import (  # noqa: E402
@@ -439,22 +440,27 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--case", help="the case of the video (default: the first OPT case)")
     p.add_argument(
         "--magnify",
-        type=float,
+        type=argument(Range(1.0, 1e4)),
         default=TUBE_MAGNIFICATION,
         help=f"magnification of tubes, traces and final points (default {TUBE_MAGNIFICATION:g})",
     )
     p.add_argument(
         "--size",
-        type=int,
+        type=argument(Range(16, 4096), integer=True),
         nargs=2,
         default=SIZE,
         metavar=("W", "H"),
         help=f"pixels (default {SIZE[0]} {SIZE[1]})",
     )
-    p.add_argument("--fps", type=float, default=FPS, help=f"frames per second (default {FPS})")
+    p.add_argument(
+        "--fps",
+        type=argument(Range(1.0, 240.0)),
+        default=FPS,
+        help=f"frames per second (default {FPS})",
+    )
     p.add_argument(
         "--speed",
-        type=float,
+        type=argument(Range(0.01, 100.0)),
         default=SPEED,
         help=f"run seconds per video second (default {SPEED:g})",
     )
@@ -464,11 +470,6 @@ def parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     cli = parser()
     args = cli.parse_args(argv)
-    for name in ("magnify", "fps", "speed"):
-        if not getattr(args, name) > 0:
-            cli.error(f"--{name} must be positive, got {getattr(args, name)}")
-    if min(args.size) < 16 or max(args.size) > 4096:
-        cli.error(f"--size must be within 16..4096 px, got {args.size}")
     folder = args.path if args.path.is_dir() else args.path.parent
     out = args.out or folder / (f"{args.path.stem}.mp4" if args.path.is_file() else "render.mp4")
     still = args.still or out.with_name("render_fig1.png")

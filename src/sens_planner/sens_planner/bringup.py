@@ -244,6 +244,7 @@ def wait_ready(
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(prog="sens-bringup", description=__doc__.split("\n")[0])
+    from .limits import WAIT_S, argument
     from .robot import DEFAULT_ROBOT, robot_names
 
     parser.add_argument(
@@ -262,8 +263,9 @@ def parse_args(argv=None):
     parser.add_argument(
         "--enable-torque-control", action="store_true", help="let the bridge command torques"
     )
-    parser.add_argument("--ready-timeout", type=float, default=60.0, help="s (default 60)")
-    parser.add_argument("--stop-timeout", type=float, default=10.0, help="s before SIGKILL")
+    wait = argument(WAIT_S)
+    parser.add_argument("--ready-timeout", type=wait, default=60.0, help="s (default 60)")
+    parser.add_argument("--stop-timeout", type=wait, default=10.0, help="s before SIGKILL")
     args = parser.parse_args(argv)
     if args.robot in ROBOT_NODE:  # the older spelling: --robot PLANT, the Panda
         if args.plant is not None:

@@ -16,14 +16,17 @@ allowed range, e.g. ``duration = 1e+06 s is outside (0.1, 60] s``.
 | planning time budget | (0, 600] s |
 | payload values m, rc, I | m in (0, 5] kg, rc in [-0.3, 0.3] m, I entries in [-1, 1] kg·m² |
 | payload delta | >= 0 and at most 5 kg, 0.3 m, 1 kg·m² |
-| campaign size n_samples | 1..10000 |
+| campaign size n_samples, runs per case | 1..10000 |
+| how long a command-line client waits (`--timeout`, ...) | (0, 3600] s |
+| seeds | 0..2³²-1 |
 | enumerations (tbar_kind, ...) | the values the interface defines |
 """
 
 from __future__ import annotations
 
+import argparse
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +87,27 @@ PAYLOAD_VALUES = (  # (parameters, range of their values, largest delta)
     (COM, Range(-0.3, 0.3, "m"), 0.3),
     (INERTIA, Range(-1.0, 1.0, "kg·m²"), 1.0),
 )
+
+
+WAIT_S = Range(0.0, 3600.0, "s", low_open=True)  # how long a command-line client waits
+SEED = Range(0, 2**32 - 1)  # numpy's seeds
+
+
+def argument(allowed: Range, integer: bool = False) -> Callable[[str], float]:
+    """An argparse `type`: the option's number, inside `allowed`. The command lines' share of
+    this layer: a bad value is a usage error (exit 2) that names the option and the range."""
+
+    def parse(text: str):
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            kind = "an integer" if integer else "a number"
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+        if not allowed.contains(value):
+            raise argparse.ArgumentTypeError(f"{value:g} is outside {allowed}")
+        return value
+
+    return parse
 
 
 def _number(field: str, value) -> float:

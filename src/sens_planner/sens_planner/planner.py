@@ -981,5 +981,13 @@ class _Workers:
         return [f.result() for f in futures]
 
     def close(self) -> None:
+        """Stop the workers now. A worker still in `_worker_init` (3 s idle, over 10 s on a
+        loaded machine) is not waited for: shutdown(wait=True) would, and a planner node
+        told to stop was killed by bringup after 10 s for it."""
         self._stop.set()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        workers = list((self._pool._processes or {}).values())  # terminate_workers() in 3.14
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            worker.terminate()
+        for worker in workers:
+            worker.join(timeout=5.0)

@@ -29,6 +29,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
+from .limits import WAIT_S, Range, argument
 from .recording import BagError, load_bag
 
 REPLAY_DEPTH = 100  # keep-last depth of the replay publishers
@@ -180,10 +181,16 @@ class Player:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sens-replay", description=__doc__.splitlines()[0])
     p.add_argument("bag", help="MCAP file")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    wait = argument(Range(0.0, WAIT_S.high, "s"))
+    p.add_argument(
+        "--rate",
+        type=argument(Range(0.01, 100.0)),
+        default=1.0,
+        help="playback speed factor (default 1)",
+    )
     p.add_argument(
         "--start-offset",
-        type=float,
+        type=argument(Range(0.0, 1e6, "s")),
         default=0.0,
         metavar="S",
         help="start S seconds after the beginning of the bag",
@@ -192,7 +199,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
     p.add_argument(
         "--clock",
-        type=float,
+        type=argument(Range(0.0, 1000.0, "Hz", low_open=True)),
         nargs="?",
         const=40.0,
         metavar="HZ",
@@ -200,14 +207,14 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--delay",
-        type=float,
+        type=wait,
         default=0.0,
         metavar="S",
         help="sleep S seconds before playing (each loop)",
     )
     p.add_argument(
         "--wait-for-subscribers",
-        type=float,
+        type=wait,
         default=0.0,
         metavar="S",
         help="first wait up to S seconds for a subscriber on every topic",
@@ -219,12 +226,6 @@ def main(argv=None) -> int:
     argv = list(sys.argv if argv is None else argv)
     cli = parser()
     args = cli.parse_args(remove_ros_args(argv)[1:])
-    for name in ("rate", "clock"):
-        value = getattr(args, name)
-        if value is not None and not value > 0:
-            cli.error(f"--{name} must be positive, got {value}")
-    if args.start_offset < 0 or args.delay < 0 or args.wait_for_subscribers < 0:
-        cli.error("--start-offset, --delay and --wait-for-subscribers must be >= 0")
     try:
         playback = Playback.load(args.bag, args.topics, args.start_offset)
     except (BagError, OSError) as err:
