@@ -78,7 +78,6 @@ def test_colcon_build_installs_what_ros2_run_finds(tmp_path):
     share = install / "share"
     assert (share / "sens_planner" / "config" / "sensplan.yaml").is_file()
     assert (share / "sens_planner" / "launch" / "sensplan.launch.py").is_file()
-    assert (share / "sens_controller" / "config" / "controller.yaml").is_file()
     assert (install / "lib" / "libsens_msgs__rosidl_typesupport_c.so").is_file()
 
     # The installed Python packages are the ones the install tree's executables import.

@@ -6,7 +6,6 @@ and with a perturbed payload; and it must refuse, hold and abort as documented.
 """
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -195,16 +194,6 @@ def test_config_is_checked():
         ControllerConfig(stale_timeout=0.0)
     with pytest.raises(ValueError, match="mass"):
         ControllerConfig(payload_nominal=np.r_[-2.0, NOMINAL[1:]])
-
-
-def test_parameter_file_matches_the_declared_defaults():
-    import yaml
-
-    from sens_controller.controller_node import PARAMETERS
-
-    path = Path(__file__).resolve().parents[1] / "src/sens_controller/config/controller.yaml"
-    values = yaml.safe_load(path.read_text())["sens_controller"]["ros__parameters"]
-    assert values == {name: default for name, (default, _) in PARAMETERS.items()}
 
 
 # ---- a trajectory is checked against the arm before it moves it (issue #10) -------------------

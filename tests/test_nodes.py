@@ -44,7 +44,7 @@ STEP_NS = 1_000_000
 
 
 _DOMAINS = claim_domains(5)
-CONTROLLER_YAML = Path(__file__).resolve().parents[1] / "src/sens_controller/config/controller.yaml"
+PARAMS = Path(__file__).resolve().parents[1] / "src/sens_planner/config/sensplan.yaml"
 
 
 def _traj1(dynamics, offset=(0.1, 0.25, -0.15), start=READY_JOINTS, duration=2.2) -> Trajectory:
@@ -275,7 +275,7 @@ class FakeSim:
 @pytest.fixture(scope="module")
 def controller(tmp_path_factory):
     log_dir = tmp_path_factory.mktemp("controller")
-    params = ["--params-file", str(CONTROLLER_YAML)]  # the shipped parameter file
+    params = ["--params-file", str(PARAMS)]  # the one shipped parameter file
     with processes(_DOMAINS[2], log_dir, ("sens_controller.controller_node", params)):
         client = Client(_DOMAINS[2])
         try:

@@ -37,7 +37,7 @@ import pinocchio as pin
 
 from sens_planner.dynamics import Dynamics
 from sens_planner.payload import COM, MASS, NOMINAL, check_physical, inertia_matrix
-from sens_planner.robot import Robot
+from sens_planner.robot import CONTROL_PERIOD_NS, CONTROL_PERIOD_S, Robot
 
 from .stepping import parse_command
 
@@ -222,7 +222,7 @@ class FakeBackend:
     in `calls`.
     """
 
-    STEP_S = 0.001
+    STEP_S = CONTROL_PERIOD_S
     MAX_CATCH_UP = 10
     ARMATURE = 0.1  # kg·m² per joint (MuJoCo Menagerie's Panda); the planner's model has none
 
@@ -302,7 +302,7 @@ class FakeBackend:
 
     def read_state(self) -> Reading:
         self._advance()
-        return Reading(self.sim.q, self.sim.v, self.effort.copy(), self.steps * 1_000_000)
+        return Reading(self.sim.q, self.sim.v, self.effort.copy(), self.steps * CONTROL_PERIOD_NS)
 
     def _advance(self) -> None:
         """Take the 1 ms steps due by the clock (at most MAX_CATCH_UP; beyond, time re-anchors)."""

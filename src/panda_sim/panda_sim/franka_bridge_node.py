@@ -35,7 +35,7 @@ from sens_planner.dynamics import Dynamics
 from sens_planner.messages import effort_command_stamp
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import HISTORY_QOS
-from sens_planner.robot import DEFAULT_ROBOT, Robot, robot_names
+from sens_planner.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 
 from .franka_bridge import (
     ACTIVE,
@@ -49,7 +49,7 @@ from .franka_bridge import (
 from .sim_node import QOS
 from .stepping import LoopStats
 
-POLL_PERIOD_S = 0.001
+POLL_PERIOD_S = CONTROL_PERIOD_S  # the robot's cycle
 ANSWER_SHARE = 0.8  # of the robot's cycle: the command must be out before the next state
 
 PARAMETERS = {  # name: (default, description)

@@ -18,9 +18,9 @@ import numpy as np
 import pinocchio as pin
 
 from sens_planner.payload import COM, INERTIA, MASS, NOMINAL, check_physical, inertia_matrix
-from sens_planner.robot import GRAVITY, Robot
+from sens_planner.robot import CONTROL_PERIOD_S, GRAVITY, Robot
 
-TIMESTEP = 0.001  # s
+TIMESTEP = CONTROL_PERIOD_S  # one step per command
 PAYLOAD_BODY = "payload"
 
 

@@ -37,7 +37,7 @@ from sens_planner.dynamics import Dynamics
 from sens_planner.messages import effort_command, trajectory_from_msg
 from sens_planner.payload import NOMINAL
 from sens_planner.recording import HISTORY_QOS
-from sens_planner.robot import DEFAULT_ROBOT, Robot, robot_names
+from sens_planner.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 from sens_planner.trajectory import Trajectory
 
@@ -55,7 +55,7 @@ PARAMETERS = {  # name: (default, description)
     "integral_action": (False, "use the integral action (7)"),
     "k_d": (NULL_SPACE_DAMPING, "null-space damping gain k_d, 1/s"),
     "payload_nominal": (NOMINAL.tolist(), "nominal payload p_c the law uses (payload.py layout)"),
-    "control_period": (0.001, "control period of the law's integral, s"),
+    "control_period": (CONTROL_PERIOD_S, "control period of the law's integral, s"),
     "stale_timeout": (0.005, "largest stamp gap between joint states before aborting, s"),
     "hold_damping": (5.0, "damping of the idle hold u = g(q) - hold_damping*v, N*m*s/rad"),
     "extra_time": (0.0, "time tracked after t_f before the goal reports, s"),

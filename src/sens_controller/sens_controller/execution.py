@@ -32,9 +32,10 @@ import pinocchio as pin
 
 from sens_planner.closed_loop import ClosedLoop
 from sens_planner.compiled import compiled
-from sens_planner.control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
+from sens_planner.control_law import REF_DIM, TASK_DIM, Gains
 from sens_planner.dynamics import Dynamics
 from sens_planner.payload import NOMINAL, check_physical
+from sens_planner.robot import CONTROL_PERIOD_S
 from sens_planner.trajectory import Trajectory
 
 RUNNING, SUCCEEDED, ABORTED, CANCELED = "running", "succeeded", "aborted", "canceled"

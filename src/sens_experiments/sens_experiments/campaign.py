@@ -41,7 +41,7 @@ from sens_planner.planner import (
     PlanningError,
 )
 from sens_planner.recording import run_metadata, write_run
-from sens_planner.robot import DEFAULT_ROBOT, Robot, robot_names
+from sens_planner.robot import CONTROL_PERIOD_NS, DEFAULT_ROBOT, Robot, robot_names
 from sens_planner.scene import plan_markers
 from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
 from sens_planner.tubes import first_order_errors
@@ -51,7 +51,7 @@ from .progress import progress
 from .report import PAIRS, write_report
 from .tubes import coverage, predicted_tubes
 
-STEP_NS = 1_000_000
+STEP_NS = CONTROL_PERIOD_NS
 SAVE_EVERY = 5  # every 5th step (5 ms) of a run is kept for the figures and the tube check
 
 

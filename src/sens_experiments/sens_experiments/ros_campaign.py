@@ -42,7 +42,7 @@ from sens_planner.recording import (  # noqa: E402
     TopicRecorder,
     write_scene,
 )
-from sens_planner.robot import DEFAULT_ROBOT  # noqa: E402
+from sens_planner.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT  # noqa: E402
 from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec  # noqa: E402
 
 from .campaign import RunFailed  # noqa: E402
@@ -213,7 +213,7 @@ class CampaignClient:
         self.recorder.record(writer)
         try:
             result = self._execute(traj, timeout=60.0 + 20.0 * (traj.duration + case.extra_time))
-            expected = round((traj.duration + case.extra_time) / 1e-3) + 1
+            expected = round((traj.duration + case.extra_time) / CONTROL_PERIOD_S) + 1
             ee, tau = self._drain(expected)
         finally:
             self.recorder.pause()

@@ -32,9 +32,10 @@ import casadi as cs
 import numpy as np
 
 from .compiled import Accumulator, Batch, compiled
-from .control_law import CONTROL_PERIOD_S, N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
+from .control_law import N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
 from .dynamics import Dynamics
 from .payload import N_PARAMS
+from .robot import CONTROL_PERIOD_S
 
 EE_STATE_DIM = 6  # X = [r_e, v_e]
 

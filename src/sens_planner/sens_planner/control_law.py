@@ -23,7 +23,6 @@ from .payload import N_PARAMS
 
 TASK_DIM = 6
 REF_DIM = 3 * TASK_DIM  # s_d, ṡ_d, s̈_d
-CONTROL_PERIOD_S = 1e-3
 # Null-space damping k_d (1/s), not given in the paper. At 10 the Panda's self-motion drifts
 # up to 0.9 rad over Traj1 even at the nominal payload and, for some payloads of the
 # ellipsoid, grows until joint 3 hits its limit; at 30 the worst of 30 draws stays at 0.7 rad.

@@ -43,11 +43,11 @@ from scipy.stats import qmc
 
 from .bezier import affine_parametrization
 from .closed_loop import ClosedLoop, Rollout
-from .control_law import CONTROL_PERIOD_S, REF_DIM, TASK_DIM, Gains
+from .control_law import REF_DIM, TASK_DIM, Gains
 from .dynamics import Dynamics
 from .payload import N_PARAMS, UncertainPayload
 from .processes import exit_with_parent
-from .robot import DEFAULT_ROBOT, Robot
+from .robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot
 from .trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
 from .tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
 

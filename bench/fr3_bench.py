@@ -1,0 +1,204 @@
+"""The FR3 over the libfranka protocol: the 1 kHz loop and final errors on franky-sim.
+
+Run by `make bench` (or `.venv/bin/python bench/fr3_bench.py [--slowdown S]`); skipped when
+pylibfranka or franky-sim is not installed. Starts `sens-fr3-sim` (the nominal 2 kg box
+welded into the hand) on a free 127.0.0.N and `sens-bringup --robot fr3 --robot-ip ...
+--enable-torque-control` (bridge, controller, planner) in a private ROS domain on loopback,
+then plans with the service and executes with `sens-execute`: Traj1's INIT and OPT, each from
+the ready pose (a minimum-snap move brings the arm back between them). The loop figures are
+the bridge's own (`stepping.LoopStats`, logged when it stops): rate, wall-clock period
+p50/p99/max between robot states under torque control, and cycles that got no fresh command
+(late). Writes `bench/results/fr3.json` and prints a table; nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "fr3.json"
+BIN = Path(sys.prefix) / "bin"
+TARGET = [0.45, 0.30, 0.30]  # Traj1's
+
+
+def _wait_for(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while text not in log.read_text():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"no {text!r} within {timeout:g} s:\n{log.read_text()[-3000:]}")
+        time.sleep(0.1)
+
+
+def start_sim(tmp: Path, slowdown: float) -> tuple[subprocess.Popen, str]:
+    """sens-fr3-sim on a free 127.0.0.N, N >= 20 (a taken address ends it: try another)."""
+    for n in random.SystemRandom().sample(range(20, 250), 10):
+        host, log = f"127.0.0.{n}", tmp / f"fr3_sim_{n}.log"
+        cmd = [str(BIN / "sens-fr3-sim"), "--hostname", host, "--slowdown", str(slowdown)]
+        with open(log, "w") as out:
+            proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            _wait_for(log, "FR3 at", proc, 30.0)
+            return proc, host
+        except RuntimeError:
+            proc.kill()
+            proc.wait()
+    raise RuntimeError("sens-fr3-sim did not start on any address")
+
+
+def current_joints(env: dict) -> np.ndarray:
+    """The arm's joints, from one fresh /joint_states (a subprocess: rclpy stays out of here)."""
+    code = (
+        "import rclpy, sys; from sensor_msgs.msg import JointState; rclpy.init();"
+        "n = rclpy.create_node('fr3_bench_joints'); got = [];"
+        "n.create_subscription(JointState, 'joint_states', lambda m: got.append(m.position), 10)\n"
+        "while len(got) < 5: rclpy.spin_once(n, timeout_sec=1.0)\n"
+        "print(list(got[-1]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60
+    )
+    return np.array(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def plan(env: dict, method: str, out: Path, start: np.ndarray) -> dict:
+    """A plan from `start` to Traj1's target, by the planner node (sens-plan's twin here)."""
+    code = f"""
+import json, sys, rclpy
+from geometry_msgs.msg import Point
+from sens_msgs.srv import PlanTrajectory
+from sens_planner.messages import trajectory_from_msg
+rclpy.init()
+node = rclpy.create_node("fr3_bench_plan")
+client = node.create_client(PlanTrajectory, "/sens_planner/plan")
+client.wait_for_service(timeout_sec=60)
+request = PlanTrajectory.Request(target=Point(x={TARGET[0]}, y={TARGET[1]}, z={TARGET[2]}),
+                                 method="{method}", start_joints={start.tolist()})
+future = client.call_async(request)
+rclpy.spin_until_future_complete(node, future, timeout_sec=300)
+r = future.result()
+if not r.success:
+    sys.exit(f"plan refused: {{r.message}}")
+trajectory_from_msg(r.trajectory).save("{out}")
+print(json.dumps({{"expected_error_init": r.expected_error_init,
+                  "expected_error_opt": r.expected_error_opt, "message": r.message,
+                  "solve_seconds": r.solve_seconds}}))
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=400
+    )
+    if done.returncode != 0:
+        raise RuntimeError(f"planning {method}: {done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def back_to(start: np.ndarray, here: np.ndarray, out: Path) -> None:
+    """A 3 s minimum-snap move of the EE from `here` to where it is at `start`."""
+    from sens_planner.dynamics import Dynamics
+    from sens_planner.robot import Robot
+    from sens_planner.trajectory import Trajectory, TrajectorySpec
+
+    dynamics = Dynamics(Robot("fr3"))
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(here))
+    goal, _ = (np.asarray(o) for o in dynamics.ee_pose(start))
+    spec = TrajectorySpec(pos.ravel(), goal.ravel(), 3.0)
+    spline = spec.spline()
+    coeffs = spline.min_cost(*spec.constraints(spline))
+    Trajectory(spline, coeffs, here, R, spec, robot="fr3").save(out)
+
+
+def execute(env: dict, path: Path) -> dict:
+    done = subprocess.run(
+        [str(BIN / "sens-execute"), str(path), "--json", "--timeout", "60"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    if done.returncode == 2:
+        raise RuntimeError(f"sens-execute {path}: {done.stderr[-2000:]}")
+    return json.loads(done.stdout)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--slowdown", type=float, default=1.0, help="franky-sim wall ms per 1 ms (default 1)"
+    )
+    args = parser.parse_args()
+    missing = [m for m in ("pylibfranka", "franky_sim") if importlib.util.find_spec(m) is None]
+    if missing:
+        print(f"skipped: {', '.join(missing)} not installed (pip install pylibfranka franky-sim)")
+        return 0
+    domain = random.SystemRandom().randint(150, 199)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env["OPENBLAS_NUM_THREADS"] = "1"
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        sim, host = start_sim(tmp, args.slowdown)
+        log = tmp / "bringup.log"
+        cmd = [str(BIN / "sens-bringup"), "--robot", "fr3", "--robot-ip", host]
+        cmd.append("--enable-torque-control")
+        with open(log, "w") as out:
+            stack = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
+        runs = {}
+        try:
+            _wait_for(log, "nodes:", stack, 120.0)
+            ready = current_joints(env)
+            for method in ("init", "opt"):
+                path = tmp / f"{method}.traj.json"
+                planned = plan(env, method, path, ready)
+                runs[method] = {**planned, **execute(env, path)}
+                print(f"  {method}: {runs[method]['message']}", flush=True)
+                back_to(ready, current_joints(env), tmp / "back.traj.json")
+                execute(env, tmp / "back.traj.json")
+        finally:
+            stack.send_signal(signal.SIGINT)
+            stack.wait(timeout=60)
+            sim.send_signal(signal.SIGINT)
+            sim.wait(timeout=30)
+        text = log.read_text()
+        loop = json.loads(text.split("torque control loop: ")[-1].splitlines()[0])
+    result = {
+        "slowdown": args.slowdown,
+        "loop": loop,
+        "runs": {
+            m: {
+                k: r[k]
+                for k in (
+                    "success",
+                    "position_error_norm",
+                    "expected_error_init",
+                    "expected_error_opt",
+                    "solve_seconds",
+                )
+            }  # fmt: skip
+            for m, r in runs.items()
+        },
+    }
+    RESULTS.parent.mkdir(exist_ok=True)
+    RESULTS.write_text(json.dumps(result, indent=1) + "\n")
+    print(
+        f"FR3 on franky-sim (slowdown {args.slowdown:g}): {loop['rate_hz']:.0f} Hz, period "
+        f"p50 {loop['period_p50_ms']:.2f} ms, p99 {loop['period_p99_ms']:.2f} ms, max "
+        f"{loop['period_max_ms']:.1f} ms, {loop['late_steps']} late of {loop['steps']}, "
+        f"{loop['held_steps']} without a fresh command"
+    )
+    for m, r in result["runs"].items():  # nominal box: the error is friction and mismatch
+        print(f"  {m}: final position error {1e3 * r['position_error_norm']:.3f} mm")
+    print(f"wrote {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
