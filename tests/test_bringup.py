@@ -258,6 +258,7 @@ def test_shipped_parameters_are_the_code_defaults():
     from sens_planner.payload import NOMINAL
     from sens_planner.planner import PlannerConfig
     from sens_planner.robot import READY_JOINTS
+    from sens_planner.trajectory import TrajectorySpec
 
     sections = {k: v["ros__parameters"] for k, v in yaml.safe_load(PARAMS.read_text()).items()}
     for name, table in (("sens_controller", CONTROLLER), ("franka_bridge", BRIDGE)):
@@ -269,3 +270,5 @@ def test_shipped_parameters_are_the_code_defaults():
     assert planner["k_d"] == NULL_SPACE_DAMPING
     for key in ("plan_dt", "solver", "max_iterations", "time_budget"):
         assert planner[key] == getattr(PlannerConfig, key), key
+    for key in ("duration", "segments", "degree"):
+        assert planner[key] == getattr(TrajectorySpec, key), key

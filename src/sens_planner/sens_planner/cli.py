@@ -63,9 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--robot", choices=robot_names(), default=DEFAULT_ROBOT, help="the arm (default panda)"
     )
-    p.add_argument("--duration", type=float, default=2.2, help="t_f in s (default 2.2)")
-    p.add_argument("--segments", type=int, default=4, help="Bézier segments (default 4)")
-    p.add_argument("--degree", type=int, default=7, help="Bézier degree (default 7)")
+    spec = TrajectorySpec
+    for name, kind, what in [("duration", float, "t_f, s"), ("segments", int, "Bézier segments")]:
+        default = getattr(spec, name)
+        p.add_argument(f"--{name}", type=kind, default=default, help=f"{what} (default {default})")
+    p.add_argument(
+        "--degree", type=int, default=spec.degree, help=f"Bézier degree (default {spec.degree})"
+    )
     p.add_argument("--integral", action="store_true", help="plan for K_I = 60 (integral action)")
     p.add_argument("--method", choices=["init", "opt"], default="opt")
     p.add_argument("--solver", choices=sorted(SOLVERS), default="gradient")

@@ -45,9 +45,9 @@ class PlannerNode(Node):
             "robot", DEFAULT_ROBOT, ParameterDescriptor(description="the arm", read_only=True)
         ).value
         self.robot = shared_robot(robot)  # ValueError for an unknown arm, before serving
-        self.declare_parameter("duration", 2.2)
-        self.declare_parameter("segments", 4)
-        self.declare_parameter("degree", 7)
+        self.declare_parameter("duration", TrajectorySpec.duration)
+        self.declare_parameter("segments", TrajectorySpec.segments)
+        self.declare_parameter("degree", TrajectorySpec.degree)
         self.declare_parameter("solver", "gradient")
         self.declare_parameter("objective", PlannerConfig.objective)
         self.declare_parameter("workers", PlannerConfig.workers)
