@@ -29,6 +29,7 @@ from ros_harness import Client, claim_domains, node_env  # noqa: E402
 
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
 from sens_planner import bringup  # noqa: E402
+from sens_planner.environment import child_env  # noqa: E402
 from sens_planner.processes import alive  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -157,7 +158,7 @@ def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
         bringup.Child("failing", _python("import time, sys; time.sleep(0.5); sys.exit(3)")),
     ]
     # 5 s: on a loaded machine a child took over 1 s to die of its SIGINT
-    supervisor = bringup.Supervisor(children, bringup.child_env(), stop_timeout=5.0)
+    supervisor = bringup.Supervisor(children, child_env(), stop_timeout=5.0)
     supervisor.start()
     try:
         deadline = time.monotonic() + 20
@@ -172,7 +173,7 @@ def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
 
 
 def test_child_environment_stays_on_loopback():
-    env = bringup.child_env({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "PATH": "/bin"})
+    env = child_env({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "PATH": "/bin"})
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert env["OPENBLAS_NUM_THREADS"] == "1" and env["PATH"] == "/bin"
 

@@ -15,24 +15,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
+import rclpy
+from action_msgs.msg import GoalStatus
+from rcl_interfaces.srv import GetParameters
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import parameter_value_to_python
+from rclpy.signals import SignalHandlerOptions
 
-import rclpy  # noqa: E402
-from action_msgs.msg import GoalStatus  # noqa: E402
-from rcl_interfaces.srv import GetParameters  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import parameter_value_to_python  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
-
-from sens_msgs.action import ExecuteTrajectory  # noqa: E402
-from sens_planner.limits import WAIT_S, InvalidInput, argument  # noqa: E402
-from sens_planner.messages import trajectory_to_msg  # noqa: E402
-from sens_planner.trajectory import Trajectory  # noqa: E402
+from sens_msgs.action import ExecuteTrajectory
+from sens_planner.environment import dds_on_loopback
+from sens_planner.limits import WAIT_S, InvalidInput, argument
+from sens_planner.messages import trajectory_to_msg
+from sens_planner.trajectory import Trajectory
 
 CONTROLLER = "/sens_controller"
 RESULT_MARGIN_S = 30.0  # beyond the trajectory's duration, before giving up on the result
@@ -52,6 +50,7 @@ class ExecuteClient:
 
     def __init__(self):
         self.context = rclpy.Context()
+        dds_on_loopback()  # before this context starts DDS
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("sens_execute", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)

@@ -12,40 +12,37 @@ robot and the plan for viewers (`write_scene`, /tf from the recorded joint state
 
 from __future__ import annotations
 
-import os
 import time
 from argparse import Namespace
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import rclpy
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
-
-import rclpy  # noqa: E402
-from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
-from rclpy.serialization import deserialize_message  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
-
-from sens_msgs.action import ExecuteTrajectory  # noqa: E402
-from sens_msgs.srv import PlanTrajectory, SetPayload  # noqa: E402
-from sens_planner import bringup  # noqa: E402
-from sens_planner.messages import trajectory_from_msg, trajectory_to_msg  # noqa: E402
-from sens_planner.recording import (  # noqa: E402
+from sens_msgs.action import ExecuteTrajectory
+from sens_msgs.srv import PlanTrajectory, SetPayload
+from sens_planner import bringup
+from sens_planner.environment import child_env, dds_on_loopback
+from sens_planner.messages import trajectory_from_msg, trajectory_to_msg
+from sens_planner.recording import (
     RUN_TOPICS,
     BagWriter,
     TopicRecorder,
     write_scene,
 )
-from sens_planner.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT  # noqa: E402
-from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec  # noqa: E402
+from sens_planner.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT
+from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 
-from .campaign import RunFailed  # noqa: E402
+from .campaign import RunFailed
 
 CONTROLLER = "/sens_controller"
 SIM = "/panda_sim"
@@ -71,7 +68,7 @@ def node_stack(log, robot: str = DEFAULT_ROBOT, ready_timeout: float = 60.0):
     children = bringup.stack(args, search)
     for child in children:  # per-goal INFO lines would bury the progress
         child.argv += ["--log-level", "warn"]
-    supervisor = bringup.Supervisor(children, bringup.child_env())
+    supervisor = bringup.Supervisor(children, child_env())
     log("starting the node stack (sim lockstep, controller, planner) ...")
     supervisor.start()
     try:
@@ -91,6 +88,7 @@ class CampaignClient:
 
     def __init__(self, ready_timeout: float = 30.0):
         self.context = rclpy.Context()
+        dds_on_loopback()  # before this context starts DDS
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("sens_campaign", context=self.context)
         self.recorder = TopicRecorder(

@@ -34,6 +34,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .environment import child_env, dds_on_loopback
+
 # role: (package, executable, node name = section of the parameter file)
 NODES = {
     "sim": ("panda_sim", "sim_node", "panda_sim"),
@@ -148,14 +150,6 @@ def default_params(search: list[Path]) -> Path:
         if (prefix / PARAMS_IN_SHARE).is_file():
             return prefix / PARAMS_IN_SHARE
     return PARAMS_IN_SOURCE
-
-
-def child_env(environ=os.environ) -> dict:
-    env = dict(environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS stays on loopback, always
-    env.setdefault("OPENBLAS_NUM_THREADS", "1")
-    env.setdefault("PYTHONUNBUFFERED", "1")
-    return env
 
 
 def bridge_backend(plant: str, robot: str) -> str:
@@ -294,7 +288,7 @@ def _say(text: str) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # this process's own client too
+    dds_on_loopback()  # this process's own client too
     try:
         children = stack(args, prefixes())
     except FileNotFoundError as err:
