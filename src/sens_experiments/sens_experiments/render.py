@@ -25,9 +25,12 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering; read by `import mujoco`
 
 import argparse  # noqa: E402
+import multiprocessing  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import mujoco  # noqa: E402
@@ -86,10 +89,12 @@ class Run:
     markers: list | None  # the plan markers of the bag, or None (older bags)
 
     @classmethod
-    def load(cls, path: Path, joints: bool = True) -> Run:
+    def load(cls, path: Path, joints: bool = True, markers: bool = True) -> Run:
         """The run of `path`: r_e, r_d every EVERY-th message; joints (all of them: the video
-        lasts as long as they do) only with `joints`, else t_q and q are None."""
-        data = read_run(path, [*TOPICS[1:], PLAN_MARKERS_TOPIC], every=EVERY)
+        lasts as long as they do) only with `joints`, else t_q and q are None; the plan
+        markers only with `markers` (they do not pickle: a worker's runs go without)."""
+        wanted = [*TOPICS[1:], PLAN_MARKERS_TOPIC] if markers else TOPICS[1:]
+        data = read_run(path, wanted, every=EVERY)
         topics = data["topics"]
         if joints:
             topics.update(read_run(path, TOPICS[:1])["topics"])
@@ -316,6 +321,25 @@ def framing(plan: Plan, close: bool = False) -> mujoco.MjvCamera:
     return camera
 
 
+def load_runs(bags: dict[str, list[Path]], cases, log, workers: int = 2) -> dict[str, list[Run]]:
+    """The runs of `cases`: the first of each here (the arm's joints and the plan's markers
+    are its), the others on `workers` processes (decoding the bags is most of a render)."""
+    firsts = {c: Run.load(bags[c][0]) for c in cases}
+    rest = [(c, p) for c in cases for p in bags[c][1:]]
+    out = {c: [run] for c, run in firsts.items()}
+    if not rest:
+        return out
+    start = time.perf_counter()
+    log(f"reading {len(rest) + len(firsts)} runs ...")
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(min(workers, len(rest)), mp_context=spawn) as pool:
+        loads = pool.map(partial(Run.load, joints=False, markers=False), [p for _, p in rest])
+        for done, ((case, _), run) in enumerate(zip(rest, loads, strict=True), 1):
+            out[case].append(run)
+            progress(done, len(rest), start)
+    return out
+
+
 def cases_of(path: Path) -> dict[str, list[Path]]:
     """{case: its run bags} of a run file, a folder of runs, or a campaign folder."""
     if path.is_file():
@@ -481,25 +505,19 @@ def main(argv=None) -> int:
     try:
         bags = cases_of(args.path)
         shown = video_case(bags, args.case)
-        loaded: dict[str, list[Run]] = {}
-
-        def runs_of(case: str) -> list[Run]:
-            if case not in loaded:  # the arm is the first run's
-                loaded[case] = [Run.load(p, joints=i == 0) for i, p in enumerate(bags[case])]
-            return loaded[case]
-
+        panels = [c for c in ("init", shown) if c in bags] or [shown]
+        runs = load_runs(bags, dict.fromkeys([*panels, shown]), log)
         picture = Picture(tuple(args.size))
         written = []
         if args.make_still:
-            panels = [c for c in ("init", shown) if c in bags] or [shown]
             still.parent.mkdir(parents=True, exist_ok=True)
             render_still(
-                picture, {c: runs_of(c) for c in dict.fromkeys(panels)}, still, args.magnify, log
+                picture, {c: runs[c] for c in dict.fromkeys(panels)}, still, args.magnify, log
             )
             written.append(still)
         if args.make_video:
             out.parent.mkdir(parents=True, exist_ok=True)
-            render_video(picture, runs_of(shown), out, args.magnify, args.fps, args.speed, log)
+            render_video(picture, runs[shown], out, args.magnify, args.fps, args.speed, log)
             written.append(out)
         report = folder / "report.md"
         if report.is_file() and written:
