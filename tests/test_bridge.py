@@ -287,6 +287,27 @@ def test_panda_py_backend_calls(monkeypatch, dynamics, new_api):
     ]
 
 
+def test_panda_py_backend_against_the_real_package():
+    """Offline, the real panda-python (libfranka 0.9, for the FER): every call the backend
+    makes (those of the stand-in above) exists, its torque controller constructs and takes a
+    command without a robot, and a control unit that does not answer is libfranka's error."""
+    panda_py = pytest.importorskip("panda_py", reason="panda-python is not installed")
+    from panda_py import controllers, libfranka
+
+    for owner, names in [
+        (panda_py.Panda, ["get_robot", "get_state", "raise_error", "start_controller"]),
+        (panda_py.Panda, ["stop_controller"]),
+        (libfranka.Robot, ["set_load", "read_once"]),
+        (libfranka.RobotState, ["q", "dq", "tau_J", "time"]),
+        (libfranka.Duration, ["to_msec"]),
+    ]:
+        assert all(hasattr(owner, name) for name in names), (owner, names)
+    controller = controllers.AppliedTorque(np.zeros(7), 1.0)  # what start_torque_control builds
+    controller.set_control(np.zeros(7))
+    with pytest.raises(BackendUnavailable, match="a Panda at 127.0.0.3: libfranka"):
+        PandaPyBackend("127.0.0.3").connect()  # nothing listens there (the FR3 tests: N >= 20)
+
+
 def test_unavailable_backends_say_why(monkeypatch):
     monkeypatch.setitem(sys.modules, "panda_py", None)  # as when panda-python is not installed
     with pytest.raises(BackendUnavailable, match="pip install panda-python"):

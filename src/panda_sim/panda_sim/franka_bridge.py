@@ -349,7 +349,11 @@ class PandaPyBackend:
                 f"libfranka 0.9 for a Panda / FER (pip install panda-python): {err}"
             ) from err
         self._panda_py = panda_py
-        self._panda = panda_py.Panda(self.robot_ip)  # connects; sets default collision behaviour
+        try:  # connects; sets the default collision behaviour
+            self._panda = panda_py.Panda(self.robot_ip)
+        except RuntimeError as err:  # libfranka's: refused, no FCI, incompatible version, ...
+            message = f"cannot connect to a Panda at {self.robot_ip}: {err}"
+            raise BackendUnavailable(message) from err
         self._robot = self._panda.get_robot()
 
     def set_load(self, mass, com, inertia) -> None:
