@@ -40,11 +40,13 @@ def _wait_for(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> N
         time.sleep(0.1)
 
 
-def start_sim(tmp: Path, slowdown: float) -> tuple[subprocess.Popen, str]:
-    """sens-fr3-sim on a free 127.0.0.N, N >= 20 (a taken address ends it: try another)."""
+def start_sim(tmp: Path, slowdown: float, extra=()) -> tuple[subprocess.Popen, str]:
+    """sens-fr3-sim [extra] on a free 127.0.0.N, N >= 20 (a taken address ends it: try
+    another)."""
     for n in random.SystemRandom().sample(range(20, 250), 10):
         host, log = f"127.0.0.{n}", tmp / f"fr3_sim_{n}.log"
         cmd = [str(BIN / "sens-fr3-sim"), "--hostname", host, "--slowdown", str(slowdown)]
+        cmd += list(extra)
         with open(log, "w") as out:
             proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
         try:
