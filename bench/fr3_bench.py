@@ -4,8 +4,10 @@ Run by `make bench` (or `.venv/bin/python bench/fr3_bench.py [--slowdown S]`); s
 pylibfranka or franky-sim is not installed. Starts `sens-fr3-sim` (the nominal 2 kg box
 welded into the hand) on a free 127.0.0.N and `sens-bringup --robot fr3 --robot-ip ...
 --enable-torque-control` (bridge, controller, planner) in a private ROS domain on loopback,
-then plans with the service and executes with `sens-execute`: Traj1's INIT and OPT, each from
-the ready pose (a minimum-snap move brings the arm back between them). The loop figures are
+with the timeouts of a shared PC (the bridge's watchdog 0.5 s, the controller's
+stale_timeout 0.02 s), then plans with the service and executes with `sens-execute`: Traj1's
+INIT and OPT, each planned from the arm's joints at the time (a minimum-snap move brings the
+EE back to its start between them). The loop figures are
 the bridge's own (`stepping.LoopStats`, logged when it stops): rate, wall-clock period
 p50/p99/max between robot states under torque control, and cycles that got no fresh command
 (late). Writes `bench/results/fr3.json` and prints a table; nothing is asserted.
@@ -26,6 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 RESULTS = Path(__file__).resolve().parent / "results" / "fr3.json"
 BIN = Path(sys.prefix) / "bin"
@@ -56,6 +59,18 @@ def start_sim(tmp: Path, slowdown: float, extra=()) -> tuple[subprocess.Popen, s
             proc.kill()
             proc.wait()
     raise RuntimeError("sens-fr3-sim did not start on any address")
+
+
+def shared_pc_parameters() -> dict:
+    """The shipped parameters with the timeouts of a PC shared with other work (the 2 cores
+    run franky-sim, the bridge, the controller and the planner): the bridge's watchdog 0.5 s,
+    the controller's largest gap between states 0.02 s (docs/real-robot.md)."""
+    from sens_planner.bringup import default_params, prefixes
+
+    sections = yaml.safe_load(Path(default_params(prefixes())).read_text())
+    sections["franka_bridge"]["ros__parameters"]["command_timeout"] = 0.5
+    sections["sens_controller"]["ros__parameters"]["stale_timeout"] = 0.02
+    return sections
 
 
 def current_joints(env: dict) -> np.ndarray:
@@ -148,9 +163,10 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         sim, host = start_sim(tmp, args.slowdown)
-        log = tmp / "bringup.log"
+        log, params = tmp / "bringup.log", tmp / "shared-pc.yaml"
+        params.write_text(yaml.safe_dump(shared_pc_parameters()))
         cmd = [str(BIN / "sens-bringup"), "--robot", "fr3", "--robot-ip", host]
-        cmd.append("--enable-torque-control")
+        cmd += ["--enable-torque-control", "--params", str(params)]
         with open(log, "w") as out:
             stack = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
         runs = {}
@@ -159,18 +175,24 @@ def main() -> int:
             ready = current_joints(env)
             for method in ("init", "opt"):
                 path = tmp / f"{method}.traj.json"
-                planned = plan(env, method, path, ready)
+                planned = plan(env, method, path, current_joints(env))
                 runs[method] = {**planned, **execute(env, path)}
                 print(f"  {method}: {runs[method]['message']}", flush=True)
                 back_to(ready, current_joints(env), tmp / "back.traj.json")
                 execute(env, tmp / "back.traj.json")
+        except Exception:
+            print(log.read_text()[-4000:], file=sys.stderr)
+            raise
         finally:
             stack.send_signal(signal.SIGINT)
             stack.wait(timeout=60)
             sim.send_signal(signal.SIGINT)
             sim.wait(timeout=30)
         text = log.read_text()
+        refusals = [line for line in text.splitlines() if "reject" in line or "refus" in line]
         loop = json.loads(text.split("torque control loop: ")[-1].splitlines()[0])
+    for line in refusals:
+        print(line)
     result = {
         "slowdown": args.slowdown,
         "loop": loop,
@@ -197,7 +219,8 @@ def main() -> int:
         f"{loop['held_steps']} without a fresh command"
     )
     for m, r in result["runs"].items():  # nominal box: the error is friction and mismatch
-        print(f"  {m}: final position error {1e3 * r['position_error_norm']:.3f} mm")
+        error = f"{1e3 * r['position_error_norm']:.3f} mm" if r["success"] else "the run failed"
+        print(f"  {m}: final position error {error}")
     print(f"wrote {RESULTS}")
     return 0
 
