@@ -26,7 +26,7 @@ import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import wraps
+from functools import cache, wraps
 
 import casadi as cs
 import numpy as np
@@ -73,14 +73,20 @@ class Rollout:
 
 _SHARED: weakref.WeakKeyDictionary[Dynamics, dict] = weakref.WeakKeyDictionary()
 _SHARED_LOCK = threading.RLock()
-_POOL = ThreadPoolExecutor(1, thread_name_prefix="sensitivity")  # the second core's worker
 _CHUNKS = 10  # pipeline chunks of a long `simulate` (measured: 8-12 best, 16 slower)
 _MIN_CHUNK = 128  # steps: a chunk's three calls and hand-offs cost ~0.1 ms
 
 
+@cache
+def _helper() -> ThreadPoolExecutor:
+    """The second core's worker of `_pipelined`: one per process, made by the first rollout
+    that needs it (not at import), shared by all (a busy one leaves the work to the caller)."""
+    return ThreadPoolExecutor(1, thread_name_prefix="sensitivity")
+
+
 def _pipelined(n_chunks: int, nominal, jacobians, recursion) -> None:
     """nominal(c), jacobians(c), recursion(c) for c < n_chunks, on this thread and (if more
-    than one chunk) one of _POOL. jacobians(c) needs nominal(c); nominal(c) and recursion(c)
+    than one chunk) the `_helper` thread. jacobians(c) needs nominal(c); nominal(c) and recursion(c)
     need their own c-1, recursion(c) also jacobians(c). A free thread takes the first ready
     of nominal, recursion, jacobians: the sequential passes are the critical path."""
     passes = (nominal, recursion, jacobians)
@@ -118,11 +124,11 @@ def _pipelined(n_chunks: int, nominal, jacobians, recursion) -> None:
                 done[i][c] = True
                 cond.notify_all()
 
-    other = _POOL.submit(work) if n_chunks > 1 else None
+    other = _helper().submit(work) if n_chunks > 1 else None
     try:
         work()
     finally:
-        if other is not None and not other.cancel():  # _POOL busy elsewhere: we did it all
+        if other is not None and not other.cancel():  # the helper busy elsewhere: we did it all
             other.result()  # its exception, if any, and no writes after we return
 
 
