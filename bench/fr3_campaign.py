@@ -20,7 +20,6 @@ import argparse
 import importlib.util
 import json
 import random
-import signal
 import subprocess
 import sys
 import tempfile
@@ -30,6 +29,8 @@ from pathlib import Path
 import numpy as np
 from fr3_bench import BIN, start_sim
 
+from sens_planner.processes import stop
+
 RESULTS = Path(__file__).resolve().parent / "results" / "fr3_campaign.json"
 CASES = ("init", "opt")
 
@@ -38,16 +39,6 @@ def _node(module: str, args: list[str], env: dict, log: Path) -> subprocess.Pope
     with open(log, "w") as out:
         cmd = [sys.executable, "-m", module, "--ros-args", *args]
         return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 
 def plans(out: Path) -> dict:
@@ -157,10 +148,10 @@ def campaign(out: Path, runs: int, slowdown: float) -> int:
                         failed.append({"case": case, "sample": k, "reason": result["message"]})
                     print(f"  {case} {k}: {result['message']}", flush=True)
                 finally:
-                    _stop(bridge)
-                    _stop(sim)
+                    stop(bridge, 10.0)
+                    stop(sim, 10.0)
     finally:
-        _stop(controller)
+        stop(controller, 10.0)
         executor.shutdown()
         recorder.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
+from sens_planner.processes import stop  # noqa: E402
 
 DISCOVERY_S = 20.0  # bound on start-up + discovery (imports and CasADi builds included)
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -91,17 +92,6 @@ def processes(domain: int, log_dir: Path, *modules: tuple[str, list[str]]):
             stop(p)
         for log in logs:
             log.close()
-
-
-def stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
-    """SIGINT (unless it ended), then SIGKILL after `timeout` s."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 
 class Client:
