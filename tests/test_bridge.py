@@ -15,7 +15,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import types
 from pathlib import Path
 
@@ -353,8 +352,9 @@ def test_node_with_controller_holds_then_watchdog_stops(dynamics, log_dir):
             # wait for both streams, not just the controller's.
             client.spin_until(lambda: len(client.commands) > 0, DISCOVERY_S, "the controller")
             client.spin_until(lambda: len(client.states) > 0, DISCOVERY_S, "the bridge")
-            n0, t0 = len(client.states), time.monotonic()
-            client.spin_until(lambda: time.monotonic() - t0 > 2.0, 5.0, "2 s of holding")
+            n0 = len(client.states)  # 500 states held (0.5 s of robot time; a loaded machine
+            # makes the fake robot's wall-clock steps longer, so count states, not seconds)
+            client.spin_until(lambda: len(client.states) - n0 >= 500, 30.0, "500 held states")
             held = client.states[n0:]
             assert bridge_proc.poll() is None, "the bridge stopped while the controller ran"
             controller_proc.send_signal(signal.SIGINT)
@@ -365,9 +365,7 @@ def test_node_with_controller_holds_then_watchdog_stops(dynamics, log_dir):
     stamps = np.array([s[0] for s in held])
     q = np.array([s[1] for s in held])
     effort = np.array([s[3] for s in held])
-    rate = len(held) / ((stamps[-1] - stamps[0]) * 1e-9)
-    print(f"{len(held)} joint states in 2 s, {rate:.0f} per s of robot time")
-    assert len(held) > 200 and np.all(np.diff(stamps) > 0)
+    assert len(held) >= 500 and np.all(np.diff(stamps) > 0)
     assert np.all(stamps % 1_000_000 == 0)  # robot time, 1 ms steps
     assert np.abs(q - READY_JOINTS).max() < 1e-3  # held (exactly, with the nominal payload)
     g = _gravity(dynamics, READY_JOINTS)
