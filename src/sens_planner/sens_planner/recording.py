@@ -276,13 +276,16 @@ class BagWriter:
         try:
             yield
         except OSError as err:
-            self._closed = True
-            with suppress(OSError):  # its flush fails again; the file ends at its last write
-                self._file.close()
-            raise BagError(
-                f"cannot write {self.path}: {err.strerror or err} (it reads back up to its "
-                "last whole chunk)"
-            ) from err
+            self._fail(err)
+
+    def _fail(self, err: OSError):
+        self._closed = True
+        with suppress(OSError):  # its flush fails again; the file ends at its last write
+            self._file.close()
+        raise BagError(
+            f"cannot write {self.path}: {err.strerror or err} (it reads back up to its "
+            "last whole chunk)"
+        ) from err
 
     def __enter__(self) -> BagWriter:
         return self
@@ -328,8 +331,10 @@ class BagWriter:
         entry.count += 1
         stamp_ns = int(stamp_ns)
         publish_ns = stamp_ns if publish_time_ns is None else int(publish_time_ns)
-        with self._writing():
+        try:  # per message: no context manager on this path (a recorder takes 4 kHz)
             self._mcap.add_message(entry.channel_id, stamp_ns, data, publish_ns, entry.count)
+        except OSError as err:
+            self._fail(err)
         if self._start_ns is None:
             self._start_ns = self._end_ns = stamp_ns
         self._start_ns, self._end_ns = min(self._start_ns, stamp_ns), max(self._end_ns, stamp_ns)
