@@ -324,16 +324,15 @@ def framing(plan: Plan, close: bool = False) -> mujoco.MjvCamera:
 def load_runs(bags: dict[str, list[Path]], cases, log, workers: int = 2) -> dict[str, list[Run]]:
     """The runs of `cases`: the first of each here (the arm's joints and the plan's markers
     are its), the others on `workers` processes (decoding the bags is most of a render)."""
-    firsts = {c: Run.load(bags[c][0]) for c in cases}
     rest = [(c, p) for c in cases for p in bags[c][1:]]
-    out = {c: [run] for c, run in firsts.items()}
     if not rest:
-        return out
+        return {c: [Run.load(bags[c][0])] for c in cases}
     start = time.perf_counter()
-    log(f"reading {len(rest) + len(firsts)} runs ...")
+    log(f"reading {len(rest) + len(cases)} runs ...")
     spawn = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(min(workers, len(rest)), mp_context=spawn) as pool:
         loads = pool.map(partial(Run.load, joints=False, markers=False), [p for _, p in rest])
+        out = {c: [Run.load(bags[c][0])] for c in cases}  # while the workers start and read
         for done, ((case, _), run) in enumerate(zip(rest, loads, strict=True), 1):
             out[case].append(run)
             progress(done, len(rest), start)
