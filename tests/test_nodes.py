@@ -59,8 +59,10 @@ def _traj1(dynamics, offset=(0.1, 0.25, -0.15), start=READY_JOINTS, duration=2.2
 class Noise:
     """Garbage on /effort_commands from a second publisher, as issue #10 sent it (NaN, wrong
     sizes), plus well-formed commands for no current state (unstamped, an earlier stamp, a
-    later one), a burst of 5 every `period_s`. It wedged the lockstep loop: it took the
-    controller's place in the sim's one-deep queue."""
+    much later one), a burst of 5 every `period_s`. It wedged the lockstep loop: it took the
+    controller's place in the sim's one-deep queue. The later stamp is one no state of the
+    run has: this client lags the sim, and a command stamped for the sim's current state
+    is a valid command whoever sends it (a CI run lagged 5 steps and stepped the sim)."""
 
     def __init__(self, client: Client, period_s: float = 0.02):
         self.client, self.period_s, self.sent, self._last = client, period_s, 0, 0.0
@@ -75,7 +77,7 @@ class Noise:
             effort_command([1.0] * 3, stamp),
             Float64MultiArray(data=[50.0] * 7),
             effort_command([50.0] * 7, stamp - STEP_NS),
-            effort_command([50.0] * 7, stamp + 5 * STEP_NS),
+            effort_command([50.0] * 7, stamp + 10**6 * STEP_NS),  # 1000 s on
         ):
             self.client.cmd_pub.publish(bad)
             self.sent += 1
