@@ -90,13 +90,16 @@ class CampaignClient:
         self.context = rclpy.Context()
         dds_on_loopback()  # before this context starts DDS
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("sens_campaign", context=self.context)
+        # No parameter services: each is one more entity that every wait of this busy
+        # executor (4 topics at 1 kHz, one message per wait) walks through.
+        quiet = dict(context=self.context, start_parameter_services=False)
+        self.node = rclpy.create_node("sens_campaign", **quiet)
         self.recorder = TopicRecorder(
             None,
             RUN_TOPICS.items(),
             "sens_campaign_recorder",
             keep=(EE_TOPIC, COMMAND_TOPIC, STATE_TOPIC),
-            context=self.context,
+            **quiet,
             parameter_overrides=[Parameter("use_sim_time", value=True)],
         )
         self.recorder.pause()
