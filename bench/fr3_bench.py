@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from sens_experiments.fr3_campaign import start_franky_sim
+
 RESULTS = Path(__file__).resolve().parent / "results" / "fr3.json"
 BIN = Path(sys.prefix) / "bin"
 TARGET = [0.45, 0.30, 0.30]  # Traj1's
@@ -41,24 +43,6 @@ def _wait_for(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> N
         if proc.poll() is not None or time.monotonic() > deadline:
             raise RuntimeError(f"no {text!r} within {timeout:g} s:\n{log.read_text()[-3000:]}")
         time.sleep(0.1)
-
-
-def start_sim(tmp: Path, slowdown: float, extra=()) -> tuple[subprocess.Popen, str]:
-    """sens-fr3-sim [extra] on a free 127.0.0.N, N >= 20 (a taken address ends it: try
-    another)."""
-    for n in random.SystemRandom().sample(range(20, 250), 10):
-        host, log = f"127.0.0.{n}", tmp / f"fr3_sim_{n}.log"
-        cmd = [str(BIN / "sens-fr3-sim"), "--hostname", host, "--slowdown", str(slowdown)]
-        cmd += list(extra)
-        with open(log, "w") as out:
-            proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
-        try:
-            _wait_for(log, "FR3 at", proc, 30.0)
-            return proc, host
-        except RuntimeError:
-            proc.kill()
-            proc.wait()
-    raise RuntimeError("sens-fr3-sim did not start on any address")
 
 
 def shared_pc_parameters() -> dict:
@@ -162,7 +146,7 @@ def main() -> int:
     env["OPENBLAS_NUM_THREADS"] = "1"
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        sim, host = start_sim(tmp, args.slowdown)
+        sim, host = start_franky_sim(tmp, ["--slowdown", str(args.slowdown)])
         log, params = tmp / "bringup.log", tmp / "shared-pc.yaml"
         params.write_text(yaml.safe_dump(shared_pc_parameters()))
         cmd = [str(BIN / "sens-bringup"), "--robot", "fr3", "--robot-ip", host]

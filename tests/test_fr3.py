@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import subprocess
 import sys
 import time
@@ -41,6 +40,7 @@ from ros_harness import (  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from panda_sim.franka_bridge import BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
+from sens_experiments.fr3_campaign import start_franky_sim  # noqa: E402
 from sens_planner.dynamics import Dynamics  # noqa: E402
 from sens_planner.messages import trajectory_to_msg  # noqa: E402
 from sens_planner.robot import Robot  # noqa: E402
@@ -48,7 +48,7 @@ from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 
 SLOWDOWN = 4.0  # wall ms per simulated ms
 WATCHDOG_S = 0.5  # the bridge's command_timeout here (wall time: 125 robot cycles)
-_DOMAINS = claim_domains(2)
+_DOMAINS = claim_domains(3)
 
 
 def _min_snap(robot: Robot, offset, duration: float, q0=None) -> Trajectory:
@@ -59,25 +59,6 @@ def _min_snap(robot: Robot, offset, duration: float, q0=None) -> Trajectory:
     spline = spec.spline()
     coeffs = spline.min_cost(*spec.constraints(spline))
     return Trajectory(spline, coeffs, q0, R, spec, robot=robot.name)
-
-
-def _start_sim(log_path) -> tuple[subprocess.Popen, str]:
-    """sens-fr3-sim on a free 127.0.0.N, N >= 20 (a taken address ends it: try another)."""
-    for n in random.SystemRandom().sample(range(20, 250), 10):
-        host = f"127.0.0.{n}"
-        log = open(log_path, "w")
-        cmd = [sys.executable, "-m", "panda_sim.fr3_sim", "--hostname", host]
-        proc = subprocess.Popen(
-            [*cmd, "--slowdown", str(SLOWDOWN)], env=node_env(0), stdout=log, stderr=log
-        )
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and proc.poll() is None:
-            if "FR3 at" in log_path.read_text():
-                return proc, host
-            time.sleep(0.1)
-        proc.kill()
-        proc.wait()
-    raise RuntimeError(f"sens-fr3-sim did not start: {log_path.read_text()}")
 
 
 def _bridge_args(host: str) -> list[str]:
@@ -92,7 +73,7 @@ def fr3_sim(tmp_path_factory):
     pytest.importorskip("pylibfranka", reason="pylibfranka (pip install pylibfranka) missing")
     pytest.importorskip("franky_sim", reason="franky-sim (pip install franky-sim) missing")
     log_dir = tmp_path_factory.mktemp("fr3")
-    proc, host = _start_sim(log_dir / "fr3_sim.log")
+    proc, host = start_franky_sim(log_dir, ["--slowdown", str(SLOWDOWN)])
     try:
         yield proc, host, log_dir
     finally:
@@ -235,6 +216,37 @@ def _stand_in_pylibfranka(monkeypatch):
     module.RealtimeConfig = types.SimpleNamespace(kIgnore="kIgnore")
     monkeypatch.setitem(sys.modules, "pylibfranka", module)
     return log
+
+
+@pytest.mark.timeout(400)
+def test_sens_campaign_runs_on_franky_sim(tmp_path):
+    """`sens-campaign --robot fr3 --franky-sim`: Traj1's INIT planned here, run through the
+    controller and the bridge on a franky-sim with the drawn payload in its hand, recorded;
+    summary, report and bag say so. franky-sim has friction our model has not: the error is
+    millimetres (2.4 mm on average in the bench), not the MuJoCo sim's 0.6."""
+    pytest.importorskip("pylibfranka", reason="pylibfranka (pip install pylibfranka) missing")
+    pytest.importorskip("franky_sim", reason="franky-sim (pip install franky-sim) missing")
+    from sens_planner.recording import load_bag
+
+    out = tmp_path / "campaign"
+    cmd = [sys.executable, "-m", "sens_experiments.campaign", "--robot", "fr3", "--franky-sim"]
+    cmd += ["--cases", "init", "--runs", "1", "--out", str(out)]
+    done = subprocess.run(
+        cmd, env=node_env(_DOMAINS[2]), capture_output=True, text=True, timeout=360
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["path"] == "franky-sim" and summary["failed"] == []
+    (case,) = summary["cases"]
+    assert case["case"] == "init" and case["runs"] == 1
+    assert 1e-4 < case["position_error_mean"] < 10e-3  # friction: not the prediction, but near
+    assert all(0.0 <= f <= 1.0 for f in case["tube_coverage_xyz"])
+    assert "| init |" in (out / "report.md").read_text()
+    meta = load_bag(out / "init" / "run_000.mcap").metadata["sensplan"]
+    assert meta["robot"] == "fr3" and meta["path"] == "franky-sim"
+    bad = [sys.executable, "-m", "sens_experiments.campaign", "--franky-sim"]  # the Panda
+    refused = subprocess.run(bad, env=node_env(_DOMAINS[2]), capture_output=True, text=True)
+    assert refused.returncode == 2 and "--franky-sim needs --robot fr3" in refused.stderr
 
 
 def test_fr3_backend_sends_one_command_per_cycle(monkeypatch):

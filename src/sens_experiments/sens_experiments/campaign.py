@@ -15,6 +15,7 @@ errors are measured at t̄ like the controller reports them. Ctrl-C keeps the ru
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 import time
@@ -355,6 +356,7 @@ def run_campaign(args, log=print) -> dict:
         if args.ros
         else (f"on Ray ({args.ray})" if args.ray else f"on {args.workers} workers")
     )
+    path = "ros" if args.ros else "franky-sim" if args.franky_sim else "in-process"
     log(f"planning {len(keys)} trajectories {where} ...")
     with ExitStack() as resources:
         plans = {}
@@ -380,7 +382,14 @@ def run_campaign(args, log=print) -> dict:
                 log(line if len(units) == 1 else f"  target {key[0] + 1}{line[1:]}")
         for (u, name), (traj, _) in plans.items():
             traj.save(units[u][0] / f"{name}.traj.json")
-        if args.ros:
+        if args.franky_sim:
+            from .fr3_campaign import Fr3Client  # rclpy only on this path
+
+            client = Fr3Client(Path(args.out), log)
+            resources.callback(client.close)
+            log(f"running {len(jobs)} runs through the nodes on franky-sim (real time) ...")
+            results, failures, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
+        elif args.ros:
             log(f"running {len(jobs)} runs through the nodes (lockstep) ...")
             results, failures, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
         else:
@@ -395,7 +404,7 @@ def run_campaign(args, log=print) -> dict:
             "spec": {
                 k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(spec).items()
             },
-            "path": "ros" if args.ros else "in-process",
+            "path": path,
             "runs_per_case": args.runs,
             "seed": args.seed,
             "interrupted": interrupted,
@@ -603,6 +612,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --ros: use the nodes already running (sens-bringup, lockstep) on this "
         "ROS_DOMAIN_ID instead of starting them",
     )
+    p.add_argument(
+        "--franky-sim",
+        action="store_true",
+        help="with --robot fr3: plan here, run through the controller and bridge nodes on "
+        "franky-sim (the FR3 over the libfranka protocol), one simulator per run with the "
+        "run's payload in its hand, recording the live topics",
+    )
     p.add_argument("--out", type=Path, default=Path("bags/campaign"))
     p.add_argument(
         "--no-record",
@@ -623,6 +639,14 @@ def main(argv=None) -> int:
         parser.error("--attach needs --ros")
     if args.ray and args.ros:
         parser.error("--ray is for the in-process runs; --ros runs through the one node stack")
+    if args.franky_sim:
+        if args.robot != "fr3" or args.ros or args.ray:
+            parser.error("--franky-sim needs --robot fr3, and neither --ros nor --ray")
+        missing = [m for m in ("pylibfranka", "franky_sim") if importlib.util.find_spec(m) is None]
+        if missing:
+            parser.error(
+                f"--franky-sim needs {', '.join(missing)} (pip install pylibfranka franky-sim)"
+            )
     try:
         summary = run_campaign(args, log=lambda *a: print(*a, file=sys.stderr, flush=True))
     except (PlanningError, ValueError, RuntimeError) as err:

@@ -86,7 +86,9 @@ def node_stack(log, robot: str = DEFAULT_ROBOT, ready_timeout: float = 60.0):
 class CampaignClient:
     """The campaign's ROS side: service, action and parameter clients and the recorder."""
 
-    def __init__(self, ready_timeout: float = 30.0):
+    HOLD_WHEN_IDLE = False  # the lockstep sim stands still between runs
+
+    def __init__(self, ready_timeout: float = 30.0, sim_time: bool = True):
         self.context = rclpy.Context()
         dds_on_loopback()  # before this context starts DDS
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
@@ -100,7 +102,7 @@ class CampaignClient:
             "sens_campaign_recorder",
             keep=(EE_TOPIC, COMMAND_TOPIC, STATE_TOPIC),
             **quiet,
-            parameter_overrides=[Parameter("use_sim_time", value=True)],
+            parameter_overrides=[Parameter("use_sim_time", value=sim_time)],
         )
         self.recorder.pause()
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -123,8 +125,12 @@ class CampaignClient:
         rclpy.try_shutdown(context=self.context)
 
     # ---- plumbing --------------------------------------------------------------------------
+    def _required(self) -> list:
+        """The service clients whose servers must be up before the first run."""
+        return [self.plan_client, self.payload_client, self.sim_params, self.controller_params]
+
     def _wait_ready(self, timeout: float) -> None:
-        clients = [self.plan_client, self.payload_client, self.sim_params, self.controller_params]
+        clients = self._required()
         deadline = time.monotonic() + timeout
         while not (all(c.service_is_ready() for c in clients) and self.action.server_is_ready()):
             if time.monotonic() > deadline:
@@ -133,6 +139,9 @@ class CampaignClient:
                     missing.append(bringup.EXECUTE_ACTION)
                 raise StackError(f"no {', '.join(missing)} after {timeout:.0f} s (sens-bringup?)")
             self.executor.spin_once(timeout_sec=0.05)
+        self._check_plant()
+
+    def _check_plant(self) -> None:
         mode = self._get(self.sim_params, ["mode"])[0]
         if mode != "lockstep":
             raise StackError(f"the sim runs in {mode!r} mode; campaigns need lockstep")
@@ -153,11 +162,14 @@ class CampaignClient:
         return [parameter_value_to_python(v) for v in response.values]
 
     def configure(self, integral: bool, extra_time: float) -> None:
-        """Controller parameters of a case; hold_when_idle off: the sim waits between runs.
-        Set only when they change."""
+        """Controller parameters of a case, and HOLD_WHEN_IDLE. Set only when they change."""
         if self._configured == (integral, extra_time):
             return
-        values = {"integral_action": integral, "extra_time": extra_time, "hold_when_idle": False}
+        values = {
+            "integral_action": integral,
+            "extra_time": extra_time,
+            "hold_when_idle": self.HOLD_WHEN_IDLE,
+        }
         request = SetParameters.Request(
             parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
         )
@@ -198,24 +210,16 @@ class CampaignClient:
     def run(
         self, case, traj: Trajectory, sample: int, payload, bag: Path | None, seed: int, markers
     ):
-        """Execute `traj` on the sim carrying `payload`; (result, ee rows, torque rows).
+        """Execute `traj` on the plant carrying `payload`; (result, ee rows, torque rows).
         The bag also gets the robot and the plan's `markers` (MarkerArray or None)."""
-        request = SetPayload.Request(
-            values=np.asarray(payload, float).tolist(),
-            reset=True,
-            reset_joints=np.asarray(traj.start_joints, float).tolist(),
-        )
-        answer = self._wait(self.payload_client.call_async(request), CALL_TIMEOUT_S, "set_payload")
-        if not answer.success:
-            raise StackError(f"sample {sample}: the sim refused the payload: {answer.message}")
+        self._prepare(traj, sample, payload)
         writer = None
         if bag is not None:
-            writer = BagWriter(bag, case.metadata(traj, payload, sample, seed, path="ros"))
+            writer = BagWriter(bag, case.metadata(traj, payload, sample, seed, path=self.PATH))
         self.recorder.record(writer)
         try:
             result = self._execute(traj, timeout=60.0 + 20.0 * (traj.duration + case.extra_time))
-            expected = round((traj.duration + case.extra_time) / CONTROL_PERIOD_S) + 1
-            ee, tau = self._drain(expected)
+            ee, tau = self._collect(traj.duration + case.extra_time)
         finally:
             self.recorder.pause()
             if writer is not None and not writer.closed:
@@ -226,6 +230,23 @@ class CampaignClient:
         if not result.success:
             raise RunFailed(result.message)
         return result, ee, tau
+
+    PATH = "ros"  # the bags' `path`
+
+    def _prepare(self, traj: Trajectory, sample: int, payload) -> None:
+        """The sim carries `payload` and stands at the start joints, at sim time 0."""
+        request = SetPayload.Request(
+            values=np.asarray(payload, float).tolist(),
+            reset=True,
+            reset_joints=np.asarray(traj.start_joints, float).tolist(),
+        )
+        answer = self._wait(self.payload_client.call_async(request), CALL_TIMEOUT_S, "set_payload")
+        if not answer.success:
+            raise StackError(f"sample {sample}: the sim refused the payload: {answer.message}")
+
+    def _collect(self, seconds: float):
+        """A lockstep run of `seconds` has one state per period: wait for all of them."""
+        return self._drain(round(seconds / CONTROL_PERIOD_S) + 1)
 
     def _write_scene(self, writer: BagWriter, markers) -> None:
         states = [deserialize_message(m, JointState) for m in self.recorder.kept[STATE_TOPIC]]
@@ -239,6 +260,12 @@ class CampaignClient:
         if not handle.accepted:
             raise StackError("the controller rejected the goal (see its log)")
         return self._wait(handle.get_result_async(), timeout, "execution").result
+
+    def _rows(self, topic: str) -> np.ndarray:
+        return np.array(
+            [deserialize_message(m, Float64MultiArray).data for m in self.recorder.kept[topic]],
+            float,
+        )
 
     def _drain(self, expected: int, timeout: float = 10.0):
         """The run's EE states and torques, once all `expected` of each have arrived; lost
@@ -254,10 +281,4 @@ class CampaignClient:
                 counts = {t: len(m) for t, m in kept.items()}
                 raise RunFailed(f"lost messages: {counts}, expected {expected} of each")
             self.executor.spin_once(timeout_sec=0.01)
-
-        def rows(topic):
-            return np.array(
-                [deserialize_message(m, Float64MultiArray).data for m in kept[topic]], float
-            )
-
-        return rows(EE_TOPIC), rows(COMMAND_TOPIC)
+        return self._rows(EE_TOPIC), self._rows(COMMAND_TOPIC)

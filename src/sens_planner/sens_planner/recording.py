@@ -491,7 +491,8 @@ class TopicRecorder(Node):
     `record(bag)` switches to another bag (None: no bag) and `pause()` drops what arrives,
     without re-subscribing, so a campaign loses nothing to discovery between runs; from
     `record` on, only messages published after it count (a backlog still being delivered is
-    dropped), and the raw messages of the `keep` topics are in `kept[topic]`. A write that
+    dropped), and the raw messages of the `keep` topics are in `kept[topic]`, their
+    publishers' source timestamps (ns) in `kept_sent[topic]`. A write that
     fails (BagError) stops the recording into that bag and is kept in `error`.
     """
 
@@ -508,6 +509,7 @@ class TopicRecorder(Node):
         self.error: BagError | None = None  # the write that failed, if one did
         self.counts: dict[str, int] = {}
         self.kept = {self.resolve_topic_name(t): [] for t in keep}
+        self.kept_sent = {topic: [] for topic in self.kept}
         qos = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         for topic, msg_type in topics:
             name = self.resolve_topic_name(topic)
@@ -520,8 +522,8 @@ class TopicRecorder(Node):
         self.bag, self.active, self.since_ns = bag, True, time.time_ns()
         self.error = None
         self.counts = dict.fromkeys(self.counts, 0)
-        for messages in self.kept.values():
-            messages.clear()
+        for kept in (*self.kept.values(), *self.kept_sent.values()):
+            kept.clear()
 
     def pause(self) -> None:
         """Drop what arrives until the next `record` (the caller closes the bag)."""
@@ -532,6 +534,7 @@ class TopicRecorder(Node):
             return
         if topic in self.kept:
             self.kept[topic].append(data)
+            self.kept_sent[topic].append(info["source_timestamp"])
         if self.bag is None:
             return
         try:
