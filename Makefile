@@ -3,7 +3,7 @@ SHELL := /bin/bash
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
-PKGS := sens_planner sens_controller panda_sim sens_experiments
+PKGS := sens_core sens_ros sens_planner sens_controller panda_sim sens_bridge sens_bringup sens_experiments
 
 # DDS discovery and data stay on loopback, for every process started from here.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST

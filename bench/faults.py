@@ -34,17 +34,17 @@ from geometry_msgs.msg import Point  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
+from sens_core.dynamics import Dynamics  # noqa: E402
+from sens_core.processes import alive  # noqa: E402
+from sens_core.robot import READY_JOINTS  # noqa: E402
+from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
-from sens_planner.dynamics import Dynamics  # noqa: E402
-from sens_planner.messages import trajectory_to_msg  # noqa: E402
-from sens_planner.processes import alive  # noqa: E402
-from sens_planner.recording import BagError, read_run  # noqa: E402
-from sens_planner.robot import READY_JOINTS  # noqa: E402
-from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
+from sens_ros.messages import trajectory_to_msg  # noqa: E402
+from sens_ros.recording import BagError, read_run  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "faults.json"
-BRINGUP = Path(sys.prefix) / "lib/sens_planner/sens-bringup"
+BRINGUP = Path(sys.prefix) / "lib/sens_bringup/sens-bringup"
 NODE = {"sim": "panda_sim", "controller": "sens_controller", "planner": "sens_planner"}
 
 

@@ -65,7 +65,7 @@ def shared_pc_parameters() -> dict:
     """The shipped parameters with the timeouts of a PC shared with other work (the 2 cores
     run franky-sim, the bridge, the controller and the planner): the bridge's watchdog 0.5 s,
     the controller's largest gap between states 0.02 s (docs/real-robot.md)."""
-    from sens_planner.bringup import default_params, prefixes
+    from sens_bringup.bringup import default_params, prefixes
 
     sections = yaml.safe_load(Path(default_params(prefixes())).read_text())
     sections["franka_bridge"]["ros__parameters"]["command_timeout"] = 0.5
@@ -94,7 +94,7 @@ def plan(env: dict, method: str, out: Path, start: np.ndarray) -> dict:
 import json, sys, rclpy
 from geometry_msgs.msg import Point
 from sens_msgs.srv import PlanTrajectory
-from sens_planner.messages import trajectory_from_msg
+from sens_ros.messages import trajectory_from_msg
 rclpy.init()
 node = rclpy.create_node("fr3_bench_plan")
 client = node.create_client(PlanTrajectory, "/sens_planner/plan")
@@ -121,9 +121,9 @@ print(json.dumps({{"expected_error_init": r.expected_error_init,
 
 def back_to(start: np.ndarray, here: np.ndarray, out: Path) -> None:
     """A 3 s minimum-snap move of the EE from `here` to where it is at `start`."""
-    from sens_planner.dynamics import Dynamics
-    from sens_planner.robot import Robot
-    from sens_planner.trajectory import Trajectory, TrajectorySpec
+    from sens_core.dynamics import Dynamics
+    from sens_core.robot import Robot
+    from sens_core.trajectory import Trajectory, TrajectorySpec
 
     dynamics = Dynamics(Robot("fr3"))
     pos, R = (np.asarray(o) for o in dynamics.ee_pose(here))

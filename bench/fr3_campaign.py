@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from fr3_bench import BIN, start_sim
 
-from sens_planner.processes import stop
+from sens_core.processes import stop
 
 RESULTS = Path(__file__).resolve().parent / "results" / "fr3_campaign.json"
 CASES = ("init", "opt")
@@ -43,8 +43,8 @@ def _node(module: str, args: list[str], env: dict, log: Path) -> subprocess.Pope
 
 def plans(out: Path) -> dict:
     """Traj1's INIT and OPT for the FR3 from its ready pose, saved as OUT/<case>.traj.json."""
+    from sens_core.trajectory import TrajectorySpec
     from sens_planner.planner import Planner, PlannerConfig
-    from sens_planner.trajectory import TrajectorySpec
 
     with Planner(PlannerConfig(robot="fr3")) as planner:
         ready = planner.robot.ready_joints
@@ -81,10 +81,10 @@ def campaign(out: Path, runs: int, slowdown: float) -> int:
     from sensor_msgs.msg import JointState
 
     from panda_sim.stepping import select_payload
+    from sens_core.environment import child_env, dds_on_loopback
+    from sens_core.payload import NOMINAL
     from sens_experiments.tubes import compare
-    from sens_planner.environment import child_env, dds_on_loopback
-    from sens_planner.payload import NOMINAL
-    from sens_planner.recording import (
+    from sens_ros.recording import (
         RUN_TOPICS,
         BagWriter,
         TopicRecorder,
@@ -117,7 +117,9 @@ def campaign(out: Path, runs: int, slowdown: float) -> int:
                     *("-p", "robot:=fr3", "-p", "backend:=fr3", "-p", f"robot_ip:={host}"),
                     *("-p", "enable_torque_control:=true", "-p", "command_timeout:=0.5"),
                 ]
-                bridge = _node("panda_sim.franka_bridge_node", bridge_args, env, out / "bridge.log")
+                bridge = _node(
+                    "sens_bridge.franka_bridge_node", bridge_args, env, out / "bridge.log"
+                )
                 bag = out / case / f"run_{k:03d}.mcap"
                 bag.parent.mkdir(exist_ok=True)
                 payload = select_payload(NOMINAL, k, 0, runs)  # what the sim welds in
@@ -155,7 +157,7 @@ def campaign(out: Path, runs: int, slowdown: float) -> int:
         executor.shutdown()
         recorder.destroy_node()
         rclpy.try_shutdown(context=context)
-    from sens_planner.trajectory import Trajectory
+    from sens_core.trajectory import Trajectory
 
     summary = {"runs_per_case": runs, "slowdown": slowdown, "failed": failed, "cases": {}}
     for case in CASES:

@@ -34,11 +34,11 @@ from rclpy.action import ActionClient  # noqa: E402
 from rclpy.experimental import EventsExecutor  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
+from sens_core.dynamics import Dynamics  # noqa: E402
+from sens_core.robot import READY_JOINTS  # noqa: E402
+from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
-from sens_planner.dynamics import Dynamics  # noqa: E402
-from sens_planner.messages import trajectory_to_msg  # noqa: E402
-from sens_planner.robot import READY_JOINTS  # noqa: E402
-from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
+from sens_ros.messages import trajectory_to_msg  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "loop.json"
 REALTIME_STALE_TIMEOUT = 0.05  # s; the controller's default 0.005 aborts on Python stalls

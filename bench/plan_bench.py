@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import PRESETS, TrajectorySpec
 from sens_planner.planner import Planner, PlannerConfig
-from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import PRESETS, TrajectorySpec
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sens_planner.dynamics import Dynamics
-from sens_planner.payload import UncertainPayload
-from sens_planner.robot import Robot
+from sens_core.dynamics import Dynamics
+from sens_core.payload import UncertainPayload
+from sens_core.robot import Robot
 
 
 @pytest.fixture(scope="session")
@@ -30,9 +30,9 @@ def uncertain_payload() -> UncertainPayload:
 def recorded_campaign(tmp_path_factory) -> Path:
     """A campaign folder as sens-campaign records it: Traj1 INIT and INIT_i, 2 runs each,
     run in this process (no worker start-up), with a report.md."""
+    from sens_core.robot import READY_JOINTS
+    from sens_core.trajectory import TrajectorySpec
     from sens_experiments.campaign import CASES, _planner, plan_case, simulate_run, tube_markers
-    from sens_planner.robot import READY_JOINTS
-    from sens_planner.trajectory import TrajectorySpec
 
     out = tmp_path_factory.mktemp("campaign")
     samples = UncertainPayload().sample(2, np.random.default_rng(0))

@@ -28,8 +28,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
+from sens_core.processes import stop  # noqa: E402
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
-from sens_planner.processes import stop  # noqa: E402
 
 DISCOVERY_S = 20.0  # bound on start-up + discovery (imports and CasADi builds included)
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)

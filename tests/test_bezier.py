@@ -9,7 +9,7 @@ import pytest
 from scipy import integrate
 from scipy.interpolate import BPoly
 
-from sens_planner.bezier import PiecewiseBezier, affine_parametrization, stack
+from sens_core.bezier import PiecewiseBezier, affine_parametrization, stack
 
 DURATIONS = (0.7, 1.3, 0.5)
 

@@ -25,7 +25,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts
 
 from ros_harness import DISCOVERY_S, Client, claim_domains, node_env, processes  # noqa: E402
 
-from panda_sim.franka_bridge import (  # noqa: E402
+from sens_bridge.franka_bridge import (  # noqa: E402
     ACTIVE,
     REFUSAL,
     STOPPED,
@@ -39,10 +39,10 @@ from panda_sim.franka_bridge import (  # noqa: E402
     franka_load,
     make_backend,
 )
-from sens_planner.payload import NOMINAL, UncertainPayload  # noqa: E402
-from sens_planner.robot import READY_JOINTS, Robot  # noqa: E402
+from sens_core.payload import NOMINAL, UncertainPayload  # noqa: E402
+from sens_core.robot import READY_JOINTS, Robot  # noqa: E402
 
-PARAMS = Path(__file__).resolve().parents[1] / "src/sens_planner/config/sensplan.yaml"
+PARAMS = Path(__file__).resolve().parents[1] / "src/sens_bringup/config/sensplan.yaml"
 _DOMAINS = claim_domains(2)
 
 
@@ -331,7 +331,7 @@ def test_unavailable_backends_say_why(monkeypatch):
 # ---- the node, as a real process -------------------------------------------------------------
 @pytest.mark.timeout(60)
 def test_node_refuses_without_enable_torque_control(tmp_path):
-    cmd = [sys.executable, "-m", "panda_sim.franka_bridge_node", "--ros-args"]
+    cmd = [sys.executable, "-m", "sens_bridge.franka_bridge_node", "--ros-args"]
     cmd += ["--params-file", str(PARAMS), "-p", "backend:=fake"]
     out = subprocess.run(cmd, env=node_env(_DOMAINS[0]), capture_output=True, text=True, timeout=40)
     assert out.returncode == 2, out.stdout + out.stderr
@@ -343,7 +343,7 @@ def test_node_with_controller_holds_then_watchdog_stops(dynamics, log_dir):
     # A generous watchdog: this machine may be busy; the default (0.05 s) is unit-tested above.
     bridge_args = ["--params-file", str(PARAMS), "-p", "backend:=fake"]
     bridge_args += ["-p", "enable_torque_control:=true", "-p", "command_timeout:=0.5"]
-    bridge = ("panda_sim.franka_bridge_node", bridge_args)
+    bridge = ("sens_bridge.franka_bridge_node", bridge_args)
     controller = ("sens_controller.controller_node", ["--params-file", str(PARAMS)])
     with processes(_DOMAINS[1], log_dir, bridge, controller) as (bridge_proc, controller_proc):
         client = Client(_DOMAINS[1])

@@ -27,15 +27,15 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts
 from rcl_interfaces.srv import GetParameters, ListParameters  # noqa: E402
 from ros_harness import Client, claim_domains, node_env  # noqa: E402
 
+from sens_bringup import bringup  # noqa: E402
+from sens_core.environment import child_env  # noqa: E402
+from sens_core.processes import alive  # noqa: E402
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
-from sens_planner import bringup  # noqa: E402
-from sens_planner.environment import child_env  # noqa: E402
-from sens_planner.processes import alive  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-PARAMS = REPO / "src/sens_planner/config/sensplan.yaml"
-LAUNCH = REPO / "src/sens_planner/launch/sensplan.launch.py"
-BRINGUP = Path(sys.prefix) / "lib/sens_planner/sens-bringup"  # where `ros2 run` finds it
+PARAMS = REPO / "src/sens_bringup/config/sensplan.yaml"
+LAUNCH = REPO / "src/sens_bringup/launch/sensplan.launch.py"
+BRINGUP = Path(sys.prefix) / "lib/sens_bringup/sens-bringup"  # where `ros2 run` finds it
 READY_S = 90.0  # imports, CasADi builds and discovery, on a busy machine
 _DOMAINS = claim_domains(2)
 
@@ -201,7 +201,7 @@ def test_command_lines_of_the_real_robot():
     )
     children = bringup.stack(args, bringup.prefixes())
     assert [c.name for c in children] == ["franka_bridge", "sens_controller", "sens_planner"]
-    assert children[0].argv[0].endswith("lib/panda_sim/franka_bridge_node")
+    assert children[0].argv[0].endswith("lib/sens_bridge/franka_bridge_node")
     overrides = [
         "robot:=panda",
         "backend:=panda_py",
@@ -252,14 +252,14 @@ def test_launch_file_compiles_and_matches_bringup(tmp_path):
 
 def test_shipped_parameters_are_the_code_defaults():
     """sensplan.yaml spells out the defaults; it must follow them when the code changes."""
-    from panda_sim.franka_bridge_node import PARAMETERS as BRIDGE
     from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE
+    from sens_bridge.franka_bridge_node import PARAMETERS as BRIDGE
     from sens_controller.controller_node import PARAMETERS as CONTROLLER
-    from sens_planner.control_law import NULL_SPACE_DAMPING
-    from sens_planner.payload import NOMINAL
+    from sens_core.control_law import NULL_SPACE_DAMPING
+    from sens_core.payload import NOMINAL
+    from sens_core.robot import READY_JOINTS
+    from sens_core.trajectory import TrajectorySpec
     from sens_planner.planner import PlannerConfig
-    from sens_planner.robot import READY_JOINTS
-    from sens_planner.trajectory import TrajectorySpec
 
     sections = {k: v["ros__parameters"] for k, v in yaml.safe_load(PARAMS.read_text()).items()}
     for name, table in (("sens_controller", CONTROLLER), ("franka_bridge", BRIDGE)):

@@ -9,14 +9,14 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
+from sens_core.closed_loop import ClosedLoop
+from sens_core.control_law import Gains
+from sens_core.payload import UncertainPayload
+from sens_core.trajectory import Trajectory
 from sens_experiments.campaign import CASES, build_parser, run_campaign, simulate_run
 from sens_experiments.tubes import compare
 from sens_experiments.tubes import main as tubes_main
-from sens_planner.closed_loop import ClosedLoop
-from sens_planner.control_law import Gains
-from sens_planner.payload import UncertainPayload
-from sens_planner.recording import read_run
-from sens_planner.trajectory import Trajectory
+from sens_ros.recording import read_run
 
 REPO = Path(__file__).resolve().parents[1]
 

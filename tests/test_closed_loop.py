@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from panda_sim.mujoco_model import PandaSim
-from sens_planner.closed_loop import ClosedLoop
-from sens_planner.control_law import Gains
-from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import Trajectory, TrajectorySpec
+from sens_core.closed_loop import ClosedLoop
+from sens_core.control_law import Gains
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import Trajectory, TrajectorySpec
 
 DT = 1e-3
 
@@ -174,7 +174,7 @@ def test_batch_evaluates_every_operation_like_the_scalar_code(rng):
     operation it does not know is refused, not compiled."""
     import casadi as cs
 
-    from sens_planner.compiled import Batch
+    from sens_core.compiled import Batch
 
     x, c = cs.SX.sym("x", 3), cs.SX.sym("c")
     y = cs.vertcat(

@@ -19,11 +19,18 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("sens_msgs", "sens_planner", "sens_controller", "panda_sim")
+PACKAGES = (
+    "sens_msgs", "sens_core", "sens_ros", "sens_planner", "sens_controller", "panda_sim",
+    "sens_bridge", "sens_bringup", "sens_experiments",
+)  # fmt: skip
 NODES_AND_CLIS = {  # at least these; every console script of every package is checked
-    "sens_planner": {"planner_node", "sens-plan", "sens-bringup"},
-    "sens_controller": {"controller_node"},
-    "panda_sim": {"sim_node", "franka_bridge_node", "sens-check"},
+    "sens_planner": {"planner_node", "sens-plan"},
+    "sens_controller": {"controller_node", "sens-execute"},
+    "panda_sim": {"sim_node", "sens-check"},
+    "sens_bridge": {"franka_bridge_node", "sens-fr3-sim"},
+    "sens_ros": {"sens-replay"},
+    "sens_bringup": {"sens-bringup"},
+    "sens_experiments": {"sens-campaign", "sens-tubes", "sens-render"},
 }
 BUILD_TIMEOUT_S = 240
 
@@ -76,17 +83,22 @@ def test_colcon_build_installs_what_ros2_run_finds(tmp_path):
             path = install / "lib" / package / executable
             assert path.is_file() and os.access(path, os.X_OK), f"no {package}/{executable}"
     share = install / "share"
-    assert (share / "sens_planner" / "config" / "sensplan.yaml").is_file()
-    assert (share / "sens_planner" / "launch" / "sensplan.launch.py").is_file()
+    assert (share / "sens_bringup" / "config" / "sensplan.yaml").is_file()
+    assert (share / "sens_bringup" / "launch" / "sensplan.launch.py").is_file()
+    for arm in ("panda", "fr3"):
+        assert (share / "sens_core" / "description" / f"{arm}.urdf").is_file()
     assert (install / "lib" / "libsens_msgs__rosidl_typesupport_c.so").is_file()
 
     # The installed Python packages are the ones the install tree's executables import.
     site = install / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}"
     site = site / "site-packages"
-    probe = "import panda_sim, sens_controller, sens_planner; print(sens_planner.__file__)"
+    probe = "import sens_bringup, sens_bridge, sens_controller, sens_core, sens_ros, panda_sim\n"
+    probe += "import sens_core.robot, sens_planner\n"
+    probe += "print(sens_planner.__file__); print(sens_core.robot.URDF_PATH)"
     env["PYTHONPATH"] = str(site)
     found = subprocess.run(
         [sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=60
     )
     assert found.returncode == 0, found.stderr
-    assert Path(found.stdout.strip()).is_relative_to(site)
+    for path in found.stdout.split():  # the planner's code, the core's package data (the URDF)
+        assert Path(path).is_relative_to(site) and Path(path).is_file(), path

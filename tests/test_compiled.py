@@ -5,8 +5,8 @@ import casadi as cs
 import numpy as np
 import pytest
 
-from sens_planner import compiled
-from sens_planner.compiled import Batch, _split, _vector_expression, _vectorize, native_lanes
+from sens_core import compiled
+from sens_core.compiled import Batch, _split, _vector_expression, _vectorize, native_lanes
 
 
 def _probe():

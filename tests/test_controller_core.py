@@ -19,11 +19,11 @@ from sens_controller.execution import (
     ControllerConfig,
     TorqueController,
 )
-from sens_planner.closed_loop import ClosedLoop
-from sens_planner.control_law import Gains
-from sens_planner.payload import NOMINAL
-from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
+from sens_core.closed_loop import ClosedLoop
+from sens_core.control_law import Gains
+from sens_core.payload import NOMINAL
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 
 DT = 1e-3
 STEP_NS = 1_000_000

@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from sens_planner.robot import (
+from sens_core.robot import (
     EE_FRAME,
     UPSTREAM_URDF,
     URDF_PATH,

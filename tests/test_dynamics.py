@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from sens_planner.dynamics import Dynamics
+from sens_core.dynamics import Dynamics
 
 N_STATES = 50
 TOL = 1e-9

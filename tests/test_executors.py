@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 import sens_planner
+from sens_core.payload import UncertainPayload
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import TrajectorySpec
 from sens_experiments import executors
 from sens_experiments.campaign import CASES, build_parser, run_campaign, simulate_run
 from sens_experiments.executors import open_pool
-from sens_planner.payload import UncertainPayload
 from sens_planner.planner import Planner
-from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import TrajectorySpec
 
 
 def _tiny(seed: int, n: int) -> tuple:

@@ -40,11 +40,11 @@ from ros_harness import (  # noqa: E402
 )
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from panda_sim.franka_bridge import BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
-from sens_planner.dynamics import Dynamics  # noqa: E402
-from sens_planner.messages import trajectory_to_msg  # noqa: E402
-from sens_planner.robot import Robot  # noqa: E402
-from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
+from sens_bridge.franka_bridge import BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
+from sens_core.dynamics import Dynamics  # noqa: E402
+from sens_core.robot import Robot  # noqa: E402
+from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
+from sens_ros.messages import trajectory_to_msg  # noqa: E402
 
 SLOWDOWN = 4.0  # wall ms per simulated ms
 WATCHDOG_S = 0.5  # the bridge's command_timeout here (wall time: 125 robot cycles)
@@ -66,7 +66,7 @@ def _start_sim(log_path) -> tuple[subprocess.Popen, str]:
     for n in random.SystemRandom().sample(range(20, 250), 10):
         host = f"127.0.0.{n}"
         log = open(log_path, "w")
-        cmd = [sys.executable, "-m", "panda_sim.fr3_sim", "--hostname", host]
+        cmd = [sys.executable, "-m", "sens_bridge.fr3_sim", "--hostname", host]
         proc = subprocess.Popen(
             [*cmd, "--slowdown", str(SLOWDOWN)], env=node_env(0), stdout=log, stderr=log
         )
@@ -128,7 +128,7 @@ def test_fr3_runs_refuses_a_panda_trajectory_and_stops_when_its_controller_dies(
     with processes(
         domain,
         log_dir,
-        ("panda_sim.franka_bridge_node", _bridge_args(host)),
+        ("sens_bridge.franka_bridge_node", _bridge_args(host)),
         ("sens_controller.controller_node", controller),
     ) as (bridge, ctl):
         client = Client(domain, record_commands=False)
@@ -175,9 +175,9 @@ def test_fr3_runs_refuses_a_panda_trajectory_and_stops_when_its_controller_dies(
 
 def test_a_dead_simulator_ends_the_bridge_with_libfranka_s_error(fr3_sim):
     sim, host, log_dir = fr3_sim
-    with processes(_DOMAINS[1], log_dir, ("panda_sim.franka_bridge_node", _bridge_args(host))) as (
-        bridge,
-    ):
+    with processes(
+        _DOMAINS[1], log_dir, ("sens_bridge.franka_bridge_node", _bridge_args(host))
+    ) as (bridge,):
         client = Client(_DOMAINS[1], record_commands=False)
         try:
             client.spin_until(lambda: len(client.states) > 10, DISCOVERY_S, "the bridge's states")
@@ -277,9 +277,9 @@ def test_fr3_backend_sends_one_command_per_cycle(monkeypatch):
 
 # ---- the robot travels with the trajectory -------------------------------------------------------
 def test_the_robot_is_in_files_messages_and_bags(tmp_path):
-    from sens_planner.limits import InvalidInput
-    from sens_planner.messages import trajectory_from_msg
-    from sens_planner.recording import run_metadata
+    from sens_core.limits import InvalidInput
+    from sens_ros.messages import trajectory_from_msg
+    from sens_ros.recording import run_metadata
 
     fr3 = Robot("fr3")
     traj = _min_snap(fr3, (0.05, 0.10, -0.08), 1.5)

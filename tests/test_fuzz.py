@@ -29,13 +29,13 @@ from ros_harness import DISCOVERY_S, Client, claim_domains, processes  # noqa: E
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension  # noqa: E402
 
+from sens_core.payload import NOMINAL  # noqa: E402
+from sens_core.robot import REACH_M, READY_JOINTS, SHOULDER_M  # noqa: E402
+from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 from sens_msgs.msg import PayloadParameters  # noqa: E402
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
-from sens_planner.messages import effort_command, trajectory_from_msg, trajectory_to_msg  # noqa: E402
-from sens_planner.payload import NOMINAL  # noqa: E402
-from sens_planner.robot import REACH_M, READY_JOINTS, SHOULDER_M  # noqa: E402
-from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
+from sens_ros.messages import effort_command, trajectory_from_msg, trajectory_to_msg  # noqa: E402
 
 SCALE = int(os.environ.get("SENSPLAN_FUZZ_SCALE", "1"))
 COUNTS: Counter = Counter()  # what the fuzz run did, for the bench's report

@@ -1,4 +1,4 @@
-"""The validation layer (`sens_planner.limits`) at every door it guards, without ROS processes.
+"""The validation layer (`sens_core.limits`) at every door it guards, without ROS processes.
 
 Each case is an input from issue #10 that crashed a node, was accepted, or was refused with a
 message that said nothing: it must now raise a ValueError naming the field, its value and
@@ -14,18 +14,18 @@ import pytest
 from geometry_msgs.msg import Point, Vector3
 
 from panda_sim.stepping import select_payload
+from sens_core import limits
+from sens_core.payload import NOMINAL, default_delta
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import MAX_FILE_BYTES, Trajectory, TrajectorySpec
 from sens_msgs.srv import PlanTrajectory
-from sens_planner import limits
-from sens_planner.messages import (
+from sens_ros.messages import (
     payload_from_msg,
     payload_to_msg,
     plan_request_kind,
     trajectory_from_msg,
     trajectory_to_msg,
 )
-from sens_planner.payload import NOMINAL, default_delta
-from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import MAX_FILE_BYTES, Trajectory, TrajectorySpec
 
 START = np.array([0.307, 0.0, 0.487])  # about the EE at the ready pose
 TARGET = [0.45, 0.30, 0.30]
@@ -230,10 +230,11 @@ def test_file_reader_refuses_what_is_not_a_regular_file(traj1, tmp_path):
 
 # ---- command lines: numbers of every option through limits.argument -------------------------
 def _command_lines():
-    from panda_sim import fr3_sim
+    from sens_bridge import fr3_sim
+    from sens_bringup import bringup
     from sens_controller import execute
     from sens_experiments import campaign, render
-    from sens_planner import bringup, replay
+    from sens_ros import replay
 
     return {  # option -> (main, the arguments before it)
         "sens-execute --timeout": (execute.main, ["x.json"]),

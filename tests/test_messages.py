@@ -1,20 +1,20 @@
-"""sens_planner.messages: Trajectory <-> BezierTrajectory, payload <-> PayloadParameters."""
+"""sens_ros.messages: Trajectory <-> BezierTrajectory, payload <-> PayloadParameters."""
 
 import math
 
 import numpy as np
 import pytest
 
+from sens_core.payload import NOMINAL, default_delta
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.msg import BezierTrajectory
-from sens_planner.messages import (
+from sens_ros.messages import (
     payload_from_msg,
     payload_to_msg,
     trajectory_from_msg,
     trajectory_to_msg,
 )
-from sens_planner.payload import NOMINAL, default_delta
-from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 
 
 def _trajectory(dynamics, **spec_kwargs) -> Trajectory:

@@ -10,8 +10,8 @@ import pinocchio as pin
 import pytest
 
 from panda_sim.mujoco_model import PAYLOAD_BODY, TIMESTEP, PandaSim
-from sens_planner.payload import NOMINAL, InvalidPayload, UncertainPayload
-from sens_planner.robot import GRAVITY
+from sens_core.payload import NOMINAL, InvalidPayload, UncertainPayload
+from sens_core.robot import GRAVITY
 
 TOL_DYN = 1e-6
 TOL_STEP = 1e-9

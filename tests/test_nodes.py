@@ -30,21 +30,21 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from panda_sim.mujoco_model import PandaSim  # noqa: E402
+from sens_core.closed_loop import ClosedLoop  # noqa: E402
+from sens_core.control_law import Gains  # noqa: E402
+from sens_core.payload import NOMINAL, UncertainPayload  # noqa: E402
+from sens_core.robot import READY_JOINTS  # noqa: E402
+from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 from sens_msgs.srv import SetPayload  # noqa: E402
-from sens_planner.closed_loop import ClosedLoop  # noqa: E402
-from sens_planner.control_law import Gains  # noqa: E402
-from sens_planner.messages import effort_command, trajectory_to_msg  # noqa: E402
-from sens_planner.payload import NOMINAL, UncertainPayload  # noqa: E402
-from sens_planner.robot import READY_JOINTS  # noqa: E402
-from sens_planner.trajectory import Trajectory, TrajectorySpec  # noqa: E402
+from sens_ros.messages import effort_command, trajectory_to_msg  # noqa: E402
 
 DT = 1e-3
 STEP_NS = 1_000_000
 
 
 _DOMAINS = claim_domains(5)
-PARAMS = Path(__file__).resolve().parents[1] / "src/sens_planner/config/sensplan.yaml"
+PARAMS = Path(__file__).resolve().parents[1] / "src/sens_bringup/config/sensplan.yaml"
 
 
 def _traj1(dynamics, offset=(0.1, 0.25, -0.15), start=READY_JOINTS, duration=2.2) -> Trajectory:

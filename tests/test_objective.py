@@ -6,7 +6,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from sens_planner.payload import N_PARAMS, UncertainPayload
+from sens_core.payload import N_PARAMS, UncertainPayload
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import TrajectorySpec
+from sens_core.tubes import expected_squared_error, mean_error
 from sens_planner.planner import (
     EXPECTED,
     WORST_CASE,
@@ -14,9 +17,6 @@ from sens_planner.planner import (
     PlannerConfig,
     _OptProblem,
 )
-from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import TrajectorySpec
-from sens_planner.tubes import expected_squared_error, mean_error
 
 # A small search keeps the tests short: the bench measures the default one.
 SEARCH = dict(search_orientations=64, search_rollouts=4, max_iterations=8, workers=0)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from sens_planner.payload import (
+from sens_core.payload import (
     INERTIA,
     N_PARAMS,
     InvalidPayload,

@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import pytest
 
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import PRESETS, TBAR_WAYPOINT, Trajectory, TrajectorySpec
+from sens_core.tubes import sensitivity_norm, tube_radii
 from sens_planner.planner import EXPECTED, WORST_CASE, Planner, PlannerConfig, PlanningError
-from sens_planner.robot import READY_JOINTS
-from sens_planner.trajectory import PRESETS, TBAR_WAYPOINT, Trajectory, TrajectorySpec
-from sens_planner.tubes import sensitivity_norm, tube_radii
 
 
 @pytest.fixture(scope="module")

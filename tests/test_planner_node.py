@@ -13,10 +13,10 @@ from action_msgs.msg import GoalStatus
 from geometry_msgs.msg import Point, Vector3
 from ros_harness import Client, claim_domains, processes
 
+from sens_core.trajectory import PRESETS
 from sens_msgs.msg import PayloadParameters, PlanProgress
 from sens_msgs.srv import PlanTrajectory
-from sens_planner.messages import trajectory_from_msg, tube_from_msg
-from sens_planner.trajectory import PRESETS
+from sens_ros.messages import trajectory_from_msg, tube_from_msg
 
 DOMAIN, STOP_DOMAIN = claim_domains(2)
 TARGET = PRESETS["traj1"]["target"]

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from sens_planner.processes import alive
+from sens_core.processes import alive
 
 PLANNER_WORKERS = """
 import os
@@ -21,7 +21,7 @@ input()
 EARLY_DEATH = """
 import multiprocessing, os, signal
 from concurrent.futures import ProcessPoolExecutor
-from sens_planner.processes import exit_with_parent
+from sens_core.processes import exit_with_parent
 pool = ProcessPoolExecutor(2, multiprocessing.get_context("spawn"), initializer=exit_with_parent)
 pool.submit(os.getpid)
 print(*pool._processes, flush=True)

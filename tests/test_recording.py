@@ -1,4 +1,4 @@
-"""Recordings (`sens_planner.recording`): what BagWriter / write_run write, read independently.
+"""Recordings (`sens_ros.recording`): what BagWriter / write_run write, read independently.
 
 * a write_run bag reads back with the same values through `read_run`, `rosbags` (AnyReader,
   types registered from the bag's schema texts) and mcap's own reader with mcap-ros2-support;
@@ -31,9 +31,10 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2.metadata import parse_qos
 
+from sens_core.payload import NOMINAL
+from sens_core.robot import EE_FRAME, URDF_REPO_PATH
 from sens_msgs.msg import BezierTrajectory, PayloadParameters
-from sens_planner.payload import NOMINAL
-from sens_planner.recording import (
+from sens_ros.recording import (
     RUN_TOPICS,
     SENSPLAN_KEYS,
     BagWriter,
@@ -43,7 +44,6 @@ from sens_planner.recording import (
     type_hash,
     write_run,
 )
-from sens_planner.robot import EE_FRAME, URDF_REPO_PATH
 
 N_STATES = 2201  # Traj1 at 1 kHz
 N_TF = 221  # /tf at 100 Hz over 2.2 s
@@ -259,8 +259,8 @@ def test_truncated_bag_reads_up_to_its_last_whole_chunk(run, tmp_path):
 WRITER = """
 import sys, time
 from std_msgs.msg import Float64MultiArray
-from sens_planner.payload import NOMINAL
-from sens_planner.recording import BagWriter, run_metadata
+from sens_core.payload import NOMINAL
+from sens_ros.recording import BagWriter, run_metadata
 bag = BagWriter(sys.argv[1], run_metadata("crash", [0, 0, 0], 1.0, NOMINAL))
 for k in range(20000):
     bag.write("/effort_commands", Float64MultiArray(data=[float(k)] * 7), k * 1_000_000)
@@ -289,8 +289,8 @@ import resource, signal, sys, time
 import rclpy
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray
-from sens_planner.payload import NOMINAL
-from sens_planner.recording import BagError, BagWriter, TopicRecorder, run_metadata
+from sens_core.payload import NOMINAL
+from sens_ros.recording import BagError, BagWriter, TopicRecorder, run_metadata
 context = rclpy.Context()  # before the limit: DDS's shared memory files must not hit it
 rclpy.init(context=context, domain_id=int(sys.argv[3]))
 topics = [("/effort_commands", Float64MultiArray)]

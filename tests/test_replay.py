@@ -35,8 +35,9 @@ from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from sens_planner.payload import NOMINAL  # noqa: E402
-from sens_planner.recording import (  # noqa: E402
+from sens_core.payload import NOMINAL  # noqa: E402
+from sens_core.robot import READY_JOINTS  # noqa: E402
+from sens_ros.recording import (  # noqa: E402
     BagWriter,
     TopicRecorder,
     load_bag,
@@ -44,8 +45,7 @@ from sens_planner.recording import (  # noqa: E402
     run_metadata,
     write_run,
 )
-from sens_planner.robot import READY_JOINTS  # noqa: E402
-from sens_planner.scene import PLAN_MARKERS_TOPIC, plan_markers  # noqa: E402
+from sens_ros.scene import PLAN_MARKERS_TOPIC, plan_markers  # noqa: E402
 
 SENS_REPLAY = Path(sys.prefix) / "bin" / "sens-replay"
 N = 50

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 from ros_harness import claim_domains, node_env, processes
 
+from sens_core.payload import UncertainPayload
+from sens_core.trajectory import Trajectory
 from sens_experiments.campaign import CASES, simulate_run
-from sens_planner.payload import UncertainPayload
-from sens_planner.recording import read_run
-from sens_planner.trajectory import Trajectory
+from sens_ros.recording import read_run
 
 SENS_CAMPAIGN = Path(sys.prefix) / "bin" / "sens-campaign"
 RUNS = 2

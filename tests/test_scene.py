@@ -21,13 +21,13 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
+from sens_core.control_law import Gains
+from sens_core.robot import BASE_FRAME, EE_FRAME, URDF_PATH, package_file
+from sens_core.trajectory import Trajectory
 from sens_experiments.tubes import compare, predicted_tubes
-from sens_planner.control_law import Gains
 from sens_planner.planner import Planner, PlannerConfig
-from sens_planner.recording import BagWriter, load_bag
-from sens_planner.robot import BASE_FRAME, EE_FRAME, URDF_PATH, package_file
-from sens_planner.scene import PLAN_MARKERS_TOPIC, TUBE_TBAR_NS, tube_markers_radius
-from sens_planner.trajectory import Trajectory
+from sens_ros.recording import BagWriter, load_bag
+from sens_ros.scene import PLAN_MARKERS_TOPIC, TUBE_TBAR_NS, tube_markers_radius
 
 SCENE_TOPICS = ("/robot_description", "/tf", "/tf_static", PLAN_MARKERS_TOPIC)
 

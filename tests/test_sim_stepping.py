@@ -15,8 +15,8 @@ from panda_sim.stepping import (
     parse_command,
     select_payload,
 )
-from sens_planner.payload import NOMINAL, InvalidPayload, UncertainPayload
-from sens_planner.robot import READY_JOINTS
+from sens_core.payload import NOMINAL, InvalidPayload, UncertainPayload
+from sens_core.robot import READY_JOINTS
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from sens_planner import spinning
+from sens_ros import spinning
 
 
 class FakeExecutor:

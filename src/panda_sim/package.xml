@@ -3,19 +3,22 @@
 <package format="3">
   <name>panda_sim</name>
   <version>0.1.0</version>
-  <description>MuJoCo simulation of the Panda with a payload box, and a real-Panda bridge.</description>
+  <description>MuJoCo simulation of the arm with a payload box: the model, sens-check and the sim node.</description>
   <maintainer email="maintainers@sensplan.dev">sensplan maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sens_core</exec_depend>
+  <exec_depend>sens_ros</exec_depend>
   <exec_depend>sens_msgs</exec_depend>
-  <exec_depend>sens_planner</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
-  <!-- franka_bridge_node, backend panda_py: the PyPI package panda-python (libfranka 0.9
-       for the Panda / FER) is optional and has no rosdep key: pip install panda-python. -->
+  <!-- mujoco, pin come from PyPI (not in rosdep): see requirements.in. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -13,14 +13,12 @@ setup(
     zip_safe=True,
     maintainer="sensplan maintainers",
     maintainer_email="maintainers@sensplan.dev",
-    description="MuJoCo simulation of the Panda with a payload box, and a real-Panda bridge.",
+    description="MuJoCo simulation of the arm with a payload box, sens-check, the sim node.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "sens-check = panda_sim.check:main",
             "sim_node = panda_sim.sim_node:main",
-            "franka_bridge_node = panda_sim.franka_bridge_node:main",
-            "sens-fr3-sim = panda_sim.fr3_sim:main",
         ],
     },
 )

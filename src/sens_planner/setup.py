@@ -1,5 +1,3 @@
-from glob import glob
-
 from setuptools import find_packages, setup
 
 PACKAGE = "sens_planner"
@@ -8,13 +6,9 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["description/*.urdf", "description/*.toml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/description", sorted(glob("sens_planner/description/*"))),
-        (f"share/{PACKAGE}/config", ["config/sensplan.yaml"]),
-        (f"share/{PACKAGE}/launch", ["launch/sensplan.launch.py"]),
     ],
     zip_safe=True,
     maintainer="sensplan maintainers",
@@ -25,8 +19,6 @@ setup(
         "console_scripts": [
             "sens-plan = sens_planner.cli:main",
             "planner_node = sens_planner.planner_node:main",
-            "sens-bringup = sens_planner.bringup:main",
-            "sens-replay = sens_planner.replay:main",
         ],
     },
 )

@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from sens_planner.dynamics import Dynamics
-from sens_planner.payload import PARAM_NAMES, UncertainPayload
-from sens_planner.robot import URDF_REPO_PATH, Robot
+from sens_core.dynamics import Dynamics
+from sens_core.payload import PARAM_NAMES, UncertainPayload
+from sens_core.robot import URDF_REPO_PATH, Robot
 
 from .mujoco_model import PandaSim
 

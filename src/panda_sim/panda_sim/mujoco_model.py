@@ -17,8 +17,8 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from sens_planner.payload import COM, INERTIA, MASS, NOMINAL, check_physical, inertia_matrix
-from sens_planner.robot import CONTROL_PERIOD_S, GRAVITY, Robot
+from sens_core.payload import COM, INERTIA, MASS, NOMINAL, check_physical, inertia_matrix
+from sens_core.robot import CONTROL_PERIOD_S, GRAVITY, Robot
 
 TIMESTEP = CONTROL_PERIOD_S  # one step per command
 PAYLOAD_BODY = "payload"

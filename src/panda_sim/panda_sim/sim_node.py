@@ -24,12 +24,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from sens_core.payload import NOMINAL
+from sens_core.robot import DEFAULT_ROBOT, READY_JOINTS, Robot
 from sens_msgs.srv import SetPayload
-from sens_planner.messages import effort_command_stamp
-from sens_planner.payload import NOMINAL
-from sens_planner.recording import HISTORY_QOS
-from sens_planner.robot import DEFAULT_ROBOT, READY_JOINTS, Robot
-from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, answer, spin_node
+from sens_ros.messages import effort_command_stamp
+from sens_ros.qos import HISTORY_QOS, LATEST_QOS
+from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, answer, spin_node
 
 from .mujoco_model import PandaSim
 from .stepping import (
@@ -42,7 +42,6 @@ from .stepping import (
     select_payload,
 )
 
-QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_PERIOD_S = 1.0
 REOFFER_CHECK_S = 0.02  # lockstep: how often unanswered states are looked for
@@ -71,7 +70,9 @@ class SimNode(Node):
         self.run = SimRun(self.sim, joints)
         self.names = list(self.sim.robot.joint_names)
         self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
-        self.clock_pub = self.create_publisher(Clock, "/clock", QOS) if publish_clock else None
+        self.clock_pub = (
+            self.create_publisher(Clock, "/clock", LATEST_QOS) if publish_clock else None
+        )
         # Deeper than one: a burst from another publisher cannot push the controller's
         # command out before it is read (and a lost one is answered again on the re-offer).
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, COMMAND_QOS)
@@ -119,7 +120,7 @@ class SimNode(Node):
             self.stats.reoffered()
             self.offer()
 
-    # Real time: the spin loop (sens_planner.spinning) calls on_deadline at each step's time.
+    # Real time: the spin loop (sens_ros.spinning) calls on_deadline at each step's time.
     def next_deadline(self) -> float | None:
         return self.stepper.next_due_s(time.monotonic()) if self.mode == "realtime" else None
 

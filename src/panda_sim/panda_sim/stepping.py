@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sens_planner.limits import N_SAMPLES, check_integer, check_payload
-from sens_planner.payload import UncertainPayload, check_physical
+from sens_core.limits import N_SAMPLES, check_integer, check_payload
+from sens_core.payload import UncertainPayload, check_physical
 
 from .mujoco_model import TIMESTEP, PandaSim
 

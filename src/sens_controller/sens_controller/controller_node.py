@@ -9,7 +9,7 @@ While a trajectory is tracked it also publishes, per state, `~/reference`
 [t, r_e(3), v_e(3)]), t = reference time (s since the first state of the run), base frame,
 m, rad, m/s. The work is done by `execution.TorqueController`.
 
-Executor: rclpy's EventsExecutor on one thread (`sens_planner.spinning`), with the goal
+Executor: rclpy's EventsExecutor on one thread (`sens_ros.spinning`), with the goal
 execution a coroutine that wakes at 20 Hz (feedback, cancel, outcome), so the action server
 never blocks the joint-state callback and no lock is needed. Measured on 2 cores, a
 MultiThreadedExecutor with separate callback groups ran the lockstep loop at ~340 Hz, the
@@ -26,24 +26,22 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from sens_core.control_law import NULL_SPACE_DAMPING, Gains
+from sens_core.dynamics import Dynamics
+from sens_core.payload import NOMINAL
+from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
+from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
-from sens_planner.control_law import NULL_SPACE_DAMPING, Gains
-from sens_planner.dynamics import Dynamics
-from sens_planner.messages import effort_command, trajectory_from_msg
-from sens_planner.payload import NOMINAL
-from sens_planner.recording import HISTORY_QOS
-from sens_planner.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
-from sens_planner.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
-from sens_planner.trajectory import Trajectory
+from sens_ros.messages import effort_command, trajectory_from_msg
+from sens_ros.qos import HISTORY_QOS, LATEST_QOS
+from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
 from .execution import ControllerConfig, TorqueController
 
-QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 FEEDBACK_PERIOD_S = 0.05  # ~20 Hz
 NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running goal
 
@@ -109,7 +107,7 @@ class ControllerNode(Node):
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", HISTORY_QOS)
         self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", HISTORY_QOS)
         self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", HISTORY_QOS)
-        self.create_subscription(JointState, "joint_states", self.on_joint_state, QOS)
+        self.create_subscription(JointState, "joint_states", self.on_joint_state, LATEST_QOS)
         self.action = ActionServer(
             self,
             ExecuteTrajectory,

@@ -26,11 +26,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import parameter_value_to_python
 from rclpy.signals import SignalHandlerOptions
 
+from sens_core.environment import dds_on_loopback
+from sens_core.limits import WAIT_S, InvalidInput, argument
+from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
-from sens_planner.environment import dds_on_loopback
-from sens_planner.limits import WAIT_S, InvalidInput, argument
-from sens_planner.messages import trajectory_to_msg
-from sens_planner.trajectory import Trajectory
+from sens_ros.messages import trajectory_to_msg
 
 CONTROLLER = "/sens_controller"
 RESULT_MARGIN_S = 30.0  # beyond the trajectory's duration, before giving up on the result

@@ -30,13 +30,13 @@ import casadi as cs
 import numpy as np
 import pinocchio as pin
 
-from sens_planner.closed_loop import ClosedLoop
-from sens_planner.compiled import compiled
-from sens_planner.control_law import REF_DIM, TASK_DIM, Gains
-from sens_planner.dynamics import Dynamics
-from sens_planner.payload import NOMINAL, check_physical
-from sens_planner.robot import CONTROL_PERIOD_S
-from sens_planner.trajectory import Trajectory
+from sens_core.closed_loop import ClosedLoop
+from sens_core.compiled import compiled
+from sens_core.control_law import REF_DIM, TASK_DIM, Gains
+from sens_core.dynamics import Dynamics
+from sens_core.payload import NOMINAL, check_physical
+from sens_core.robot import CONTROL_PERIOD_S
+from sens_core.trajectory import Trajectory
 
 RUNNING, SUCCEEDED, ABORTED, CANCELED = "running", "succeeded", "aborted", "canceled"
 _ON_GRID_S = 1e-9  # a reference time this close to k·control_period uses the precomputed row

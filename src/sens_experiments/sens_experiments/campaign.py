@@ -28,10 +28,13 @@ import numpy as np
 
 from panda_sim.mujoco_model import PandaSim
 from sens_controller.execution import RUNNING, ControllerConfig, TorqueController
-from sens_planner.control_law import Gains
-from sens_planner.dynamics import Dynamics
-from sens_planner.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
-from sens_planner.payload import UncertainPayload
+from sens_core.control_law import Gains
+from sens_core.dynamics import Dynamics
+from sens_core.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
+from sens_core.payload import UncertainPayload
+from sens_core.robot import CONTROL_PERIOD_NS, DEFAULT_ROBOT, Robot, robot_names
+from sens_core.trajectory import PRESETS, Trajectory, TrajectorySpec
+from sens_core.tubes import first_order_errors
 from sens_planner.planner import (
     EXPECTED,
     OBJECTIVES,
@@ -40,11 +43,8 @@ from sens_planner.planner import (
     PlannerConfig,
     PlanningError,
 )
-from sens_planner.recording import run_metadata, write_run
-from sens_planner.robot import CONTROL_PERIOD_NS, DEFAULT_ROBOT, Robot, robot_names
-from sens_planner.scene import plan_markers
-from sens_planner.trajectory import PRESETS, Trajectory, TrajectorySpec
-from sens_planner.tubes import first_order_errors
+from sens_ros.recording import run_metadata, write_run
+from sens_ros.scene import plan_markers
 
 from .executors import open_pool
 from .progress import progress

@@ -20,7 +20,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import Protocol
 
-from sens_planner.processes import exit_with_parent
+from sens_core.processes import exit_with_parent
 
 CONNECT_TIMEOUT = 5.0  # s, to reach a cluster's address before Ray gets to try (and retry)
 # Environment of every Ray worker: OpenBLAS threads fight with Pinocchio's (see sens_planner).

@@ -38,10 +38,10 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 
 from panda_sim.mujoco_model import build_spec  # noqa: E402
-from sens_planner.limits import Range, argument  # noqa: E402
-from sens_planner.recording import BagError, read_run  # noqa: E402
-from sens_planner.robot import Robot, link_geometry, package_file  # noqa: E402
-from sens_planner.scene import (  # noqa: E402
+from sens_core.limits import Range, argument  # noqa: E402
+from sens_core.robot import Robot, link_geometry, package_file  # noqa: E402
+from sens_ros.recording import BagError, read_run  # noqa: E402
+from sens_ros.scene import (  # noqa: E402
     PATH_NS,
     PLAN_MARKERS_TOPIC,
     TARGET_NS,

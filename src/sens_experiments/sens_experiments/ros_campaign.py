@@ -28,19 +28,19 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from sens_bringup import bringup
+from sens_core.environment import child_env, dds_on_loopback
+from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT
+from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.action import ExecuteTrajectory
 from sens_msgs.srv import PlanTrajectory, SetPayload
-from sens_planner import bringup
-from sens_planner.environment import child_env, dds_on_loopback
-from sens_planner.messages import trajectory_from_msg, trajectory_to_msg
-from sens_planner.recording import (
+from sens_ros.messages import trajectory_from_msg, trajectory_to_msg
+from sens_ros.recording import (
     RUN_TOPICS,
     BagWriter,
     TopicRecorder,
     write_scene,
 )
-from sens_planner.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT
-from sens_planner.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 
 from .campaign import RunFailed
 

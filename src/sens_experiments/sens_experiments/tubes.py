@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sens_planner.control_law import Gains
+from sens_core.control_law import Gains
+from sens_core.trajectory import Trajectory, TrajectorySpec
 from sens_planner.planner import Evaluation, Planner, PlannerConfig
-from sens_planner.recording import BagError, read_run
-from sens_planner.trajectory import Trajectory, TrajectorySpec
+from sens_ros.recording import BagError, read_run
 
 EE_NAMES = ("x", "y", "z", "vx", "vy", "vz")
 

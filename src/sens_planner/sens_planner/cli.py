@@ -12,9 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import limits
-from .control_law import Gains
-from .payload import InvalidPayload, UncertainPayload
+from sens_core import limits
+from sens_core.control_law import Gains
+from sens_core.payload import InvalidPayload, UncertainPayload
+from sens_core.robot import DEFAULT_ROBOT, robot_names
+from sens_core.trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
+
 from .planner import (
     OBJECTIVES,
     SOLVERS,
@@ -24,8 +27,6 @@ from .planner import (
     Progress,
     speed_warning,
 )
-from .robot import DEFAULT_ROBOT, robot_names
-from .trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 
 class UsageError(Exception):

@@ -41,15 +41,15 @@ import nlopt
 import numpy as np
 from scipy.stats import qmc
 
-from .bezier import affine_parametrization
-from .closed_loop import ClosedLoop, Rollout
-from .control_law import REF_DIM, TASK_DIM, Gains
-from .dynamics import Dynamics
-from .payload import N_PARAMS, UncertainPayload
-from .processes import exit_with_parent
-from .robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot
-from .trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
-from .tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
+from sens_core.bezier import affine_parametrization
+from sens_core.closed_loop import ClosedLoop, Rollout
+from sens_core.control_law import REF_DIM, TASK_DIM, Gains
+from sens_core.dynamics import Dynamics
+from sens_core.payload import N_PARAMS, UncertainPayload
+from sens_core.processes import exit_with_parent
+from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot
+from sens_core.trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
+from sens_core.tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
 
 SOLVERS = {
     "gradient": nlopt.LD_SLSQP,

@@ -21,17 +21,17 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from sens_core.control_law import NULL_SPACE_DAMPING, Gains
+from sens_core.limits import TIME_BUDGET_S
+from sens_core.payload import UncertainPayload
+from sens_core.robot import DEFAULT_ROBOT, shared_robot
+from sens_core.trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 from sens_msgs.msg import PlanProgress
 from sens_msgs.srv import PlanTrajectory
+from sens_ros.messages import payload_from_msg, plan_request_kind, trajectory_to_msg, tube_to_msg
+from sens_ros.spinning import answer
 
-from .control_law import NULL_SPACE_DAMPING, Gains
-from .limits import TIME_BUDGET_S
-from .messages import payload_from_msg, plan_request_kind, trajectory_to_msg, tube_to_msg
-from .payload import UncertainPayload
 from .planner import Planner, PlannerConfig, Progress, speed_warning
-from .robot import DEFAULT_ROBOT, shared_robot
-from .spinning import answer
-from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 EE_COMPONENTS = ("x", "y", "z", "vx", "vy", "vz")
 MAX_PLANNERS = 8  # configurations kept built; the oldest goes first

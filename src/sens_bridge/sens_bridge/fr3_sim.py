@@ -26,12 +26,11 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 
-from sens_planner.limits import N_SAMPLES, SEED, Range, argument
-from sens_planner.payload import NOMINAL
-from sens_planner.robot import Robot
-
-from .mujoco_model import principal_inertia
-from .stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
+from panda_sim.mujoco_model import principal_inertia
+from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
+from sens_core.limits import N_SAMPLES, SEED, Range, argument
+from sens_core.payload import NOMINAL
+from sens_core.robot import Robot
 
 HAND_BODY = "robot0_hand"  # franky-sim's name for its first robot's hand (= fr3_hand)
 HAND_FRAME = "fr3_hand"

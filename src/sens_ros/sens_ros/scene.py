@@ -19,7 +19,7 @@ from std_msgs.msg import ColorRGBA
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .robot import BASE_FRAME, Robot
+from sens_core.robot import BASE_FRAME, Robot
 
 TF_PERIOD_NS = 10_000_000  # /tf at 100 Hz, what RViz and Foxglove expect of a robot
 PLAN_MARKERS_TOPIC = "/sens_planner/plan_markers"

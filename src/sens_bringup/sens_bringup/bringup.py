@@ -6,7 +6,7 @@
 
 `--robot` is the arm (robot.py's entries; every node gets `robot:=`), `--plant` what moves it:
 the MuJoCo sim (`panda_sim/sim_node`, default without `--robot-ip`), the real arm
-(`panda_sim/franka_bridge_node` with the arm's backend: panda_py for a Panda, fr3 for an FR3;
+(`sens_bridge/franka_bridge_node` with the arm's backend: panda_py for a Panda, fr3 for an FR3;
 default with `--robot-ip`) or the bridge's simulated backend (`fake`). The older spelling
 `--robot sim|real|fake` still means `--plant` for the Panda. Then `sens_controller/controller_node`
 and `sens_planner/planner_node`, each as `<prefix>/lib/<package>/<executable> --ros-args
@@ -34,12 +34,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .environment import child_env, dds_on_loopback
+from sens_core.environment import child_env, dds_on_loopback
 
 # role: (package, executable, node name = section of the parameter file)
 NODES = {
     "sim": ("panda_sim", "sim_node", "panda_sim"),
-    "bridge": ("panda_sim", "franka_bridge_node", "franka_bridge"),
+    "bridge": ("sens_bridge", "franka_bridge_node", "franka_bridge"),
     "controller": ("sens_controller", "controller_node", "sens_controller"),
     "planner": ("sens_planner", "planner_node", "sens_planner"),
 }
@@ -47,7 +47,7 @@ ROBOT_NODE = {"sim": "sim", "real": "bridge", "fake": "bridge"}  # plant: role
 PLAN_SERVICE = "/sens_planner/plan"
 EXECUTE_ACTION = "/sens_controller/execute"
 JOINT_STATES = "/joint_states"
-PARAMS_IN_SHARE = Path("share") / "sens_planner" / "config" / "sensplan.yaml"
+PARAMS_IN_SHARE = Path("share") / "sens_bringup" / "config" / "sensplan.yaml"
 PARAMS_IN_SOURCE = Path(__file__).resolve().parents[1] / "config" / "sensplan.yaml"
 
 
@@ -154,7 +154,7 @@ def default_params(search: list[Path]) -> Path:
 
 def bridge_backend(plant: str, robot: str) -> str:
     """The bridge's backend: the arm's own for the real one, else the simulated one."""
-    from .robot import Robot  # here: the supervision stays light
+    from sens_core.robot import Robot  # here: the supervision stays light
 
     return Robot(robot).bridge_backend if plant == "real" else "fake"
 
@@ -238,8 +238,8 @@ def wait_ready(
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(prog="sens-bringup", description=__doc__.split("\n")[0])
-    from .limits import WAIT_S, argument
-    from .robot import DEFAULT_ROBOT, robot_names
+    from sens_core.limits import WAIT_S, argument
+    from sens_core.robot import DEFAULT_ROBOT, robot_names
 
     parser.add_argument(
         "--robot",

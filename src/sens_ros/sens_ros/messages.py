@@ -18,14 +18,13 @@ import numpy as np
 import pinocchio as pin
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
+from sens_core import limits
+from sens_core.bezier import PiecewiseBezier
+from sens_core.control_law import TASK_DIM
+from sens_core.payload import default_delta
+from sens_core.robot import DEFAULT_ROBOT, EE_FRAME, robot_names, shared_robot
+from sens_core.trajectory import TBAR_FINAL, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.msg import BezierTrajectory, PayloadParameters, Tube
-
-from . import limits
-from .bezier import PiecewiseBezier
-from .control_law import TASK_DIM
-from .payload import default_delta
-from .robot import DEFAULT_ROBOT, EE_FRAME, robot_names, shared_robot
-from .trajectory import TBAR_FINAL, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 
 _TBAR_TO_MSG = {
     TBAR_FINAL: BezierTrajectory.TBAR_FINAL,

@@ -1,6 +1,6 @@
 # Parameters of the sensplan stack, one section per node (ROS 2 parameter file format):
 #   sens-bringup [--robot panda|fr3] [--plant sim|real|fake] [--mode lockstep|realtime] --params <this file>
-#   ros2 launch sens_planner sensplan.launch.py params_file:=<this file>
+#   ros2 launch sens_bringup sensplan.launch.py params_file:=<this file>
 # Payloads are [m, rcx, rcy, rcz, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] (kg, m, kg*m^2 about the CoM)
 # in the robot's EE frame (panda_hand_tcp, fr3_hand_tcp); the nominal one is the paper's with Izz raised (docs/model.md).
 

@@ -23,6 +23,7 @@ import numpy as np
 import pinocchio as pin
 
 DESCRIPTION_DIR = Path(__file__).resolve().parent / "description"
+DESCRIPTION_REPO_DIR = "src/sens_core/sens_core/description"  # in the source tree
 DEFAULT_ROBOT = "panda"
 GRAVITY = np.array([0.0, 0.0, -9.81])
 # The Franka control interface's cycle (1 kHz): the control law's period, the simulator's
@@ -72,7 +73,7 @@ class Robot:
     @property
     def urdf_repo_path(self) -> str:
         """The URDF's path in the source tree (what recordings name)."""
-        return f"src/sens_planner/sens_planner/description/{_entry(self.name)['urdf']}"
+        return f"{DESCRIPTION_REPO_DIR}/{_entry(self.name)['urdf']}"
 
     @property
     def base_frame(self) -> str:

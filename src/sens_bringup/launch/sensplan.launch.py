@@ -1,6 +1,6 @@
 """The sensplan stack on a full ROS 2 install; `sens-bringup` does the same without launch.
 
-    ros2 launch sens_planner sensplan.launch.py [robot:=panda|fr3] [plant:=sim|real|fake]
+    ros2 launch sens_bringup sensplan.launch.py [robot:=panda|fr3] [plant:=sim|real|fake]
         [mode:=lockstep|realtime] [robot_ip:=IP] [enable_torque_control:=true]
         [params_file:=FILE]
 
@@ -20,8 +20,8 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from sens_planner.bringup import bridge_backend
-from sens_planner.robot import DEFAULT_ROBOT, robot_names
+from sens_bringup.bringup import bridge_backend
+from sens_core.robot import DEFAULT_ROBOT, robot_names
 
 PLANTS = ["sim", "real", "fake"]
 
@@ -74,7 +74,7 @@ def nodes(context):
         overrides["enable_torque_control"] = True
     return [
         Node(
-            package="panda_sim",
+            package="sens_bridge",
             executable="franka_bridge_node",
             name="franka_bridge",
             parameters=[params, overrides],
@@ -85,7 +85,7 @@ def nodes(context):
 
 
 def generate_launch_description():
-    shipped = PathJoinSubstitution([FindPackageShare("sens_planner"), "config", "sensplan.yaml"])
+    shipped = PathJoinSubstitution([FindPackageShare("sens_bringup"), "config", "sensplan.yaml"])
     return LaunchDescription(
         [
             DeclareLaunchArgument(

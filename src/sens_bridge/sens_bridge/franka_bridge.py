@@ -35,11 +35,10 @@ from typing import NamedTuple, Protocol
 import numpy as np
 import pinocchio as pin
 
-from sens_planner.dynamics import Dynamics
-from sens_planner.payload import COM, MASS, NOMINAL, check_physical, inertia_matrix
-from sens_planner.robot import CONTROL_PERIOD_NS, CONTROL_PERIOD_S, Robot
-
-from .stepping import parse_command
+from panda_sim.stepping import parse_command
+from sens_core.dynamics import Dynamics
+from sens_core.payload import COM, MASS, NOMINAL, check_physical, inertia_matrix
+from sens_core.robot import CONTROL_PERIOD_NS, CONTROL_PERIOD_S, Robot
 
 DEFAULT_COMMAND_TIMEOUT_S = 0.05
 REFUSAL = (
@@ -248,7 +247,7 @@ class FakeBackend:
         self._model = self._data = None
 
     def connect(self) -> None:
-        from .mujoco_model import PandaSim  # MuJoCo only when the fake is used
+        from panda_sim.mujoco_model import PandaSim  # MuJoCo only when the fake is used
 
         self.calls.append(("connect", None))
         self.sim = PandaSim(self.robot)

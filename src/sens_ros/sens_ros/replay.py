@@ -29,7 +29,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
-from .limits import WAIT_S, Range, argument
+from sens_core.limits import WAIT_S, Range, argument
+
 from .recording import BagError, load_bag
 
 REPLAY_DEPTH = 100  # keep-last depth of the replay publishers

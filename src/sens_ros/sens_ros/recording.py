@@ -57,7 +57,9 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from .robot import DEFAULT_ROBOT, description_with_meshes, shared_robot
+from sens_core.robot import DEFAULT_ROBOT, description_with_meshes, shared_robot
+
+from .qos import HISTORY_QOS
 from .scene import PLAN_MARKERS_TOPIC, TF_PERIOD_NS, TfTree
 
 CHUNK_SIZE = 128 * 1024  # bytes, about 0.3 s of a 1 kHz run: what a crash can lose
@@ -89,11 +91,6 @@ LIVE_OFFER = QoSProfile(
     liveliness=LivelinessPolicy.AUTOMATIC,
     liveliness_lease_duration=Infinite,
 )
-RECORDER_DEPTH = 10_000  # messages queued per subscription: 10 s of 1 kHz states
-# The live nodes publish RUN_TOPICS keeping as much history as a recorder queues: a reliable
-# writer drops what falls out of its history unacknowledged, and a recorder on a loaded
-# machine can fall seconds behind (with 1000 it lost a fifth of a run under a CPU hog).
-HISTORY_QOS = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 # What robot_state_publisher offers for /robot_description and /tf_static: late subscribers
 # (RViz, Foxglove, sens-replay's) get the one message.
 LATCHED_OFFER = QoSProfile(
@@ -508,11 +505,10 @@ class TopicRecorder(Node):
         self.error: BagError | None = None  # the write that failed, if one did
         self.counts: dict[str, int] = {}
         self.kept = {self.resolve_topic_name(t): [] for t in keep}
-        qos = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         for topic, msg_type in topics:
             name = self.resolve_topic_name(topic)
             callback = partial(self._on_message, name, type_name(msg_type))
-            self.create_subscription(msg_type, name, callback, qos, raw=True)
+            self.create_subscription(msg_type, name, callback, HISTORY_QOS, raw=True)
             self.counts[name] = 0
 
     def record(self, bag: BagWriter | None) -> None:

@@ -31,11 +31,12 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from sens_planner.dynamics import Dynamics
-from sens_planner.messages import effort_command_stamp
-from sens_planner.payload import NOMINAL
-from sens_planner.recording import HISTORY_QOS
-from sens_planner.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
+from panda_sim.stepping import LoopStats
+from sens_core.dynamics import Dynamics
+from sens_core.payload import NOMINAL
+from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
+from sens_ros.messages import effort_command_stamp
+from sens_ros.qos import HISTORY_QOS, LATEST_QOS
 
 from .franka_bridge import (
     ACTIVE,
@@ -46,8 +47,6 @@ from .franka_bridge import (
     TorqueControlRefused,
     make_backend,
 )
-from .sim_node import QOS
-from .stepping import LoopStats
 
 POLL_PERIOD_S = CONTROL_PERIOD_S  # the robot's cycle
 ANSWER_SHARE = 0.8  # of the robot's cycle: the command must be out before the next state
@@ -93,7 +92,7 @@ class FrankaBridgeNode(Node):
         self.cycle_s, self._new_state_s = POLL_PERIOD_S, None  # robot cycle, averaged (wall)
         self.stats = LoopStats()  # of the states published under torque control
         self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
-        self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, QOS)
+        self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, LATEST_QOS)
 
     def poll(self) -> bool:
         """Read the robot, publish a new state, watch the commands; whether a state went out."""
