@@ -8,7 +8,8 @@ PKGS := sens_core sens_ros sens_planner sens_controller panda_sim sens_bridge se
 # DDS discovery and data stay on loopback, for every process started from here.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
-# OpenBLAS threads fight with Pinocchio's: small linear algebra runs ~100x slower without this.
+# BLAS on one thread: on 2 cores OpenBLAS' threads compete with the worker processes (an OPT
+# plan up to 2x slower on a busy machine; measured in src/sens_core/sens_core/environment.py).
 export OPENBLAS_NUM_THREADS := 1
 
 .PHONY: setup test lint demo bench lock clean

@@ -10,7 +10,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-jsonschema</exec_depend>
-  <!-- pin, casadi, example-robot-data come from PyPI (not in rosdep): see requirements.in.
+  <!-- pin, casadi, example-robot-data, threadpoolctl come from PyPI: see requirements.in.
        No ROS package: nothing here imports rclpy or a message package. -->
 
   <test_depend>python3-pytest</test_depend>

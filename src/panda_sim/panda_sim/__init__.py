@@ -1,3 +1,2 @@
-"""MuJoCo simulation of the Panda with an uncertain payload (ROS-free core)."""
-
-import sens_planner  # noqa: F401  (sets OPENBLAS_NUM_THREADS before numpy loads)
+"""MuJoCo simulation of the arm with an uncertain payload: the model, its stepping (ROS-free)
+and the sim node."""

@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from sens_core.dynamics import Dynamics
+from sens_core.environment import configure
 from sens_core.payload import PARAM_NAMES, UncertainPayload
 from sens_core.robot import URDF_REPO_PATH, Robot
 
@@ -55,6 +56,7 @@ def consistency(n_states: int, seed: int) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     parser = argparse.ArgumentParser(prog="sens-check", description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=50, help="random states (default 50)")
     parser.add_argument("--seed", type=int, default=0)

@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import DEFAULT_ROBOT, READY_JOINTS, Robot
 from sens_msgs.srv import SetPayload
@@ -182,6 +183,7 @@ class SimNode(Node):
 
 
 def main(args=None):
+    configure()  # the process's environment first (sens_core.environment)
     spin_node(SimNode, args)
 
 

@@ -28,6 +28,7 @@ import pinocchio as pin
 
 from panda_sim.mujoco_model import principal_inertia
 from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
+from sens_core.environment import configure
 from sens_core.limits import N_SAMPLES, SEED, Range, argument
 from sens_core.payload import NOMINAL
 from sens_core.robot import Robot
@@ -69,6 +70,7 @@ def _interrupt(*_):
 
 
 def main(argv=None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     parser = argparse.ArgumentParser(prog="sens-fr3-sim", description=__doc__.splitlines()[0])
     parser.add_argument("--hostname", help="loopback address to serve on (127.0.0.N)")
     which = parser.add_mutually_exclusive_group()

@@ -33,6 +33,7 @@ from std_msgs.msg import Float64MultiArray
 
 from panda_sim.stepping import LoopStats
 from sens_core.dynamics import Dynamics
+from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_ros.messages import effort_command_stamp
@@ -161,6 +162,7 @@ class FrankaBridgeNode(Node):
 
 
 def main(args=None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     # Signals end the loop here, not inside a robot call: the robot is stopped before rclpy
     # goes down (rclpy's own handler would invalidate the context under a running poll).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

@@ -34,7 +34,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sens_core.environment import child_env, dds_on_loopback
+from sens_core.environment import child_env, configure
 
 # role: (package, executable, node name = section of the parameter file)
 NODES = {
@@ -287,8 +287,8 @@ def _say(text: str) -> None:
 
 
 def main(argv=None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     args = parse_args(argv)
-    dds_on_loopback()  # this process's own client too
     try:
         children = stack(args, prefixes())
     except FileNotFoundError as err:

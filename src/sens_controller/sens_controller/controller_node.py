@@ -32,6 +32,7 @@ from std_msgs.msg import Float64MultiArray
 
 from sens_core.control_law import NULL_SPACE_DAMPING, Gains
 from sens_core.dynamics import Dynamics
+from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_core.trajectory import Trajectory
@@ -276,6 +277,7 @@ class ControllerNode(Node):
 
 
 def main(args=None):
+    configure()  # the process's environment first (sens_core.environment)
     spin_node(ControllerNode, args)
 
 

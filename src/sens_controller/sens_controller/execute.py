@@ -26,7 +26,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import parameter_value_to_python
 from rclpy.signals import SignalHandlerOptions
 
-from sens_core.environment import dds_on_loopback
+from sens_core.environment import configure, dds_on_loopback
 from sens_core.limits import WAIT_S, InvalidInput, argument
 from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
@@ -96,6 +96,7 @@ class ExecuteClient:
 
 
 def main(argv=None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     parser = argparse.ArgumentParser(prog="sens-execute", description=__doc__.splitlines()[0])
     parser.add_argument("file", help="trajectory file (sens-plan, sens-campaign)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")

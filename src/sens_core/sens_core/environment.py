@@ -1,13 +1,21 @@
-"""The environment of the processes sensplan runs, in one place.
+"""The environment of the processes sensplan runs, in one place. Nothing here runs at import:
+every entry point's `main()` calls `configure()` first thing, the processes started from
+here get `child_env()`, and the Makefile exports the same.
 
 * `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`, always: DDS discovery and data stay on loopback
   (a real arm is reached through libfranka, never through DDS). rcl reads it when a context
-  is initialised, so the clients call `dds_on_loopback()` right before `rclpy.init`.
-* `OPENBLAS_NUM_THREADS=1`, a default: OpenBLAS' threads compete with Pinocchio's on small
-  matrices. OpenBLAS reads it once, when numpy loads, so it is set for the processes the
-  project starts (`child_env`, the Makefile) and by `sens_planner`'s import.
-
-Processes started from here get both with `child_env()`; the Makefile exports the same.
+  is initialised: `configure()` sets it, and so does `dds_on_loopback()` right before an
+  `rclpy.init` of code that may run outside an entry point.
+* BLAS on one thread, by default. OpenBLAS starts a thread per core, and on 2 cores those
+  compete with the planner's worker processes, the campaign's and the other nodes. Measured
+  here (2 cores, load 2.5-4.5 from other jobs; numpy's and SciPy's OpenBLAS; 4-5 runs
+  each, 2 threads vs 1): Traj1 INIT+OPT took 13.6-37.6 s (median 22) vs 13.1-20.3 s
+  (median 18.6), a 400x400 matmul 0.04-0.53 s vs 0.07-0.12 s; small linear algebra
+  (10x10 eigh and solve) and the 1 kHz rollout (compiled C, no BLAS) did not change
+  (0.04-0.11 s either way). Not the "~100x" an older note claimed, but up to 2x on a busy
+  machine, so the limit stays. numpy has loaded OpenBLAS by the time `main()` runs, so
+  `configure()` limits the loaded BLAS libraries with threadpoolctl, and sets
+  `OPENBLAS_NUM_THREADS=1` (unless set) for the processes this one spawns.
 """
 
 from __future__ import annotations
@@ -16,6 +24,16 @@ import os
 
 LOOPBACK = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 DEFAULTS = {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+
+
+def configure() -> None:
+    """This process's environment (DDS on loopback, BLAS threads), first thing in a `main()`."""
+    from threadpoolctl import threadpool_limits
+
+    dds_on_loopback()
+    threads = os.environ.setdefault("OPENBLAS_NUM_THREADS", DEFAULTS["OPENBLAS_NUM_THREADS"])
+    if threads.isdigit() and int(threads) > 0:
+        threadpool_limits(int(threads), user_api="blas")  # the BLAS libraries loaded so far
 
 
 def dds_on_loopback() -> None:

@@ -30,6 +30,7 @@ from panda_sim.mujoco_model import PandaSim
 from sens_controller.execution import RUNNING, ControllerConfig, TorqueController
 from sens_core.control_law import Gains
 from sens_core.dynamics import Dynamics
+from sens_core.environment import configure
 from sens_core.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
 from sens_core.payload import UncertainPayload
 from sens_core.robot import CONTROL_PERIOD_NS, DEFAULT_ROBOT, Robot, robot_names
@@ -614,6 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     parser = build_parser()
     args = parser.parse_args(argv)
     unknown = [c for c in args.cases if c not in CASES]

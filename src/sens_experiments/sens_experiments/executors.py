@@ -23,7 +23,7 @@ from typing import Protocol
 from sens_core.processes import exit_with_parent
 
 CONNECT_TIMEOUT = 5.0  # s, to reach a cluster's address before Ray gets to try (and retry)
-# Environment of every Ray worker: OpenBLAS threads fight with Pinocchio's (see sens_planner).
+# Environment of every Ray worker: BLAS on one thread (see sens_core/environment.py).
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1"}
 _LOOPBACK = {"localhost", "127.0.0.1", "::1"}
 

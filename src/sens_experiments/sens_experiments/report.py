@@ -4,11 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only, no display
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure  # figures for files: no pyplot, no backend to choose
 
 # The paper's simulation figures (brief), mean final position error in m, by case; its OPT
 # minimised the worst case (14), our opt_wc cases.
@@ -106,7 +103,7 @@ def write_report(out: Path, summary: dict, results: dict, tubes: dict) -> None:
 
 
 def _paths_3d(path, cases, results, summary):  # Fig. 3
-    fig = plt.figure(figsize=(4 * len(cases), 4))
+    fig = Figure(figsize=(4 * len(cases), 4))
     target = np.array(summary["spec"]["target"])
     for i, name in enumerate(cases):
         ax = fig.add_subplot(1, len(cases), i + 1, projection="3d")
@@ -121,11 +118,11 @@ def _paths_3d(path, cases, results, summary):  # Fig. 3
         ax.set_zlabel("z [m]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _histograms(path, cases, results):  # Fig. 4 / 7 / 8 / 9
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    fig = Figure(figsize=(10, 3.5))
+    axes = fig.subplots(1, 2)
     for name in cases:
         pos = 1e3 * np.linalg.norm([r.position_error for r in results[name]], axis=1)
         vel = 1e3 * np.linalg.norm([r.velocity_error for r in results[name]], axis=1)
@@ -139,11 +136,11 @@ def _histograms(path, cases, results):  # Fig. 4 / 7 / 8 / 9
         ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_ee_tubes(path, cases, results, tubes):  # Fig. 5
-    fig, axes = plt.subplots(3, len(cases), figsize=(4 * len(cases), 7), sharex=True, squeeze=False)
+    fig = Figure(figsize=(4 * len(cases), 7))
+    axes = fig.subplots(3, len(cases), sharex=True, squeeze=False)
     for j, name in enumerate(cases):
         tb = tubes[name]
         for i, axis in enumerate("xyz"):
@@ -166,11 +163,11 @@ def plot_ee_tubes(path, cases, results, tubes):  # Fig. 5
         axes[-1, j].set_xlabel("t [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_torque_tubes(path, cases, results, tubes, joint):  # Fig. 10
-    fig, axes = plt.subplots(1, len(cases), figsize=(4 * len(cases), 3), squeeze=False)
+    fig = Figure(figsize=(4 * len(cases), 3))
+    axes = fig.subplots(1, len(cases), squeeze=False)
     for j, name in enumerate(cases):
         tb, ax = tubes[name], axes[0, j]
         t = tb["t"][: len(tb["tau_nominal"])]
@@ -185,4 +182,3 @@ def plot_torque_tubes(path, cases, results, tubes, joint):  # Fig. 10
         ax.set_ylabel("N·m")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

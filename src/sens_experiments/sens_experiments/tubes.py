@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from sens_core.control_law import Gains
+from sens_core.environment import configure
 from sens_core.trajectory import Trajectory, TrajectorySpec
 from sens_planner.planner import Evaluation, Planner, PlannerConfig
 from sens_ros.recording import BagError, read_run
@@ -107,6 +108,7 @@ def compare(
 
 
 def main(argv=None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     parser = argparse.ArgumentParser(prog="sens-tubes", description=__doc__.splitlines()[0])
     parser.add_argument("bags", nargs="+", type=Path, help="MCAP files, or folders of them")
     parser.add_argument("--trajectory", type=Path, required=True, help="the executed plan")

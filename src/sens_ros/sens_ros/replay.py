@@ -29,6 +29,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
+from sens_core.environment import configure
 from sens_core.limits import WAIT_S, Range, argument
 
 from .recording import BagError, load_bag
@@ -224,6 +225,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     argv = list(sys.argv if argv is None else argv)
     cli = parser()
     args = cli.parse_args(remove_ros_args(argv)[1:])

@@ -1,0 +1,74 @@
+"""Importing the packages does no work: no environment is set, the core loads no ROS, and
+`configure()` (the entry points' first call) sets the process's defaults.
+
+Each check runs in a fresh interpreter with a clean environment: what this test process
+has imported or set must not hide a side effect.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+PACKAGES = (
+    "sens_core", "sens_ros", "sens_planner", "sens_controller", "panda_sim", "sens_bridge",
+    "sens_bringup", "sens_experiments",
+)  # fmt: skip
+ROS = ("rclpy", "sens_msgs", "std_msgs", "geometry_msgs", "sensor_msgs", "tf2_msgs")
+ROS += ("visualization_msgs", "rosgraph_msgs", "mujoco")
+
+IMPORT_ALL = """
+import importlib, json, os, pkgutil, sys
+before = dict(os.environ)
+loaded = {}
+for pkg in PACKAGES:
+    module = importlib.import_module(pkg)
+    for info in pkgutil.iter_modules(module.__path__):
+        importlib.import_module(f"{pkg}.{info.name}")
+    loaded[pkg] = sorted({name.split(".")[0] for name in sys.modules})
+changed = sorted(k for k in {*before, *os.environ} if before.get(k) != os.environ.get(k))
+print(json.dumps({"changed": changed, "loaded": loaded}))
+"""
+
+
+def _python(code: str, **env) -> str:
+    clean = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MUJOCO_GL")}
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**clean, **env},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout
+
+
+def test_importing_every_module_sets_no_environment_and_the_core_loads_no_ros():
+    result = json.loads(_python(f"PACKAGES = {PACKAGES!r}\n{IMPORT_ALL}"))
+    assert result["changed"] == []
+    core_loaded = set(result["loaded"]["sens_core"])
+    assert not core_loaded & set(ROS), sorted(core_loaded & set(ROS))
+    # sens-render picks MuJoCo's GL back-end before its first import of mujoco: only the
+    # drawing module imports it, and sens-render's main imports that module.
+    render = "import sens_experiments.render, sys; print('mujoco' in sys.modules)"
+    assert _python(render).strip() == "False"
+
+
+def test_configure_limits_blas_threads_and_keeps_dds_on_loopback():
+    code = (
+        "import numpy, os, json\n"
+        "from threadpoolctl import threadpool_info\n"
+        "from sens_core.environment import configure\n"
+        "configure()\n"
+        "blas = [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
+        "print(json.dumps([blas, os.environ['OPENBLAS_NUM_THREADS'],\n"
+        "                  os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']]))\n"
+    )
+    blas, threads, discovery = json.loads(_python(code, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET"))
+    assert blas and set(blas) == {1}
+    assert (threads, discovery) == ("1", "LOCALHOST")
+    blas, threads, _ = json.loads(_python(code, OPENBLAS_NUM_THREADS="2"))
+    assert set(blas) == {2} and threads == "2"  # a value given is kept
