@@ -32,7 +32,7 @@ import pinocchio as pin
 
 from sens_core.closed_loop import ClosedLoop
 from sens_core.compiled import compiled
-from sens_core.control_law import REF_DIM, TASK_DIM, Gains
+from sens_core.control_law import REF_DIM, TASK_DIM, ControlLaw, Gains
 from sens_core.dynamics import Dynamics
 from sens_core.payload import NOMINAL, check_physical
 from sens_core.robot import CONTROL_PERIOD_S
@@ -114,7 +114,7 @@ class TorqueController:
         self.config = config or ControllerConfig()
         self.dynamics = dynamics or Dynamics()
         self.loop = loop = ClosedLoop(self.dynamics, self.config.control_period)
-        self.law = loop.law.function  # the one control law, built once
+        self.law = ControlLaw(self.dynamics).function  # the one control law (6)-(7)
         # One call per state: the law's Function applied symbolically (same expression graph)
         # and the closed loop's EE state X = [r_e, v_e], compiled to C (cached on disk): at
         # 1 kHz the interpreted graph would take most of the period.

@@ -1,7 +1,9 @@
 """The task-space torque law (6) with integral action (7), written once.
 
-The planner differentiates it (closed-loop sensitivity) and the controller node evaluates
-it at 1 kHz: both call `ControlLaw.function`. It is always evaluated at the nominal payload
+Its one source is `ControlLaw.torque_sx`. The controller node (process `controller_node`)
+evaluates it at 1 kHz as `ControlLaw(dynamics).function`, compiled to C; the planner's
+closed loop (`closed_loop.ClosedLoop`) builds its step from the same expressions and
+differentiates it (closed-loop sensitivity). It is always evaluated at the nominal payload
 p_c (an input), never at the true one.
 
 Task s = (r_e, φ_e): EE position (base frame) and rotation vector φ_e = log3(R_refᵀ R_e)
