@@ -1,7 +1,6 @@
 """The in-process campaign: runs equal the planner's closed loop, and the report is written."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -12,13 +11,12 @@ from rosbags.highlevel import AnyReader
 from sens_core.closed_loop import ClosedLoop
 from sens_core.control_law import Gains
 from sens_core.payload import UncertainPayload
+from sens_core.robot import resolve_recorded_urdf
 from sens_core.trajectory import Trajectory
 from sens_experiments.campaign import CASES, build_parser, run_campaign, simulate_run
 from sens_experiments.tubes import compare
 from sens_experiments.tubes import main as tubes_main
 from sens_ros.recording import read_run
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(
@@ -144,7 +142,7 @@ def _outside_final_error(bag) -> float:
         return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec - t0
 
     _, msg = min(states, key=lambda s: abs(stamp(s[1]) - tbar_ns))
-    model = pin.buildModelFromUrdf(str(REPO / meta["urdf"]))
+    model = pin.buildModelFromUrdf(str(resolve_recorded_urdf(meta["urdf"])))
     data = model.createData()
     pin.framesForwardKinematics(model, data, np.asarray(msg.position))
     ee = data.oMf[model.getFrameId(meta["ee_frame"])].translation

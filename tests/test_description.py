@@ -3,6 +3,7 @@ and geometry removed."""
 
 import xml.etree.ElementTree as ET
 from importlib.metadata import distribution
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -14,8 +15,11 @@ from sens_core.robot import (
     URDF_PATH,
     Robot,
     mesh_package_share,
+    resolve_recorded_urdf,
     robot_names,
 )
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def upstream_urdf():
@@ -93,3 +97,17 @@ def test_every_robot_entry_loads():
         assert not root.findall(".//visual") and not root.findall(".//collision")
     with pytest.raises(ValueError, match="robot must be one of"):
         Robot("ur5")
+
+
+@pytest.mark.parametrize("name", robot_names())
+def test_recorded_urdf_paths_resolve_also_from_the_layout_before_the_split(name):
+    """Bags record the URDF as a path in the source tree; those recorded before the package
+    split (`src/sens_planner/sens_planner/description/`) still name the same file."""
+    robot = Robot(name)
+    new = robot.urdf_repo_path
+    assert (REPO / new).resolve() == robot.urdf_path == resolve_recorded_urdf(new)
+    old = f"src/sens_planner/sens_planner/description/{robot.urdf_path.name}"
+    assert resolve_recorded_urdf(old) == robot.urdf_path
+    for wrong in (f"src/elsewhere/{robot.urdf_path.name}", old.replace(".urdf", ".sdf"), ""):
+        with pytest.raises(ValueError, match="is not a URDF"):
+            resolve_recorded_urdf(wrong)

@@ -24,6 +24,8 @@ import pinocchio as pin
 
 DESCRIPTION_DIR = Path(__file__).resolve().parent / "description"
 DESCRIPTION_REPO_DIR = "src/sens_core/sens_core/description"  # in the source tree
+# Where recordings made before the package split name the URDFs (their metadata's `urdf`).
+OLD_DESCRIPTION_REPO_DIRS = ("src/sens_planner/sens_planner/description",)
 DEFAULT_ROBOT = "panda"
 GRAVITY = np.array([0.0, 0.0, -9.81])
 # The Franka control interface's cycle (1 kHz): the control law's period, the simulator's
@@ -185,6 +187,17 @@ class Robot:
                 f"[{self.q_min[j]:.4f}, {self.q_max[j]:.4f}]"
             )
         return q
+
+
+def resolve_recorded_urdf(path: str) -> Path:
+    """The URDF file a recording's `urdf` (a path in the source tree) names, also as recorded
+    before the package split (`src/sens_planner/...`): the description file of that name."""
+    for prefix in (DESCRIPTION_REPO_DIR, *OLD_DESCRIPTION_REPO_DIRS):
+        if path.startswith(f"{prefix}/"):
+            name = path[len(prefix) + 1 :]
+            if "/" not in name and (DESCRIPTION_DIR / name).is_file():
+                return DESCRIPTION_DIR / name
+    raise ValueError(f"{path!r} is not a URDF of {DESCRIPTION_REPO_DIR}/ (or of an older layout)")
 
 
 @lru_cache
