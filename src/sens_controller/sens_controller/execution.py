@@ -30,13 +30,13 @@ import casadi as cs
 import numpy as np
 import pinocchio as pin
 
-from sens_planner.closed_loop import ClosedLoop
-from sens_planner.compiled import compiled
-from sens_planner.control_law import REF_DIM, TASK_DIM, Gains
-from sens_planner.dynamics import Dynamics
-from sens_planner.payload import NOMINAL, check_physical
-from sens_planner.robot import CONTROL_PERIOD_S
-from sens_planner.trajectory import Trajectory
+from sens_core.closed_loop import ClosedLoop
+from sens_core.compiled import compiled
+from sens_core.control_law import REF_DIM, TASK_DIM, ControlLaw, Gains
+from sens_core.dynamics import Dynamics
+from sens_core.payload import NOMINAL, check_physical
+from sens_core.robot import CONTROL_PERIOD_S
+from sens_core.trajectory import Trajectory
 
 RUNNING, SUCCEEDED, ABORTED, CANCELED = "running", "succeeded", "aborted", "canceled"
 _ON_GRID_S = 1e-9  # a reference time this close to k·control_period uses the precomputed row
@@ -114,7 +114,7 @@ class TorqueController:
         self.config = config or ControllerConfig()
         self.dynamics = dynamics or Dynamics()
         self.loop = loop = ClosedLoop(self.dynamics, self.config.control_period)
-        self.law = loop.law.function  # the one control law, built once
+        self.law = ControlLaw(self.dynamics).function  # the one control law (6)-(7)
         # One call per state: the law's Function applied symbolically (same expression graph)
         # and the closed loop's EE state X = [r_e, v_e], compiled to C (cached on disk): at
         # 1 kHz the interpreted graph would take most of the period.

@@ -24,8 +24,8 @@ import numpy as np
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray
 
-from sens_planner import bringup
-from sens_planner.environment import child_env
+from sens_bringup import bringup
+from sens_core.environment import child_env
 
 from .ros_campaign import COMMAND_TOPIC, EE_TOPIC, CampaignClient, StackError
 
@@ -43,7 +43,7 @@ def start_franky_sim(log_dir: Path, extra=(), tries: int = 10) -> tuple[subproce
     address ends it: another is tried); (process, address) once it serves."""
     for n in random.SystemRandom().sample(range(20, 250), tries):
         host, log_path = f"127.0.0.{n}", log_dir / f"fr3_sim_{n}.log"
-        cmd = [sys.executable, "-m", "panda_sim.fr3_sim", "--hostname", host, *extra]
+        cmd = [sys.executable, "-m", "sens_bridge.fr3_sim", "--hostname", host, *extra]
         with open(log_path, "w") as log:
             proc = subprocess.Popen(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 30.0
@@ -149,7 +149,7 @@ class Fr3Client(CampaignClient):
 
     def _stop_plant(self) -> None:
         """Bridge first (zero torque, then it disconnects), then the simulator."""
-        from sens_planner.processes import stop
+        from sens_core.processes import stop
 
         if self.plant:
             sim, bridge = self.plant

@@ -26,12 +26,12 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 
-from sens_planner.limits import N_SAMPLES, SEED, Range, argument
-from sens_planner.payload import NOMINAL
-from sens_planner.robot import Robot
-
-from .mujoco_model import principal_inertia
-from .stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
+from panda_sim.mujoco_model import principal_inertia
+from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
+from sens_core.environment import configure
+from sens_core.limits import N_SAMPLES, SEED, Range, argument
+from sens_core.payload import NOMINAL
+from sens_core.robot import Robot
 
 HAND_BODY = "robot0_hand"  # franky-sim's name for its first robot's hand (= fr3_hand)
 HAND_FRAME = "fr3_hand"
@@ -70,6 +70,7 @@ def _interrupt(*_):
 
 
 def main(argv=None) -> int:
+    configure()  # the process's environment first (sens_core.environment)
     parser = argparse.ArgumentParser(prog="sens-fr3-sim", description=__doc__.splitlines()[0])
     parser.add_argument("--hostname", help="loopback address to serve on (127.0.0.N)")
     which = parser.add_mutually_exclusive_group()
