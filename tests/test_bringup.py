@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import argparse
 import ast
 import os
 import py_compile
@@ -226,27 +227,38 @@ def test_command_lines_of_an_fr3():
 
 
 # ---- the launch file -------------------------------------------------------------------------
-def _launched_nodes(path: Path) -> set[tuple[str, str, str]]:
-    """(package, executable, name) of every `Node(...)` call in the launch file."""
-    found = set()
-    for call in ast.walk(ast.parse(path.read_text())):
-        if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "Node":
-            kw = {k.arg: k.value.value for k in call.keywords if isinstance(k.value, ast.Constant)}
-            found.add((kw["package"], kw["executable"], kw["name"]))
-    return found
-
-
-def test_launch_file_compiles_and_matches_bringup(tmp_path):
+def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
+    """The launch file builds its nodes from bringup's table and parameters (no launch
+    package here: its one Node(...) call is read, and the shared helpers are checked)."""
     py_compile.compile(str(LAUNCH), cfile=str(tmp_path / "launch.pyc"), doraise=True)
-    assert _launched_nodes(LAUNCH) == set(bringup.NODES.values())
+    tree = ast.parse(LAUNCH.read_text())
+    calls = [c for c in ast.walk(tree) if isinstance(c, ast.Call)]
+    node_calls = [c for c in calls if getattr(c.func, "id", None) == "Node"]
+    assert len(node_calls) == 1  # one declaration, for every role
+    names = {n.id for n in ast.walk(node_calls[0]) if isinstance(n, ast.Name)}
+    assert {"package", "executable", "name", "params", "role"} <= names
+    used = {getattr(c.func, "id", None) for c in calls}
+    assert {"node_parameters", "stack_roles"} <= used
     sections = set(yaml.safe_load(PARAMS.read_text()))
     assert sections == {name for _, _, name in bringup.NODES.values()}
-    text = LAUNCH.read_text()
-    for robot in bringup.ROBOT_NODE:  # the same robot choices and backends
-        assert f'"{robot}"' in text
-    assert "bridge_backend(plant, robot)" in text  # the backends of sens-bringup
+    for robot in bringup.ROBOT_NODE:  # the same plant choices
+        assert f'"{robot}"' in LAUNCH.read_text()
+    # What both set over the file, per plant and arm.
+    args = argparse.Namespace(
+        robot="fr3", plant="real", mode="lockstep", robot_ip="10.0.0.2", enable_torque_control=True
+    )
+    assert bringup.stack_roles("real") == ("bridge", "controller", "planner")
+    assert bringup.node_parameters("bridge", args) == {
+        "robot": "fr3",
+        "backend": "fr3",
+        "robot_ip": "10.0.0.2",
+        "enable_torque_control": True,
+    }
+    assert bringup.node_overrides("bridge", args)[-2:] == ["-p", "enable_torque_control:=true"]
+    sim = argparse.Namespace(robot="panda", plant="sim", mode="realtime")
+    assert bringup.node_parameters("sim", sim) == {"robot": "panda", "mode": "realtime"}
+    assert bringup.node_parameters("planner", sim) == {"robot": "panda"}
     assert bringup.bridge_backend("real", "panda") == "panda_py"
-    assert bringup.bridge_backend("real", "fr3") == "fr3"
     assert bringup.bridge_backend("fake", "fr3") == "fake"
 
 

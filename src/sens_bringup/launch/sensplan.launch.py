@@ -14,13 +14,15 @@ bridge runs in real time). In realtime sim mode call /panda_sim/reset once the c
 (the arm falls until then); sens-bringup does that itself.
 """
 
+from argparse import Namespace
+
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from sens_bringup.bringup import bridge_backend
+from sens_bringup.bringup import NODES, node_parameters, stack_roles
 from sens_core.robot import DEFAULT_ROBOT, robot_names
 
 PLANTS = ["sim", "real", "fake"]
@@ -33,54 +35,29 @@ def arm_and_plant(context) -> tuple[str, str]:
 
 
 def nodes(context):
-    """The robot node (sim_node or franka_bridge_node, with the overrides the launch arguments
-    ask for), controller_node and planner_node, each with robot:= the arm."""
+    """The robot node (sim_node or franka_bridge_node), controller_node and planner_node,
+    each with the parameter file and what sens-bringup sets over it (`node_parameters`)."""
     robot, plant = arm_and_plant(context)
+    args = Namespace(
+        robot=robot,
+        plant=plant,
+        mode=LaunchConfiguration("mode").perform(context),
+        robot_ip=LaunchConfiguration("robot_ip").perform(context),
+        enable_torque_control=(
+            LaunchConfiguration("enable_torque_control").perform(context).lower() == "true"
+        ),
+    )
     params = LaunchConfiguration("params_file").perform(context)
-    common = {"robot": robot}
-    stack = [
-        Node(
-            package="sens_controller",
-            executable="controller_node",
-            name="sens_controller",
-            parameters=[params, common],
-            output="screen",
-        ),
-        Node(
-            package="sens_planner",
-            executable="planner_node",
-            name="sens_planner",
-            parameters=[params, common],
-            output="screen",
-        ),
-    ]
-    if plant == "sim":
-        mode = LaunchConfiguration("mode").perform(context)
-        return [
-            Node(
-                package="panda_sim",
-                executable="sim_node",
-                name="panda_sim",
-                parameters=[params, {**common, "mode": mode}],
-                output="screen",
-            ),
-            *stack,
-        ]
-    overrides = {**common, "backend": bridge_backend(plant, robot)}
-    robot_ip = LaunchConfiguration("robot_ip").perform(context)
-    if robot_ip:
-        overrides["robot_ip"] = robot_ip
-    if LaunchConfiguration("enable_torque_control").perform(context).lower() == "true":
-        overrides["enable_torque_control"] = True
     return [
         Node(
-            package="sens_bridge",
-            executable="franka_bridge_node",
-            name="franka_bridge",
-            parameters=[params, overrides],
+            package=package,
+            executable=executable,
+            name=name,
+            parameters=[params, node_parameters(role, args)],
             output="screen",
-        ),
-        *stack,
+        )
+        for role in stack_roles(plant)
+        for package, executable, name in [NODES[role]]
     ]
 
 

@@ -159,24 +159,41 @@ def bridge_backend(plant: str, robot: str) -> str:
     return Robot(robot).bridge_backend if plant == "real" else "fake"
 
 
-def node_overrides(role: str, args) -> list[str]:
-    """`-p name:=value` arguments of one node from the command line."""
-    extra = ["-p", f"robot:={args.robot}"]
+def node_parameters(role: str, args) -> dict:
+    """The parameters of one node that the command line (or the launch arguments) sets over
+    the parameter file: the arm always; the sim's mode; the bridge's backend, and its address
+    and torque enable when given."""
+    values: dict = {"robot": args.robot}
     if role == "sim":
-        return extra + ["-p", f"mode:={args.mode}"]
+        values["mode"] = args.mode
     if role == "bridge":
-        extra += ["-p", f"backend:={bridge_backend(args.plant, args.robot)}"]
+        values["backend"] = bridge_backend(args.plant, args.robot)
         if args.robot_ip:
-            extra += ["-p", f"robot_ip:={args.robot_ip}"]
+            values["robot_ip"] = args.robot_ip
         if args.enable_torque_control:
-            extra += ["-p", "enable_torque_control:=true"]
-    return extra
+            values["enable_torque_control"] = True
+    return values
+
+
+def node_overrides(role: str, args) -> list[str]:
+    """node_parameters as `-p name:=value` arguments."""
+    text = {True: "true", False: "false"}
+    return [
+        arg
+        for name, value in node_parameters(role, args).items()
+        for arg in ("-p", f"{name}:={text.get(value, value)}")
+    ]
+
+
+def stack_roles(plant: str) -> tuple[str, str, str]:
+    """The roles of the stack for `plant`, robot node first."""
+    return ROBOT_NODE[plant], "controller", "planner"
 
 
 def stack(args, search: list[Path]) -> list[Child]:
     """The children to start, robot node first."""
     children = []
-    for role in (ROBOT_NODE[args.plant], "controller", "planner"):
+    for role in stack_roles(args.plant):
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
         argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
