@@ -85,6 +85,13 @@ def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
     states = topics["/joint_states"]
     assert states["stamp_ns"][0] == 0 and np.allclose(states["position"][0], traj.start_joints)
     assert np.all(np.diff(states["stamp_ns"]) >= 0)  # nothing of the previous run
+    # Log time is sim time: a state's own stamp; for the controller's answers the stamp of
+    # the latest state taken (the one answered, or a later one: the recorder takes what is
+    # waiting topic by topic), never before the state answered nor after the last one.
+    assert np.array_equal(states["log_time_ns"], states["stamp_ns"])
+    ee_log = topics["/sens_controller/ee_state"]["log_time_ns"]
+    assert np.all(ee_log >= np.round(ee[:, 0] * 1e9)) and np.all(np.diff(ee_log) >= 0)
+    assert ee_log[-1] <= states["stamp_ns"][-1]
     # ... and the robot for viewers: /tf of the recorded states at 100 Hz, the latched ones.
     tf = topics["/tf"]["messages"]
     assert len(tf) == (states["stamp_ns"][-1] - states["stamp_ns"][0]) // 10_000_000 + 1

@@ -101,8 +101,8 @@ class CampaignClient:
             RUN_TOPICS.items(),
             "sens_campaign_recorder",
             keep=(EE_TOPIC, COMMAND_TOPIC, STATE_TOPIC),
+            clock_topic=STATE_TOPIC if sim_time else None,  # log time: sim time, or wall
             **quiet,
-            parameter_overrides=[Parameter("use_sim_time", value=sim_time)],
         )
         self.recorder.pause()
         self.executor = SingleThreadedExecutor(context=self.context)

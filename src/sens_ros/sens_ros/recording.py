@@ -476,6 +476,14 @@ def write_run(
     return Path(path)
 
 
+def header_stamp_ns(data: bytes) -> int:
+    """The stamp (ns) of a serialized message whose first field is a std_msgs/Header: after
+    the 4-byte CDR encapsulation, int32 sec and uint32 nanosec, in the byte order it names."""
+    order = "<" if data[1] & 1 else ">"
+    sec, nanosec = struct.unpack_from(f"{order}iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
 class TopicRecorder(Node):
     """A node that writes every message of `topics` [(name, message class)] to `bag`.
 
@@ -491,6 +499,11 @@ class TopicRecorder(Node):
     dropped), and the raw messages of the `keep` topics are in `kept[topic]`, their
     publishers' source timestamps (ns) in `kept_sent[topic]`. A write that
     fails (BagError) stops the recording into that bag and is kept in `error`.
+
+    `clock_topic` (a recorded topic with a std_msgs/Header first, e.g. the sim's
+    /joint_states): log time = the stamp of its latest message instead of the node's clock.
+    A lockstep sim's states carry its time, so this is sim time without use_sim_time's /clock
+    subscription, one 1 kHz callback fewer for a recorder that takes one message per wait.
     """
 
     def __init__(
@@ -499,10 +512,13 @@ class TopicRecorder(Node):
         topics,
         node_name: str = "sens_recorder",
         keep=(),
+        clock_topic: str | None = None,
         **node_kwargs,
     ):
         super().__init__(node_name, **node_kwargs)
         self.bag, self.active, self.since_ns = bag, True, 0
+        self.clock_topic = None if clock_topic is None else self.resolve_topic_name(clock_topic)
+        self.clock_ns = 0  # the latest stamp on clock_topic
         self.error: BagError | None = None  # the write that failed, if one did
         self.counts: dict[str, int] = {}
         self.kept = {self.resolve_topic_name(t): [] for t in keep}
@@ -526,6 +542,8 @@ class TopicRecorder(Node):
         self.bag, self.active = None, False
 
     def _on_message(self, topic: str, type_: str, data: bytes, info: dict) -> None:
+        if topic == self.clock_topic:
+            self.clock_ns = header_stamp_ns(data)
         if not self.active or info["source_timestamp"] < self.since_ns:
             return
         if topic in self.kept:
@@ -537,7 +555,9 @@ class TopicRecorder(Node):
             if self.counts[topic] == 0:
                 offers = [e.qos_profile for e in self.get_publishers_info_by_topic(topic)]
                 self.bag.add_topic(topic, type_, offers or [LIVE_OFFER])
-            now_ns = self.get_clock().now().nanoseconds
+            now_ns = (
+                self.get_clock().now().nanoseconds if self.clock_topic is None else self.clock_ns
+            )
             self.bag.write_serialized(topic, type_, data, now_ns, info["source_timestamp"])
         except BagError as err:  # a full disk: the owner reads `error`; the node lives on
             self.error, self.bag = err, None
