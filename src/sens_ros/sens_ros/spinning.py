@@ -15,6 +15,7 @@ to a tenth of a millisecond here: each wake-up through the executor comes 0.1-0.
 from __future__ import annotations
 
 import gc
+import itertools
 import os
 import signal
 import time
@@ -30,6 +31,7 @@ from rclpy.signals import SignalHandlerOptions
 # Before a deadline, events are waited for until this much is left (spin_once returns up to
 # ~0.3 ms after its timeout on this VM), then the clock is polled.
 POLL_BEFORE_DEADLINE_S = 3.5e-4
+OK_EVERY = 100
 FINISH_S = 1.0  # after a stop, at most this long for a node's pending answers
 PRIORITY_PARAMETER = "thread_priority"
 PRIORITY_HELP = (
@@ -102,7 +104,11 @@ def _spin(executor, node: Node, stop: list) -> None:
     next_deadline = getattr(node, "next_deadline", lambda: None)
     spun = True  # events were taken since the last deadline (at least once per deadline,
     # so a node that falls behind still gets its commands, services and shutdown)
-    while rclpy.ok() and not stop:
+    # rclpy.ok() (a lock and a call into C++) took 5 % of the controller's time at one pass
+    # per message; a shutdown from outside the stop flag is rare: every OK_EVERY-th pass.
+    for passes in itertools.count():
+        if stop or (passes % OK_EVERY == 0 and not rclpy.ok()):
+            break
         due = next_deadline()
         if due is None:
             executor.spin_once(timeout_sec=0.05)
