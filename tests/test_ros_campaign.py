@@ -14,12 +14,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from rclpy.serialization import deserialize_message
 from ros_harness import claim_domains, node_env, processes
+from std_msgs.msg import Float64MultiArray
 
 from sens_core.payload import UncertainPayload
 from sens_core.trajectory import Trajectory
 from sens_experiments.campaign import CASES, simulate_run
-from sens_ros.recording import read_run
+from sens_ros.messages import effort_command_stamp
+from sens_ros.recording import load_bag, read_run
 
 SENS_CAMPAIGN = Path(sys.prefix) / "bin" / "sens-campaign"
 RUNS = 2
@@ -80,17 +83,27 @@ def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
     topics = bag["topics"]
     ee = topics["/sens_controller/ee_state"]["data"]
     steps = round(traj.duration / 1e-3) + 1
-    assert len(ee) == len(topics["/effort_commands"]["data"]) == steps
+    # One command per state; under load the sim re-offers a state that waited 100 ms and
+    # the controller sends its command again, which the bag keeps (the same stamp label).
+    recorded = load_bag(out / "init_i" / "run_001.mcap")
+    (commands,) = [k for k, c in recorded.channels.items() if c.topic == "/effort_commands"]
+    answered = [
+        effort_command_stamp(deserialize_message(m.data, Float64MultiArray))
+        for m in recorded.messages
+        if m.channel_id == commands
+    ]
+    assert len(ee) == len(set(answered)) == steps and answered == sorted(answered)
     assert np.allclose(ee[:, 0], np.arange(steps) * 1e-3)
     states = topics["/joint_states"]
     assert states["stamp_ns"][0] == 0 and np.allclose(states["position"][0], traj.start_joints)
     assert np.all(np.diff(states["stamp_ns"]) >= 0)  # nothing of the previous run
     # Log time is sim time: a state's own stamp; for the controller's answers the stamp of
-    # the latest state taken (the one answered, or a later one: the recorder takes what is
-    # waiting topic by topic), never before the state answered nor after the last one.
+    # the latest state the recorder took, which is a step or so off the state answered (it
+    # takes what waits topic by topic): within 100 ms of it, not wall time.
     assert np.array_equal(states["log_time_ns"], states["stamp_ns"])
     ee_log = topics["/sens_controller/ee_state"]["log_time_ns"]
-    assert np.all(ee_log >= np.round(ee[:, 0] * 1e9)) and np.all(np.diff(ee_log) >= 0)
+    assert np.all(np.abs(ee_log - np.round(ee[:, 0] * 1e9)) <= 100_000_000)
+    assert np.all(np.diff(ee_log) >= 0)
     assert ee_log[-1] <= states["stamp_ns"][-1]
     # ... and the robot for viewers: /tf of the recorded states at 100 Hz, the latched ones.
     tf = topics["/tf"]["messages"]

@@ -34,7 +34,7 @@ from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT
 from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.action import ExecuteTrajectory
 from sens_msgs.srv import PlanTrajectory, SetPayload
-from sens_ros.messages import trajectory_from_msg, trajectory_to_msg
+from sens_ros.messages import effort_command_stamp, trajectory_from_msg, trajectory_to_msg
 from sens_ros.recording import (
     RUN_TOPICS,
     BagWriter,
@@ -271,14 +271,22 @@ class CampaignClient:
         """The run's EE states and torques, once all `expected` of each have arrived; lost
         when none has come for `timeout` s. A busy recorder may lag seconds behind, and a
         sample its transport dropped comes again only after the writer's next heartbeat
-        (Fast DDS: every 3 s), holding back all that follow."""
-        kept = self.recorder.kept
+        (Fast DDS: every 3 s), holding back all that follow. A command the controller sent
+        again for a re-offered state (same stamp; the sim ignored it) counts once."""
+        kept, torques, parsed = self.recorder.kept, {}, 0
         deadline, seen = time.monotonic() + timeout, -1
-        while (have := min(len(kept[EE_TOPIC]), len(kept[COMMAND_TOPIC]))) < expected:
+        while True:
+            for data in kept[COMMAND_TOPIC][parsed:]:
+                msg = deserialize_message(data, Float64MultiArray)
+                torques.setdefault(effort_command_stamp(msg), msg.data)
+                parsed += 1
+            have = min(len(kept[EE_TOPIC]), len(torques))
+            if have >= expected:
+                break
             if have > seen:
                 deadline, seen = time.monotonic() + timeout, have
             elif time.monotonic() > deadline:
                 counts = {t: len(m) for t, m in kept.items()}
                 raise RunFailed(f"lost messages: {counts}, expected {expected} of each")
             self.executor.spin_once(timeout_sec=0.01)
-        return self._rows(EE_TOPIC), self._rows(COMMAND_TOPIC)
+        return self._rows(EE_TOPIC), np.array([torques[s] for s in sorted(torques)], float)
