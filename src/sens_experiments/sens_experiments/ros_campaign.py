@@ -87,6 +87,7 @@ class CampaignClient:
     """The campaign's ROS side: service, action and parameter clients and the recorder."""
 
     HOLD_WHEN_IDLE = False  # the lockstep sim stands still between runs
+    PATH = "ros"  # the bags' `path`
 
     def __init__(self, ready_timeout: float = 30.0, sim_time: bool = True):
         self.context = rclpy.Context()
@@ -230,8 +231,6 @@ class CampaignClient:
         if not result.success:
             raise RunFailed(result.message)
         return result, ee, tau
-
-    PATH = "ros"  # the bags' `path`
 
     def _prepare(self, traj: Trajectory, sample: int, payload) -> None:
         """The sim carries `payload` and stands at the start joints, at sim time 0."""
