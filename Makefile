@@ -27,6 +27,8 @@ $(VENV)/.msgs: $(VENV)/.deps tools/build_msgs.py $(shell find src/sens_msgs tool
 	@touch $@
 
 $(VENV)/.packages: $(VENV)/.msgs $(foreach p,$(PKGS),src/$(p)/setup.py src/$(p)/setup.cfg)
+	@# Executables a package no longer has (an older layout's) must not shadow the new ones.
+	@rm -rf $(foreach p,$(PKGS),$(VENV)/lib/$(p)) && find $(BIN) -xtype l -delete
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps \
 		--no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
 	@# setup.cfg puts executables in lib/<package>/, where `ros2 run` looks; put them on PATH too.

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sens_core.closed_loop import ClosedLoop
 from sens_core.dynamics import Dynamics
 from sens_core.payload import UncertainPayload
 from sens_core.robot import Robot
@@ -19,6 +20,12 @@ def robot() -> Robot:
 @pytest.fixture(scope="session")
 def dynamics(robot) -> Dynamics:
     return Dynamics(robot)
+
+
+@pytest.fixture(scope="session")
+def closed_loop(dynamics) -> ClosedLoop:
+    """The 1 kHz closed loop; `closed_loop.at_step(dt)` shares its built Functions."""
+    return ClosedLoop(dynamics)
 
 
 @pytest.fixture(scope="session")
@@ -44,7 +51,7 @@ def recorded_campaign(tmp_path_factory) -> Path:
         (out / name).mkdir()
         for i, p in enumerate(samples):
             bag = out / name / f"run_{i:03d}.mcap"
-            simulate_run(case, traj, i, p, bag, 0, tube_markers(tubes, traj.spec))
+            simulate_run(case, traj, i, p, bag, 0, tube_markers(tubes, traj))
     (out / "report.md").write_text("# a campaign report\n")
     return out
 

@@ -8,7 +8,6 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
-from sens_core.closed_loop import ClosedLoop
 from sens_core.control_law import Gains
 from sens_core.payload import UncertainPayload
 from sens_core.robot import resolve_recorded_urdf
@@ -20,7 +19,7 @@ from sens_ros.recording import read_run
 
 
 def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(
-    dynamics, tmp_path, capsys
+    closed_loop, tmp_path, capsys
 ):
     args = build_parser().parse_args(
         ["--cases", "init", "--runs", "3", "--workers", "1", "--out", str(tmp_path)]
@@ -29,7 +28,7 @@ def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(
     (case,) = summary["cases"]
     traj = Trajectory.load(tmp_path / "init.traj.json")
     samples = UncertainPayload().sample(3, np.random.default_rng(0))
-    loop = ClosedLoop(dynamics)
+    loop = closed_loop
     refs = traj.references(loop.dt)
     x0 = np.r_[traj.start_joints, np.zeros(loop.nx - loop.nq)]
     errors = []

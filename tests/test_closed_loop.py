@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from panda_sim.mujoco_model import PandaSim
-from sens_core.closed_loop import ClosedLoop
+from sens_core.closed_loop import ClosedLoop, _pipelined
 from sens_core.control_law import Gains
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import Trajectory, TrajectorySpec
@@ -17,8 +17,9 @@ DT = 1e-3
 
 
 @pytest.fixture(scope="module")
-def loop(dynamics):
-    return ClosedLoop(dynamics, DT)
+def loop(closed_loop):
+    assert closed_loop.dt == DT
+    return closed_loop
 
 
 def make_trajectory(dynamics, offset=(0.1, 0.25, -0.15), duration=2.2, segments=4):
@@ -58,9 +59,8 @@ def test_law_linearizes_the_task_exactly(dynamics, loop, uncertain_payload, rng,
 
 
 @pytest.mark.parametrize("integral", [False, True])
-def test_sensitivity_equals_finite_differences(dynamics, uncertain_payload, integral):
+def test_sensitivity_equals_finite_differences(dynamics, loop, uncertain_payload, integral):
     """Π and Θ of the nominal run equal central differences of perturbed runs of the same loop."""
-    loop = ClosedLoop(dynamics, DT)
     traj = make_trajectory(dynamics, duration=0.6)
     refs = traj.references(DT)
     gains = Gains.paper(integral).vector()
@@ -120,9 +120,11 @@ def test_mujoco_runs_the_planners_closed_loop(
         assert np.linalg.norm(actual - predicted) <= 0.05 * np.linalg.norm(actual)
 
 
-def test_direction_step_is_one_column_of_the_sensitivity(dynamics, uncertain_payload, rng):
+def test_direction_step_is_one_column_of_the_sensitivity(
+    dynamics, closed_loop, uncertain_payload, rng
+):
     """Π b from the one-direction recursion equals the full Π times b (and ᵡΠ b likewise)."""
-    loop = ClosedLoop(dynamics, 5e-3)
+    loop = closed_loop.at_step(5e-3)
     traj = make_trajectory(dynamics, duration=0.6)
     refs = traj.references(loop.dt)
     gains = Gains.paper(True).vector()
@@ -142,10 +144,9 @@ def test_direction_step_is_one_column_of_the_sensitivity(dynamics, uncertain_pay
     assert np.linalg.norm(Xpi - expected) <= 1e-10 * np.linalg.norm(expected)
 
 
-def test_simulate_equals_casadis_own_rollout(dynamics, uncertain_payload):
+def test_simulate_equals_casadis_own_rollout(dynamics, loop, uncertain_payload):
     """simulate's three C passes (nominal states, SIMD-batched Jacobians on two threads, Π
     recursion) give what CasADi's mapaccum of the compiled sensitivity step gives."""
-    loop = ClosedLoop(dynamics, DT)
     traj = make_trajectory(dynamics, duration=0.3, segments=2)
     refs = traj.references(DT)
     gains = Gains.paper(True).vector()
@@ -196,3 +197,43 @@ def test_batch_evaluates_every_operation_like_the_scalar_code(rng):
         assert np.array_equal(out[1][k], jac.ravel(order="F"))
     with pytest.raises(NotImplementedError, match="casadi_fabs"):
         Batch(cs.Function("batch_refused", [x], [cs.fabs(x)]), quiet=True)
+
+
+def test_at_step_shares_the_functions_and_runs_at_its_own_step(dynamics, loop, uncertain_payload):
+    """A loop at another dt reuses what was built (no ~1 s rebuild) and steps by its own dt:
+    the same as a loop built at that dt from scratch."""
+    coarse = loop.at_step(5e-3)
+    assert (coarse.dt, loop.dt) == (5e-3, DT)
+    assert coarse.step is loop.step and coarse.law is loop.law
+    traj = make_trajectory(dynamics, duration=0.4, segments=2)
+    refs = traj.references(coarse.dt)
+    p_c = uncertain_payload.nominal
+    args = (x0_of(loop, READY_JOINTS), refs, traj.reference_orientation, p_c)
+    heavy = p_c * np.r_[1.2, np.ones(9)]
+    shared = coarse.simulate(*args, Gains.paper().vector(), p=heavy)
+    fresh = ClosedLoop(dynamics, 5e-3).simulate(*args, Gains.paper().vector(), p=heavy)
+    np.testing.assert_array_equal(shared.x, fresh.x)
+    np.testing.assert_allclose(shared.t[-1], (len(refs)) * 5e-3)
+
+
+def test_a_failing_pass_stops_both_threads_of_the_pipeline():
+    """An error in any pass of any chunk reaches the caller, from whichever thread ran it."""
+    for failing in range(3):
+        for chunk in (0, 3):
+            calls = []
+
+            def pass_(i, c, failing=failing, chunk=chunk, calls=calls):
+                if (i, c) == (failing, chunk):
+                    raise RuntimeError(f"pass {i} chunk {c}")
+                calls.append((i, c))
+
+            with pytest.raises(RuntimeError, match=f"pass {failing} chunk {chunk}"):
+                _pipelined(6, *(lambda c, i=i: pass_(i, c) for i in range(3)))
+            assert (failing, chunk) not in calls and len(calls) < 18
+    order = []
+    _pipelined(6, *(lambda c, i=i: order.append((i, c)) for i in range(3)))
+    assert sorted(order) == [(i, c) for i in range(3) for c in range(6)]
+    at = order.index  # nominal(c) -> jacobians(c) -> recursion(c); the sequential passes in c
+    for c in range(6):
+        assert at((0, c)) < at((1, c)) < at((2, c))
+        assert c == 0 or (at((0, c - 1)) < at((0, c)) and at((2, c - 1)) < at((2, c)))

@@ -19,7 +19,6 @@ from sens_controller.execution import (
     ControllerConfig,
     TorqueController,
 )
-from sens_core.closed_loop import ClosedLoop
 from sens_core.control_law import Gains
 from sens_core.payload import NOMINAL
 from sens_core.robot import READY_JOINTS
@@ -53,7 +52,7 @@ def _drive(core, sim, steps, stamp0=0):
     "integral, payload",
     [(False, None), (True, None), (True, NOMINAL * np.r_[1.15, 1, 1, 1.04, [1.1] * 6])],
 )
-def test_core_reproduces_the_closed_loop(dynamics, sim, integral, payload):
+def test_core_reproduces_the_closed_loop(dynamics, closed_loop, sim, integral, payload):
     gains = Gains.paper(integral)
     core = TorqueController(ControllerConfig(gains=gains), dynamics)
     traj = _trajectory(dynamics, duration=1.0)
@@ -69,8 +68,8 @@ def test_core_reproduces_the_closed_loop(dynamics, sim, integral, payload):
     z_N = run.z.copy()
     core.update(stamp, sim.q, sim.v)
     assert run.status == SUCCEEDED and run.outcome.success
-    loop = ClosedLoop(dynamics, DT)
-    ro = loop.simulate(
+    assert closed_loop.dt == DT
+    ro = closed_loop.simulate(
         x0, traj.references(DT)[:N], traj.reference_orientation, NOMINAL, gains.vector(), p=p
     )
     assert np.abs(sim.q - ro.q[-1]).max() <= 1e-9

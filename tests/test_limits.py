@@ -8,6 +8,7 @@ the allowed range.
 import json
 import math
 import os
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from geometry_msgs.msg import Point, Vector3
 from panda_sim.stepping import select_payload
 from sens_core import limits
 from sens_core.payload import NOMINAL, default_delta
-from sens_core.robot import READY_JOINTS
+from sens_core.robot import READY_JOINTS, Robot, robot_names
 from sens_core.trajectory import MAX_FILE_BYTES, Trajectory, TrajectorySpec
 from sens_msgs.srv import PlanTrajectory
 from sens_ros.messages import (
@@ -52,7 +53,6 @@ def traj1(dynamics):
         ({"duration": math.nan}, "duration = nan is not finite"),
         ({"duration": 0.3}, r"duration / segments = 0.075 s is outside \(0.1, 60\] s"),
         ({"target": [0.0, 0.0, 0.0]}, "inside the base column"),  # was "Eigenvalues did not..."
-        ({"target": [2.0, 2.0, 2.0]}, "outside the reach envelope"),
         ({"target": [0.5, 0.0, -0.1]}, "below the mounting plane"),
         ({"target": [0.4, math.nan, 0.3]}, r"target\[1\] = nan is not finite"),
         ({"segments": 0}, r"segments = 0 is outside \[1, 16\]"),
@@ -73,6 +73,19 @@ def traj1(dynamics):
 def test_spec_refuses_fields_out_of_range(changes, words):
     with pytest.raises(limits.InvalidInput, match=words):
         TrajectorySpec(**{"start_position": START, "target": TARGET, **changes})
+
+
+@pytest.mark.parametrize("name", robot_names())
+def test_reach_is_the_arms_own(name):
+    """The envelope comes from the arm's description entry, not from the default arm."""
+    arm = Robot(name)
+    edge = arm.shoulder_m + np.array([arm.reach_m - 1e-3, 0.0, 0.0])
+    assert np.array_equal(limits.check_reach("target", edge, arm), edge)
+    with pytest.raises(limits.InvalidInput, match=rf"outside the {name}'s reach envelope"):
+        limits.check_reach("target", edge + [2e-3, 0.0, 0.0], arm)
+    shorter = SimpleNamespace(name="short", shoulder_m=arm.shoulder_m, reach_m=0.5)
+    with pytest.raises(limits.InvalidInput, match=r"0.854 m from the shoulder.*<= 0.5 m"):
+        limits.check_reach("target", edge, shorter)
 
 
 def test_ranges_print_their_ends():

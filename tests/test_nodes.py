@@ -30,7 +30,6 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from panda_sim.mujoco_model import PandaSim  # noqa: E402
-from sens_core.closed_loop import ClosedLoop  # noqa: E402
 from sens_core.control_law import Gains  # noqa: E402
 from sens_core.payload import NOMINAL, UncertainPayload  # noqa: E402
 from sens_core.robot import READY_JOINTS  # noqa: E402
@@ -86,7 +85,7 @@ class Noise:
 # ---- (a) lockstep sim + controller -----------------------------------------------------------
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize("noise", [False, True], ids=["quiet", "noise on effort_commands"])
-def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir, noise):
+def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, closed_loop, log_dir, noise):
     """With noise the run is the same, to round-off: no garbage command ever stepped the sim."""
     traj = _traj1(dynamics)
     sim = ("panda_sim.sim_node", ["-p", "mode:=lockstep"])
@@ -127,7 +126,8 @@ def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, log_dir, nois
     by_stamp = {s[0]: s for s in client.states}
     q_rec = np.array([by_stamp[s][1] for s in moving])
     N = round(traj.duration / DT)
-    loop = ClosedLoop(dynamics, DT)
+    loop = closed_loop
+    assert loop.dt == DT
     gains = Gains.paper().vector()
     refs = traj.references(DT)[:N]
     x0 = np.r_[q_rec[0], by_stamp[moving[0]][2], np.zeros(6)]  # at rest, held before the goal

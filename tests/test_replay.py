@@ -36,7 +36,7 @@ from tf2_msgs.msg import TFMessage  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from sens_core.payload import NOMINAL  # noqa: E402
-from sens_core.robot import READY_JOINTS  # noqa: E402
+from sens_core.robot import BASE_FRAME, READY_JOINTS  # noqa: E402
 from sens_ros.recording import (  # noqa: E402
     BagWriter,
     TopicRecorder,
@@ -253,7 +253,7 @@ def test_the_robot_and_the_plan_are_republished(tmp_path, log_dir):
     t = 1e-3 * np.arange(n)
     q = READY_JOINTS + 0.1 * np.sin(t)[:, None]
     path = np.c_[0.3 + 0.1 * t, 0.1 * t, 0.4 + 0 * t]
-    markers = plan_markers(t, path, np.full((n, 3), 1e-3), path[-1], t[-1])
+    markers = plan_markers(t, path, np.full((n, 3), 1e-3), path[-1], t[-1], BASE_FRAME)
     meta = run_metadata("scene", path[-1], t[-1], NOMINAL)
     bag = write_run(tmp_path / "scene.mcap", t, q, q, None, None, None, meta, markers=markers)
     original = _scene(bag)

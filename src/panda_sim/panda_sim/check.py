@@ -16,7 +16,7 @@ import pinocchio as pin
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
 from sens_core.payload import PARAM_NAMES, UncertainPayload
-from sens_core.robot import URDF_REPO_PATH, Robot
+from sens_core.robot import Robot
 
 from .mujoco_model import PandaSim
 
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--states must be at least 1")
 
     robot, payload = Robot(), UncertainPayload()
-    print(f"robot description: {URDF_REPO_PATH}")
+    print(f"robot description: {robot.urdf_repo_path}")
     print(f"  joints: {', '.join(robot.joint_names)}; EE and payload frame: {robot.ee_frame}")
     print(f"  torque limits [N·m]: {robot.tau_max.tolist()}")
     print("payload  " + "  ".join(f"{n:>8}" for n in PARAM_NAMES))

@@ -26,7 +26,7 @@ from std_srvs.srv import Trigger
 
 from sens_core.environment import configure
 from sens_core.payload import NOMINAL
-from sens_core.robot import DEFAULT_ROBOT, READY_JOINTS, Robot
+from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_msgs.srv import SetPayload
 from sens_ros.messages import effort_command_stamp
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS
@@ -53,19 +53,19 @@ class SimNode(Node):
     def __init__(self):
         super().__init__("panda_sim")
         p = self._declare
-        robot = p("robot", DEFAULT_ROBOT, "the arm (fixed at start)", read_only=True)
+        arm = Robot(p("robot", DEFAULT_ROBOT, "the arm (fixed at start)", read_only=True))
         mode = p("mode", "lockstep", '"lockstep" (one 1 ms step per command) or "realtime" (1 kHz)')
         payload = p("payload", NOMINAL.tolist(), "payload [m, rc(3), Ixx Ixy Ixz Iyy Iyz Izz]")
         sample = p("sample", -1, ">= 0: use this draw of the campaign instead of `payload`")
         seed = p("seed", 0, "seed of the campaign's draws")
         self.n_samples = p("n_samples", DEFAULT_CAMPAIGN_SIZE, "campaign size the draws are of")
-        joints = p("initial_joints", READY_JOINTS.tolist(), "start and reset joints, rad")
+        joints = p("initial_joints", arm.ready_joints.tolist(), "start and reset joints, rad")
         publish_clock = p("publish_clock", True, "publish sim time on /clock")
         p(PRIORITY_PARAMETER, 0, PRIORITY_HELP)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
 
-        self.sim = PandaSim(Robot(robot))
+        self.sim = PandaSim(arm)
         applied = select_payload(payload, sample, seed, self.n_samples)
         self.sim.set_payload(applied)
         self.run = SimRun(self.sim, joints)
@@ -157,7 +157,7 @@ class SimNode(Node):
 
     def _set_payload(self, request, response) -> None:
         joints = self.sim.robot.check_joints(
-            request.reset_joints if len(request.reset_joints) else READY_JOINTS
+            request.reset_joints if len(request.reset_joints) else self.sim.robot.ready_joints
         )
         payload = select_payload(
             request.values, request.sample, request.seed, request.n_samples or self.n_samples

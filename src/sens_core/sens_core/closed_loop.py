@@ -22,11 +22,10 @@ space), with directional derivatives: what a gradient of vᵀ ᵡΠ b needs (the
 
 from __future__ import annotations
 
+import copy
 import threading
-import weakref
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import cache, wraps
+from functools import wraps
 
 import casadi as cs
 import numpy as np
@@ -71,24 +70,16 @@ class Rollout:
         return self.x[:, self.nq : 2 * self.nq]
 
 
-_SHARED: weakref.WeakKeyDictionary[Dynamics, dict] = weakref.WeakKeyDictionary()
-_SHARED_LOCK = threading.RLock()
 _CHUNKS = 10  # pipeline chunks of a long `simulate` (measured: 8-12 best, 16 slower)
 _MIN_CHUNK = 128  # steps: a chunk's three calls and hand-offs cost ~0.1 ms
 
 
-@cache
-def _helper() -> ThreadPoolExecutor:
-    """The second core's worker of `_pipelined`: one per process, made by the first rollout
-    that needs it (not at import), shared by all (a busy one leaves the work to the caller)."""
-    return ThreadPoolExecutor(1, thread_name_prefix="sensitivity")
-
-
 def _pipelined(n_chunks: int, nominal, jacobians, recursion) -> None:
     """nominal(c), jacobians(c), recursion(c) for c < n_chunks, on this thread and (if more
-    than one chunk) the `_helper` thread. jacobians(c) needs nominal(c); nominal(c) and recursion(c)
-    need their own c-1, recursion(c) also jacobians(c). A free thread takes the first ready
-    of nominal, recursion, jacobians: the sequential passes are the critical path."""
+    than one chunk) a second thread of this call (starting one costs ~0.1 ms, a rollout ~10 ms).
+    jacobians(c) needs nominal(c); nominal(c) and recursion(c) need their own c-1, recursion(c)
+    also jacobians(c). A free thread takes the first ready of nominal, recursion, jacobians:
+    the sequential passes are the critical path."""
     passes = (nominal, recursion, jacobians)
     started = [0, 0, 0]
     done = [[False] * n_chunks for _ in passes]
@@ -124,25 +115,36 @@ def _pipelined(n_chunks: int, nominal, jacobians, recursion) -> None:
                 done[i][c] = True
                 cond.notify_all()
 
-    other = _helper().submit(work) if n_chunks > 1 else None
+    errors: list[BaseException] = []
+
+    def second():
+        try:
+            work()
+        except BaseException as err:
+            errors.append(err)
+
+    other = threading.Thread(target=second, name="sensitivity", daemon=True)
+    if n_chunks > 1:
+        other.start()
     try:
         work()
     finally:
-        if other is not None and not other.cancel():  # the helper busy elsewhere: we did it all
-            other.result()  # its exception, if any, and no writes after we return
+        if other.is_alive():
+            other.join()  # no writes into the caller's arrays after we return
+    if errors:
+        raise errors[0]
 
 
-def _per_dynamics(build):
-    """A cached property shared by every ClosedLoop of the same Dynamics (any dt): the step
+def _built_once(build):
+    """A property built on first use and kept by this loop and its `at_step` copies: the step
     Functions take dt as an input, and building the sensitivity step takes ~1 s."""
 
     @wraps(build)
     def get(self):
-        with _SHARED_LOCK:
-            cache = _SHARED.setdefault(self.dynamics, {})
-            if build.__name__ not in cache:
-                cache[build.__name__] = build(self)
-            return cache[build.__name__]
+        with self._build_lock:
+            if build.__name__ not in self._built:
+                self._built[build.__name__] = build(self)
+            return self._built[build.__name__]
 
     return property(get)
 
@@ -158,7 +160,19 @@ class ClosedLoop:
         self.dt = dt
         self.nq = self.dynamics.nq
         self.nx = 2 * self.nq + TASK_DIM
+        # What this loop builds (Functions, C loops, rollouts), shared with its `at_step` copies.
+        self._built: dict[str, object] = {}
         self._rollouts: dict[tuple, cs.Function] = {}
+        self._build_lock = threading.RLock()
+
+    def at_step(self, dt: float) -> ClosedLoop:
+        """This closed loop at time step dt, sharing everything built so far and later (no
+        Function depends on dt: it is an input)."""
+        if not dt > 0:
+            raise ValueError(f"time step must be positive, got {dt}")
+        other = copy.copy(self)  # the same dicts and lock
+        other.dt = dt
+        return other
 
     def _symbols(self):
         return (
@@ -182,7 +196,7 @@ class ClosedLoop:
         pos, _ = self.dynamics.ee_pose_sx(q)
         return cs.vertcat(pos, cs.jtimes(pos, q, v))
 
-    @_per_dynamics
+    @_built_once
     def step(self) -> cs.Function:
         """closed_loop_step(x, ref, R_ref, p, p_c, gains, dt) -> (x_next, u, X): true payload p."""
         x, ref, R_ref, p_c, gains, dt = self._symbols()
@@ -200,7 +214,7 @@ class ClosedLoop:
             ["x_next", "u", "X"],
         )
 
-    @_per_dynamics
+    @_built_once
     def sensitivity_step(self) -> cs.Function:
         """The nominal closed loop (p = p_c) and its sensitivities, all at the current step.
 
@@ -237,7 +251,7 @@ class ClosedLoop:
             ["x_next", "Pi_next", "u", "Theta", "X", "XPi"],
         )
 
-    @_per_dynamics
+    @_built_once
     def direction_step(self) -> cs.Function:
         """The nominal closed loop and its sensitivity along one parameter direction b.
 
@@ -270,7 +284,7 @@ class ClosedLoop:
             ["x_next", "pi_next"],
         )
 
-    @_per_dynamics
+    @_built_once
     def nominal_step(self) -> cs.Function:
         """nominal_step(x, ref, R_ref, p_c, gains, dt) -> x_next: the nominal closed loop
         (p = p_c), the same expression as sensitivity_step's x_next."""
@@ -285,7 +299,7 @@ class ClosedLoop:
             ["x_next"],
         )
 
-    @_per_dynamics
+    @_built_once
     def step_jacobians(self) -> cs.Function:
         """What sensitivity_step multiplies Π with, at one state (no Π: steps independent).
 
@@ -311,7 +325,7 @@ class ClosedLoop:
             ["u", "X", "Yq", "Yv", "Yz", "qdd_p", "S_q", "X_q", "X_v"],
         )
 
-    @_per_dynamics
+    @_built_once
     def sensitivity_recursion(self) -> cs.Function:
         """sensitivity_recursion(Pi, Yq, Yv, Yz, qdd_p, S_q, X_q, X_v, dt) -> (Pi_next, Theta,
         XPi): sensitivity_step's update of Π from step_jacobians' outputs (same expressions)."""
@@ -341,23 +355,23 @@ class ClosedLoop:
             ["Pi_next", "Theta", "XPi"],
         )
 
-    @_per_dynamics
+    @_built_once
     def _nominal_accumulator(self) -> Accumulator:
         return Accumulator(self.nominal_step)
 
-    @_per_dynamics
+    @_built_once
     def _plant_accumulator(self) -> Accumulator:
         return Accumulator(self.step)
 
-    @_per_dynamics
+    @_built_once
     def _jacobians_batch(self) -> Batch:
         return Batch(self.step_jacobians)
 
-    @_per_dynamics
+    @_built_once
     def _recursion_accumulator(self) -> Accumulator:
         return Accumulator(self.sensitivity_recursion)
 
-    @_per_dynamics
+    @_built_once
     def ee_direction(self) -> cs.Function:
         """ee_direction(x, pi) -> ᵡΠ b = (∂X/∂x) pi for pi = Π b."""
         x, pi = cs.SX.sym("x", self.nx), cs.SX.sym("pi", self.nx)
@@ -365,7 +379,7 @@ class ClosedLoop:
             "ee_direction", [x, pi], [cs.jtimes(self.ee_state_sx(x), x, pi)], ["x", "pi"], ["Xpi"]
         )
 
-    @_per_dynamics
+    @_built_once
     def compiled_direction_step(self) -> cs.Function:
         return compiled(self.direction_step, reverse=True)
 
@@ -374,31 +388,36 @@ class ClosedLoop:
         -> (x_N, pi_N), the state and directional sensitivity after the last step, or
         (nx, n_steps) of both after every step."""
         key = (n_steps, "direction", every_step)
-        if key not in self._rollouts:
-            body = self.compiled_direction_step
-            accum = body.mapaccum(f"direction_step_x{n_steps}", n_steps, 2)
-            ins = [cs.MX.sym(body.name_in(i), body.sparsity_in(i)) for i in range(body.n_in())]
-            refs = cs.MX.sym("refs", REF_DIM, n_steps)
-            mapped = [ins[0], ins[1], refs] + [cs.repmat(i, 1, n_steps) for i in ins[3:]]
-            ins[2] = refs
-            xs, pis = accum(*mapped)
-            outs = [xs, pis] if every_step else [xs[:, -1], pis[:, -1]]
-            self._rollouts[key] = cs.Function(f"direction_rollout_{n_steps}", ins, outs)
-        return self._rollouts[key]
+        with self._build_lock:
+            if key not in self._rollouts:
+                self._rollouts[key] = self._build_direction_rollout(n_steps, every_step)
+            return self._rollouts[key]
 
-    @_per_dynamics
+    def _build_direction_rollout(self, n_steps: int, every_step: bool) -> cs.Function:
+        body = self.compiled_direction_step
+        accum = body.mapaccum(f"direction_step_x{n_steps}", n_steps, 2)
+        ins = [cs.MX.sym(body.name_in(i), body.sparsity_in(i)) for i in range(body.n_in())]
+        refs = cs.MX.sym("refs", REF_DIM, n_steps)
+        mapped = [ins[0], ins[1], refs] + [cs.repmat(i, 1, n_steps) for i in ins[3:]]
+        ins[2] = refs
+        xs, pis = accum(*mapped)
+        outs = [xs, pis] if every_step else [xs[:, -1], pis[:, -1]]
+        return cs.Function(f"direction_rollout_{n_steps}", ins, outs)
+
+    @_built_once
     def compiled_sensitivity_step(self) -> cs.Function:
         return compiled(self.sensitivity_step, reverse=True)
 
-    @_per_dynamics
+    @_built_once
     def compiled_step(self) -> cs.Function:
         return compiled(self.step)
 
     def rollout_function(self, n_steps: int, sensitivity: bool = True) -> cs.Function:
         key = (n_steps, sensitivity)
-        if key not in self._rollouts:  # building a long mapaccum takes ~0.1 s: keep it
-            self._rollouts[key] = self._build_rollout(n_steps, sensitivity)
-        return self._rollouts[key]
+        with self._build_lock:
+            if key not in self._rollouts:  # building a long mapaccum takes ~0.1 s: keep it
+                self._rollouts[key] = self._build_rollout(n_steps, sensitivity)
+            return self._rollouts[key]
 
     def _build_rollout(self, n_steps: int, sensitivity: bool) -> cs.Function:
         """N steps of the compiled step (mapaccum); refs is an (18, N) input, the rest fixed.

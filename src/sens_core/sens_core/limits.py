@@ -10,7 +10,7 @@ allowed range, e.g. ``duration = 1e+06 s is outside (0.1, 60] s``.
 | trajectory duration t_f, and each Bézier segment's duration | (0.1, 60] s |
 | segments, degree | 1..16, 5..15 |
 | control points (position m, rotation vector rad) | finite, abs <= 10 |
-| target | within ±2 m, within REACH_M of the shoulder, z >= 0, >= 0.15 m from the base axis |
+| target | within ±2 m, z >= 0, >= 0.15 m from the base axis; plans: in the arm's reach |
 | waypoint velocity | finite, norm <= 1.7 m/s (the Panda's Cartesian speed limit) |
 | reference orientation quaternion | finite, norm within 1e-3 of 1 (never normalised) |
 | planning time budget | (0, 600] s |
@@ -32,7 +32,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .payload import COM, INERTIA, MASS, N_PARAMS, PARAM_NAMES
-from .robot import REACH_M, SHOULDER_M
 
 
 class InvalidInput(ValueError):
@@ -155,15 +154,9 @@ def check_choice(field: str, value, choices: Mapping):
 
 
 def check_target(field: str, target) -> np.ndarray:
-    """A base-frame EE position (m) the arm can reach: within REACH_M of the shoulder, above
-    the mounting plane and outside the base column; or InvalidInput."""
+    """A base-frame EE position (m) inside the workspace: above the mounting plane and
+    outside the base column; or InvalidInput. Which arm can reach it is `check_reach`'s."""
     r = check_vector(field, target, 3, WORKSPACE_M)
-    reach = float(np.linalg.norm(r - SHOULDER_M))
-    if reach > REACH_M:
-        raise InvalidInput(
-            f"{field} = {r.tolist()} m is {reach:.3f} m from the shoulder, outside the reach "
-            f"envelope (<= {REACH_M} m)"
-        )
     if r[2] < 0.0:
         raise InvalidInput(f"{field} = {r.tolist()} m is below the mounting plane (z >= 0 m)")
     radial = float(np.hypot(r[0], r[1]))
@@ -171,6 +164,18 @@ def check_target(field: str, target) -> np.ndarray:
         raise InvalidInput(
             f"{field} = {r.tolist()} m is {radial:.3f} m from the base axis, inside the base "
             f"column (>= {BASE_CLEARANCE_M} m)"
+        )
+    return r
+
+
+def check_reach(field: str, target, robot) -> np.ndarray:
+    """`check_target`, and within `robot`'s reach (its `reach_m` of its `shoulder_m`)."""
+    r = check_target(field, target)
+    reach = float(np.linalg.norm(r - robot.shoulder_m))
+    if reach > robot.reach_m:
+        raise InvalidInput(
+            f"{field} = {r.tolist()} m is {reach:.3f} m from the shoulder, outside the "
+            f"{robot.name}'s reach envelope (<= {robot.reach_m} m)"
         )
     return r
 

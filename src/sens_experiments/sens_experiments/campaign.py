@@ -34,7 +34,7 @@ from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
 from sens_core.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
 from sens_core.payload import UncertainPayload
-from sens_core.robot import CONTROL_PERIOD_NS, DEFAULT_ROBOT, Robot, robot_names
+from sens_core.robot import CONTROL_PERIOD_NS, DEFAULT_ROBOT, Robot, robot_names, shared_robot
 from sens_core.trajectory import PRESETS, Trajectory, TrajectorySpec
 from sens_core.tubes import first_order_errors
 from sens_planner.planner import (
@@ -201,11 +201,12 @@ def _worker_controller(
     return TorqueController(config, Dynamics(Robot(robot)))
 
 
-def tube_markers(tubes: dict, spec: TrajectorySpec):
-    """The plan's markers for the bags: nominal path, target, predicted position tube."""
-    return plan_markers(
-        tubes["t"], tubes["ee_nominal"], tubes["ee_radius"], spec.target, tubes["tbar"]
-    )
+def tube_markers(tubes: dict, traj: Trajectory):
+    """The plan's markers for the bags: nominal path, target, predicted position tube, in
+    the base frame of the arm it was planned for."""
+    base_frame = shared_robot(traj.robot).base_frame
+    t, path, radius = tubes["t"], tubes["ee_nominal"], tubes["ee_radius"]
+    return plan_markers(t, path, radius, traj.spec.target, tubes["tbar"], base_frame)
 
 
 def simulate_run(
@@ -500,7 +501,7 @@ def _run_pool(pool, jobs, plans, samples, bags, seed):
     failures: list[dict] = []
     start = time.perf_counter()
     futures = {}
-    markers = {key: tube_markers(tubes, traj.spec) for key, (traj, tubes) in plans.items()}
+    markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
     for u, c, i in jobs:
         traj, bag = plans[u, c.name][0], bags[u, c.name, i]
         job = (c, traj, i, samples[i], bag, seed, markers[u, c.name] if bag else None)
@@ -525,7 +526,7 @@ def _run_ros(client, jobs, plans, samples, bags, seed):
     results: dict[tuple, list[RunResult]] = {key: [] for key in plans}
     failures: list[dict] = []
     start = time.perf_counter()
-    markers = {key: tube_markers(tubes, traj.spec) for key, (traj, tubes) in plans.items()}
+    markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
     try:
         for done, (u, c, i) in enumerate(jobs, 1):
             client.configure(c.integral, c.extra_time)

@@ -41,6 +41,7 @@ import nlopt
 import numpy as np
 from scipy.stats import qmc
 
+from sens_core import limits
 from sens_core.bezier import affine_parametrization
 from sens_core.closed_loop import ClosedLoop, Rollout
 from sens_core.control_law import REF_DIM, TASK_DIM, Gains
@@ -235,7 +236,7 @@ class Planner:
         )
         self.robot = self.dynamics.robot
         self.exec_loop = ClosedLoop(self.dynamics, self.config.exec_dt)
-        self.plan_loop = ClosedLoop(self.dynamics, self.config.plan_dt)
+        self.plan_loop = self.exec_loop.at_step(self.config.plan_dt)  # the same Functions
         self._workers: _Workers | None = None
 
     def warm_up(self) -> None:
@@ -273,11 +274,10 @@ class Planner:
     def check(
         self, spec: TrajectorySpec, start_joints: np.ndarray, method="init", solver=None
     ) -> np.ndarray:
-        """The cheap checks of a request (milliseconds): the start joints, or PlanningError."""
+        """The cheap checks of a request (milliseconds): the start joints, or PlanningError
+        (InvalidInput for a target out of this arm's reach)."""
         q0 = self.robot.check_joints(start_joints)
-        reach = self.robot.reach_m
-        if np.linalg.norm(spec.target - self.robot.shoulder_m) > reach:
-            raise PlanningError(f"target {spec.target.tolist()} is out of reach ({reach} m)")
+        limits.check_reach("target", spec.target, self.robot)
         if np.linalg.norm(spec.start_position - self.start_pose(q0)[0]) > 1e-9:
             raise PlanningError("spec start position is not the EE position at the start joints")
         if method not in ("init", "opt"):
@@ -336,7 +336,7 @@ class Planner:
 
     def evaluate(self, traj: Trajectory, dt: float | None = None) -> Evaluation:
         """Nominal closed loop of traj at dt (default: the 1 kHz execution loop) and its tubes."""
-        loop = self.exec_loop if dt is None else ClosedLoop(self.dynamics, dt)
+        loop = self.exec_loop if dt is None else self.exec_loop.at_step(dt)
         return self._evaluate_on(traj, loop)
 
     def _evaluate_on(self, traj: Trajectory, loop: ClosedLoop) -> Evaluation:

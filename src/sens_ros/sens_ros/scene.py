@@ -19,7 +19,7 @@ from std_msgs.msg import ColorRGBA
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
-from sens_core.robot import BASE_FRAME, Robot
+from sens_core.robot import Robot
 
 TF_PERIOD_NS = 10_000_000  # /tf at 100 Hz, what RViz and Foxglove expect of a robot
 PLAN_MARKERS_TOPIC = "/sens_planner/plan_markers"
@@ -80,39 +80,45 @@ class TfTree:
         return msg
 
 
-def _marker(ns: str, kind: int, rgba, marker_id: int = 0) -> Marker:
+def _marker(ns: str, kind: int, rgba, base_frame: str, marker_id: int = 0) -> Marker:
     marker = Marker(ns=ns, id=marker_id, type=kind, action=Marker.ADD)
-    marker.header.frame_id = BASE_FRAME  # stamp 0: the latest transform, also on replay
+    marker.header.frame_id = base_frame  # stamp 0: the latest transform, also on replay
     marker.pose.orientation.w = 1.0
     marker.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
     return marker
 
 
-def _ellipsoid(ns: str, marker_id: int, center_m, radius_m) -> Marker:
-    marker = _marker(ns, Marker.SPHERE, (0.2, 0.5, 1.0, 0.35), marker_id)
+def _ellipsoid(ns: str, marker_id: int, center_m, radius_m, base_frame: str) -> Marker:
+    marker = _marker(ns, Marker.SPHERE, (0.2, 0.5, 1.0, 0.35), base_frame, marker_id)
     marker.pose.position = Point(**dict(zip("xyz", map(float, center_m), strict=True)))
     sx, sy, sz = (2.0 * TUBE_MAGNIFICATION * np.asarray(radius_m, float)).tolist()
     marker.scale.x, marker.scale.y, marker.scale.z = sx, sy, sz
     return marker
 
 
-def plan_markers(t_s, path_m, tube_radius_m, target_m, tbar_s: float) -> MarkerArray:
-    """The nominal EE path (m, base frame, rows at times t_s), the target, and the position
-    tube radii (m) along it, as markers; the tube ellipsoids magnified by TUBE_MAGNIFICATION."""
+def plan_markers(
+    t_s, path_m, tube_radius_m, target_m, tbar_s: float, base_frame: str
+) -> MarkerArray:
+    """The nominal EE path (m, in the arm's `base_frame`, rows at times t_s), the target, and
+    the position tube radii (m) along it, as markers; the tube ellipsoids magnified by
+    TUBE_MAGNIFICATION."""
     t_s, path_m = np.asarray(t_s, float), np.asarray(path_m, float)[:, :3]
     radius = np.asarray(tube_radius_m, float)[:, :3]
     n = min(len(t_s), len(path_m), len(radius))
-    path = _marker(PATH_NS, Marker.LINE_STRIP, (1.0, 0.6, 0.0, 1.0))
+    path = _marker(PATH_NS, Marker.LINE_STRIP, (1.0, 0.6, 0.0, 1.0), base_frame)
     path.scale.x = PATH_WIDTH_M
     step = max(1, round(0.01 / (t_s[1] - t_s[0])))  # a point per 10 ms
     path.points = [Point(x=x, y=y, z=z) for x, y, z in path_m[:n:step].tolist()]
-    target = _marker(TARGET_NS, Marker.SPHERE, (1.0, 0.1, 0.1, 1.0))
+    target = _marker(TARGET_NS, Marker.SPHERE, (1.0, 0.1, 0.1, 1.0), base_frame)
     target.pose.position = Point(**dict(zip("xyz", map(float, target_m), strict=True)))
     target.scale.x = target.scale.y = target.scale.z = TARGET_DIAMETER_M
     every = max(1, round(TUBE_PERIOD_S / (t_s[1] - t_s[0])))
-    tube = [_ellipsoid(TUBE_NS, i, path_m[k], radius[k]) for i, k in enumerate(range(0, n, every))]
+    tube = [
+        _ellipsoid(TUBE_NS, i, path_m[k], radius[k], base_frame)
+        for i, k in enumerate(range(0, n, every))
+    ]
     k_bar = int(np.argmin(np.abs(t_s[:n] - tbar_s)))
-    at_tbar = _ellipsoid(TUBE_TBAR_NS, 0, path_m[k_bar], radius[k_bar])
+    at_tbar = _ellipsoid(TUBE_TBAR_NS, 0, path_m[k_bar], radius[k_bar], base_frame)
     return MarkerArray(markers=[path, target, *tube, at_tbar])
 
 
