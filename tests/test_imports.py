@@ -1,5 +1,6 @@
-"""Importing the packages does no work: no environment is set, the core loads no ROS, and
-`configure()` (the entry points' first call) sets the process's defaults.
+"""Importing the packages does no work: no environment is set, no thread started, no robot
+description read, the core loads no ROS, and `configure()` (the entry points' first call)
+sets the process's defaults.
 
 Each check runs in a fresh interpreter with a clean environment: what this test process
 has imported or set must not hide a side effect.
@@ -29,7 +30,10 @@ for pkg in PACKAGES:
         importlib.import_module(f"{pkg}.{info.name}")
     loaded[pkg] = sorted({name.split(".")[0] for name in sys.modules})
 changed = sorted(k for k in {*before, *os.environ} if before.get(k) != os.environ.get(k))
-print(json.dumps({"changed": changed, "loaded": loaded}))
+import sens_core.robot, threading
+threads = [t.name for t in threading.enumerate()]
+reads = sens_core.robot._entry.cache_info().misses
+print(json.dumps({"changed": changed, "loaded": loaded, "threads": threads, "reads": reads}))
 """
 
 
@@ -49,6 +53,7 @@ def _python(code: str, **env) -> str:
 def test_importing_every_module_sets_no_environment_and_the_core_loads_no_ros():
     result = json.loads(_python(f"PACKAGES = {PACKAGES!r}\n{IMPORT_ALL}"))
     assert result["changed"] == []
+    assert result["threads"] == ["MainThread"] and result["reads"] == 0
     core_loaded = set(result["loaded"]["sens_core"])
     assert not core_loaded & set(ROS), sorted(core_loaded & set(ROS))
     # sens-render picks MuJoCo's GL back-end before its first import of mujoco: only the

@@ -206,15 +206,19 @@ def shared_robot(name: str = DEFAULT_ROBOT) -> Robot:
     return Robot(name)
 
 
-# The default robot's values (the Panda's).
-_DEFAULT = Robot()
-URDF_PATH = _DEFAULT.urdf_path
-URDF_REPO_PATH = _DEFAULT.urdf_repo_path
-EE_FRAME = _DEFAULT.ee_frame
-BASE_FRAME = _DEFAULT.base_frame
-READY_JOINTS = _DEFAULT.ready_joints
-REACH_M = _DEFAULT.reach_m
-SHOULDER_M = _DEFAULT.shoulder_m
+# The default robot's values (the Panda's) as module constants, read from its entry on first
+# use (PEP 562), not at import: READY_JOINTS is a fresh array each time.
+_DEFAULT_ATTRIBUTES = {
+    "URDF_PATH": "urdf_path", "URDF_REPO_PATH": "urdf_repo_path", "EE_FRAME": "ee_frame",
+    "BASE_FRAME": "base_frame", "READY_JOINTS": "ready_joints", "REACH_M": "reach_m",
+    "SHOULDER_M": "shoulder_m",
+}  # fmt: skip
+
+
+def __getattr__(name: str):
+    if name in _DEFAULT_ATTRIBUTES:
+        return getattr(Robot(), _DEFAULT_ATTRIBUTES[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def mesh_package_share() -> Path:
@@ -239,7 +243,7 @@ def link_geometry(kind: str = "visual") -> dict[str, list[ET.Element]]:
 
 
 @lru_cache
-def description_with_meshes(urdf_path: Path = URDF_PATH) -> str:
+def description_with_meshes(urdf_path: Path) -> str:
     """The URDF text of `urdf_path` with upstream's visual meshes on its links (package:// URIs)."""
     root = ET.parse(urdf_path).getroot()
     geometry = link_geometry("visual")

@@ -22,7 +22,7 @@ from sens_core import limits
 from sens_core.bezier import PiecewiseBezier
 from sens_core.control_law import TASK_DIM
 from sens_core.payload import default_delta
-from sens_core.robot import DEFAULT_ROBOT, EE_FRAME, robot_names, shared_robot
+from sens_core.robot import DEFAULT_ROBOT, robot_names, shared_robot
 from sens_core.trajectory import TBAR_FINAL, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.msg import BezierTrajectory, PayloadParameters, Tube
 
@@ -125,19 +125,22 @@ def trajectory_from_msg(
 
 
 def payload_to_msg(
-    values: np.ndarray, delta: np.ndarray | None = None, frame_id: str = EE_FRAME
+    values: np.ndarray, delta: np.ndarray | None = None, frame_id: str | None = None
 ) -> PayloadParameters:
-    """PayloadParameters of p (layout of payload.py); delta defaults to (10)'s half-widths."""
+    """PayloadParameters of p (layout of payload.py) in frame_id (default: the default arm's
+    EE frame); delta defaults to (10)'s half-widths."""
+    frame_id = shared_robot().ee_frame if frame_id is None else frame_id
     values, delta = limits.check_payload(values, delta)
     delta = default_delta(values) if delta is None else delta
     return PayloadParameters(frame_id=frame_id, values=values.tolist(), delta=delta.tolist())
 
 
 def payload_from_msg(
-    msg: PayloadParameters, ee_frame: str = EE_FRAME
+    msg: PayloadParameters, ee_frame: str | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(values, delta) of a PayloadParameters in the robot's EE frame `ee_frame`, inside
-    `limits.check_payload`'s ranges."""
+    """(values, delta) of a PayloadParameters in the robot's EE frame `ee_frame` (default: the
+    default arm's), inside `limits.check_payload`'s ranges."""
+    ee_frame = shared_robot().ee_frame if ee_frame is None else ee_frame
     if msg.frame_id not in ("", ee_frame):
         raise ValueError(f"payload frame must be {ee_frame!r}, got {msg.frame_id!r}")
     return limits.check_payload(msg.values, msg.delta)
