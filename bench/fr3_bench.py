@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from sens_experiments.fr3_campaign import start_franky_sim
+from sens_bridge.fr3_sim import start_franky_sim
 
 RESULTS = Path(__file__).resolve().parent / "results" / "fr3.json"
 BIN = Path(sys.prefix) / "bin"

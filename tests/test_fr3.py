@@ -39,11 +39,11 @@ from ros_harness import (  # noqa: E402
 )
 from sensor_msgs.msg import JointState  # noqa: E402
 
+from sens_bridge.fr3_sim import start_franky_sim  # noqa: E402
 from sens_bridge.franka_bridge import BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
 from sens_core.dynamics import Dynamics  # noqa: E402
 from sens_core.robot import Robot  # noqa: E402
 from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
-from sens_experiments.fr3_campaign import start_franky_sim  # noqa: E402
 from sens_ros.messages import trajectory_to_msg  # noqa: E402
 
 SLOWDOWN = 4.0  # wall ms per simulated ms

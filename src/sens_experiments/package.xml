@@ -13,6 +13,7 @@
   <exec_depend>sens_ros</exec_depend>
   <exec_depend>sens_planner</exec_depend>
   <exec_depend>sens_bringup</exec_depend>
+  <exec_depend>sens_bridge</exec_depend>
   <exec_depend>sens_controller</exec_depend>
   <exec_depend>panda_sim</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

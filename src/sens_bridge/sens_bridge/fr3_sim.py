@@ -13,22 +13,27 @@ server starts, at sensplan's payload frame (`fr3_hand_tcp`) inside franky-sim's 
 `--payload` (payload.py layout; default the nominal) or draw K of the campaign's ellipsoid.
 The arm starts at the FR3's ready pose. Prints `sens-fr3-sim: FR3 at HOST` once the server
 accepts connections; stops cleanly on Ctrl-C or SIGTERM (exit 0). Exit 2 on bad input or when
-franky-sim is missing or the address is taken.
+franky-sim is missing or the address is taken. `start_franky_sim` starts one for a client
+(the FR3 campaign, the tests, the bench) on a free loopback address.
 """
 
 from __future__ import annotations
 
 import argparse
+import random
 import signal
+import subprocess
 import sys
+import time
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 from panda_sim.mujoco_model import principal_inertia
 from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
-from sens_core.environment import configure
+from sens_core.environment import child_env, configure
 from sens_core.limits import N_SAMPLES, SEED, Range, argument
 from sens_core.payload import NOMINAL
 from sens_core.robot import Robot
@@ -63,6 +68,24 @@ def payload_body(payload: np.ndarray, robot: Robot) -> ET.Element:
         quat=_vector(quat),
     )
     return body
+
+
+def start_franky_sim(log_dir: Path, extra=(), tries: int = 10) -> tuple[subprocess.Popen, str]:
+    """`sens-fr3-sim [extra]` on a free 127.0.0.N (N >= 20; its ports are fixed, so a taken
+    address ends it: another is tried); (process, address) once it serves."""
+    for n in random.SystemRandom().sample(range(20, 250), tries):
+        host, log_path = f"127.0.0.{n}", log_dir / f"fr3_sim_{n}.log"
+        cmd = [sys.executable, "-m", "sens_bridge.fr3_sim", "--hostname", host, *extra]
+        with open(log_path, "w") as log:
+            proc = subprocess.Popen(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 30.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            if "FR3 at" in log_path.read_text():
+                return proc, host
+            time.sleep(0.1)
+        proc.kill()
+        proc.wait()
+    raise RuntimeError(f"sens-fr3-sim did not start on any address:\n{log_path.read_text()}")
 
 
 def _interrupt(*_):

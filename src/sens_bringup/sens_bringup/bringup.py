@@ -190,10 +190,10 @@ def stack_roles(plant: str) -> tuple[str, str, str]:
     return ROBOT_NODE[plant], "controller", "planner"
 
 
-def stack(args, search: list[Path]) -> list[Child]:
-    """The children to start, robot node first."""
+def stack(args, search: list[Path], roles=None) -> list[Child]:
+    """The children to start, robot node first (or those of `roles`, in that order)."""
     children = []
-    for role in stack_roles(args.plant):
+    for role in stack_roles(args.plant) if roles is None else roles:
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
         argv = [str(exe), "--ros-args", "--params-file", str(args.params)]

@@ -13,9 +13,6 @@ between states 0.02 s.
 
 from __future__ import annotations
 
-import random
-import subprocess
-import sys
 import time
 from argparse import Namespace
 from pathlib import Path
@@ -24,10 +21,11 @@ import numpy as np
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray
 
+from sens_bridge.fr3_sim import start_franky_sim
 from sens_bringup import bringup
 from sens_core.environment import child_env
 
-from .ros_campaign import COMMAND_TOPIC, EE_TOPIC, CampaignClient, StackError
+from .ros_campaign import COMMAND_TOPIC, CampaignClient, StackError
 
 ROBOT = "fr3"
 SHARED_PC = {"bridge": ["-p", "command_timeout:=0.5"], "controller": ["-p", "stale_timeout:=0.02"]}
@@ -38,26 +36,8 @@ READY_TIMEOUT_S = 60.0
 SETTLE_S = 0.5  # after the result, what is still on its way
 
 
-def start_franky_sim(log_dir: Path, extra=(), tries: int = 10) -> tuple[subprocess.Popen, str]:
-    """`sens-fr3-sim [extra]` on a free 127.0.0.N (N >= 20; its ports are fixed, so a taken
-    address ends it: another is tried); (process, address) once it serves."""
-    for n in random.SystemRandom().sample(range(20, 250), tries):
-        host, log_path = f"127.0.0.{n}", log_dir / f"fr3_sim_{n}.log"
-        cmd = [sys.executable, "-m", "sens_bridge.fr3_sim", "--hostname", host, *extra]
-        with open(log_path, "w") as log:
-            proc = subprocess.Popen(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 30.0
-        while proc.poll() is None and time.monotonic() < deadline:
-            if "FR3 at" in log_path.read_text():
-                return proc, host
-            time.sleep(0.1)
-        proc.kill()
-        proc.wait()
-    raise RuntimeError(f"sens-fr3-sim did not start on any address:\n{log_path.read_text()}")
-
-
-def _children(host: str | None) -> dict[str, bringup.Child]:
-    """The bridge (to franky-sim at `host`) and the controller, as sens-bringup starts them."""
+def _child(role: str, host: str | None = None) -> bringup.Child:
+    """The bridge (to franky-sim at `host`) or the controller, as sens-bringup starts it."""
     search = bringup.prefixes()
     args = Namespace(
         robot=ROBOT,
@@ -66,11 +46,9 @@ def _children(host: str | None) -> dict[str, bringup.Child]:
         enable_torque_control=True,
         params=bringup.default_params(search),
     )
-    bridge, controller, _planner = bringup.stack(args, search)
-    children = {"bridge": bridge, "controller": controller}
-    for role, child in children.items():
-        child.argv += [*SHARED_PC[role], "--log-level", "warn"]
-    return children
+    (child,) = bringup.stack(args, search, roles=[role])
+    child.argv += [*SHARED_PC[role], "--log-level", "warn"]
+    return child
 
 
 class Fr3Client(CampaignClient):
@@ -82,7 +60,7 @@ class Fr3Client(CampaignClient):
     def __init__(self, log_dir: Path, log=print, ready_timeout: float = READY_TIMEOUT_S):
         self.log_dir, self.log = log_dir, log
         self.plant: list = []  # this run's simulator process and bridge supervisor
-        self.controller = bringup.Supervisor([_children(None)["controller"]], child_env())
+        self.controller = bringup.Supervisor([_child("controller")], child_env())
         log("starting the FR3 controller node ...")
         self.controller.start()
         try:
@@ -116,7 +94,7 @@ class Fr3Client(CampaignClient):
         # Fixed point: argparse takes "-1e-07" for an option, "-0.0000001" for a number.
         values = [f"{v:.20f}" for v in np.asarray(payload, float)]
         sim, host = start_franky_sim(self.log_dir, ["--payload", *values])
-        bridge = bringup.Supervisor([_children(host)["bridge"]], child_env())
+        bridge = bringup.Supervisor([_child("bridge", host)], child_env())
         self.plant = [sim, bridge]
         bridge.start()
         self.commands, deadline = 0, time.monotonic() + READY_TIMEOUT_S
@@ -132,20 +110,11 @@ class Fr3Client(CampaignClient):
 
     def _collect(self, seconds: float):
         """A real-time run has as many states as the plant gave: what came, after SETTLE_S
-        for what is still on its way. The controller also commands the hold before and
-        after the run; a run's state gets its command, then its EE row, from one callback,
-        so the run's commands are the last len(ee) sent before the last EE row."""
+        for what is still on its way (`_run_rows` leaves out the hold around the run)."""
         end = time.monotonic() + SETTLE_S
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.01)
-        ee, tau = self._rows(EE_TOPIC), self._rows(COMMAND_TOPIC)
-        if len(ee) == 0:
-            raise StackError("the run published no EE states")
-        sent = self.recorder.kept_sent
-        last = int(np.searchsorted(sent[COMMAND_TOPIC], sent[EE_TOPIC][-1], side="right"))
-        if last < len(ee):
-            raise StackError(f"{len(ee)} EE states but {last} commands before the last")
-        return ee, tau[last - len(ee) : last]
+        return self._run_rows()
 
     def _stop_plant(self) -> None:
         """Bridge first (zero torque, then it disconnects), then the simulator."""

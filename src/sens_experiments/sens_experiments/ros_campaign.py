@@ -266,26 +266,45 @@ class CampaignClient:
             float,
         )
 
+    def _run_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The run's EE rows and, one per EE row, the torque commands that answered its states.
+
+        A command carries the stamp of the state it answers (`effort_command_stamp`); one
+        the controller sent again for a re-offered state counts once. The controller sends a
+        state's command, then its EE row, from one callback, so the run's commands are the
+        last len(ee) by stamp of those sent by the last EE row: hold commands from before or
+        after the run (a real-time arm is held when idle) are not the run's."""
+        ee = self._rows(EE_TOPIC)
+        if len(ee) == 0:
+            raise StackError("the run published no EE states")
+        kept, sent = self.recorder.kept, self.recorder.kept_sent
+        last_row_ns, torques = sent[EE_TOPIC][-1], {}
+        for data, sent_ns in zip(kept[COMMAND_TOPIC], sent[COMMAND_TOPIC], strict=True):
+            if sent_ns <= last_row_ns:
+                msg = deserialize_message(data, Float64MultiArray)
+                torques.setdefault(effort_command_stamp(msg), msg.data)
+        if len(torques) < len(ee):
+            raise StackError(f"{len(ee)} EE states but {len(torques)} commands by the last")
+        stamps = sorted(torques)[-len(ee) :]
+        return ee, np.array([torques[s] for s in stamps], float)
+
     def _drain(self, expected: int, timeout: float = 10.0):
-        """The run's EE states and torques, once all `expected` of each have arrived; lost
+        """`_run_rows` once all `expected` EE rows and commands (by stamp) have arrived; lost
         when none has come for `timeout` s. A busy recorder may lag seconds behind, and a
         sample its transport dropped comes again only after the writer's next heartbeat
-        (Fast DDS: every 3 s), holding back all that follow. A command the controller sent
-        again for a re-offered state (same stamp; the sim ignored it) counts once."""
-        kept, torques, parsed = self.recorder.kept, {}, 0
+        (Fast DDS: every 3 s), holding back all that follow."""
+        kept, stamps, parsed = self.recorder.kept, set(), 0
         deadline, seen = time.monotonic() + timeout, -1
         while True:
             for data in kept[COMMAND_TOPIC][parsed:]:
-                msg = deserialize_message(data, Float64MultiArray)
-                torques.setdefault(effort_command_stamp(msg), msg.data)
+                stamps.add(effort_command_stamp(deserialize_message(data, Float64MultiArray)))
                 parsed += 1
-            have = min(len(kept[EE_TOPIC]), len(torques))
+            have = min(len(kept[EE_TOPIC]), len(stamps))
             if have >= expected:
-                break
+                return self._run_rows()
             if have > seen:
                 deadline, seen = time.monotonic() + timeout, have
             elif time.monotonic() > deadline:
                 counts = {t: len(m) for t, m in kept.items()}
                 raise RunFailed(f"lost messages: {counts}, expected {expected} of each")
             self.executor.spin_once(timeout_sec=0.01)
-        return self._rows(EE_TOPIC), np.array([torques[s] for s in sorted(torques)], float)
