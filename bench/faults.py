@@ -26,22 +26,21 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Point
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
 
-import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
-from geometry_msgs.msg import Point  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-
-from sens_core.dynamics import Dynamics  # noqa: E402
-from sens_core.processes import alive  # noqa: E402
-from sens_core.robot import READY_JOINTS  # noqa: E402
-from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
-from sens_msgs.action import ExecuteTrajectory  # noqa: E402
-from sens_msgs.srv import PlanTrajectory  # noqa: E402
-from sens_ros.messages import trajectory_to_msg  # noqa: E402
-from sens_ros.recording import BagError, read_run  # noqa: E402
+from sens_core.dynamics import Dynamics
+from sens_core.environment import configure
+from sens_core.processes import alive
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import Trajectory, TrajectorySpec
+from sens_msgs.action import ExecuteTrajectory
+from sens_msgs.srv import PlanTrajectory
+from sens_ros.messages import trajectory_to_msg
+from sens_ros.recording import BagError, read_run
 
 RESULTS = Path(__file__).resolve().parent / "results" / "faults.json"
 BRINGUP = Path(sys.prefix) / "lib/sens_bringup/sens-bringup"
@@ -195,6 +194,7 @@ def campaign_fault(wait_s: float, tmp: Path) -> dict:
 
 
 def main() -> int:
+    configure()  # DDS on loopback, BLAS threads: before any rclpy.init
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     victims = [*sorted(NODE), "campaign"]
     parser.add_argument("--victims", nargs="+", choices=victims, default=victims)

@@ -25,20 +25,19 @@ import sys
 import time
 from pathlib import Path
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.action import ActionClient
+from rclpy.experimental import EventsExecutor
+from std_srvs.srv import Trigger
 
-import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
-from rclpy.experimental import EventsExecutor  # noqa: E402
-from std_srvs.srv import Trigger  # noqa: E402
-
-from sens_core.dynamics import Dynamics  # noqa: E402
-from sens_core.robot import READY_JOINTS  # noqa: E402
-from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
-from sens_msgs.action import ExecuteTrajectory  # noqa: E402
-from sens_ros.messages import trajectory_to_msg  # noqa: E402
+from sens_core.dynamics import Dynamics
+from sens_core.environment import configure
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import Trajectory, TrajectorySpec
+from sens_msgs.action import ExecuteTrajectory
+from sens_ros.messages import trajectory_to_msg
 
 RESULTS = Path(__file__).resolve().parent / "results" / "loop.json"
 REALTIME_STALE_TIMEOUT = 0.05  # s; the controller's default 0.005 aborts on Python stalls
@@ -202,6 +201,7 @@ def print_table(results: dict) -> None:
 
 
 def main() -> int:
+    configure()  # DDS on loopback, BLAS threads: before any rclpy.init
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="length of the run, s")
     parser.add_argument("--modes", nargs="+", default=["lockstep", "realtime"])
