@@ -32,7 +32,7 @@ NODES_AND_CLIS = {  # at least these; every console script of every package is c
     "sens_bringup": {"sens-bringup"},
     "sens_experiments": {"sens-campaign", "sens-tubes", "sens-render"},
 }
-BUILD_TIMEOUT_S = 240
+BUILD_TIMEOUT_S = 480  # idle ~100 s; 240 s ran out beside two CPU hogs
 
 
 def console_scripts(setup_py: Path) -> set[str]:
