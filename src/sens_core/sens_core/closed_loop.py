@@ -76,7 +76,7 @@ _MIN_CHUNK = 128  # steps: a chunk's three calls and hand-offs cost ~0.1 ms
 
 def _pipelined(n_chunks: int, nominal, jacobians, recursion) -> None:
     """nominal(c), jacobians(c), recursion(c) for c < n_chunks, on this thread and (if more
-    than one chunk) a second thread of this call (starting one costs ~0.1 ms, a rollout ~10 ms).
+    than one chunk) a second thread of this call (starting one: ~0.1 ms; a rollout: 10-50 ms).
     jacobians(c) needs nominal(c); nominal(c) and recursion(c) need their own c-1, recursion(c)
     also jacobians(c). A free thread takes the first ready of nominal, recursion, jacobians:
     the sequential passes are the critical path."""
