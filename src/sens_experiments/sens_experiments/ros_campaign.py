@@ -266,23 +266,31 @@ class CampaignClient:
             float,
         )
 
-    def _run_rows(self) -> tuple[np.ndarray, np.ndarray]:
+    def _commands(self, start: int = 0) -> list[tuple[int, int | None, list]]:
+        """(sent ns, state stamp, torques) of the kept /effort_commands from index `start`."""
+        kept, sent = self.recorder.kept[COMMAND_TOPIC], self.recorder.kept_sent[COMMAND_TOPIC]
+        decoded = (deserialize_message(data, Float64MultiArray) for data in kept[start:])
+        return [
+            (sent_ns, effort_command_stamp(msg), msg.data)
+            for sent_ns, msg in zip(sent[start:], decoded, strict=True)
+        ]
+
+    def _run_rows(self, commands=None) -> tuple[np.ndarray, np.ndarray]:
         """The run's EE rows and, one per EE row, the torque commands that answered its states.
 
         A command carries the stamp of the state it answers (`effort_command_stamp`); one
         the controller sent again for a re-offered state counts once. The controller sends a
         state's command, then its EE row, from one callback, so the run's commands are the
         last len(ee) by stamp of those sent by the last EE row: hold commands from before or
-        after the run (a real-time arm is held when idle) are not the run's."""
+        after the run (a real-time arm is held when idle) are not the run's. `commands`:
+        `_commands()`, if already decoded."""
         ee = self._rows(EE_TOPIC)
         if len(ee) == 0:
             raise StackError("the run published no EE states")
-        kept, sent = self.recorder.kept, self.recorder.kept_sent
-        last_row_ns, torques = sent[EE_TOPIC][-1], {}
-        for data, sent_ns in zip(kept[COMMAND_TOPIC], sent[COMMAND_TOPIC], strict=True):
+        last_row_ns, torques = self.recorder.kept_sent[EE_TOPIC][-1], {}
+        for sent_ns, stamp, tau in self._commands() if commands is None else commands:
             if sent_ns <= last_row_ns:
-                msg = deserialize_message(data, Float64MultiArray)
-                torques.setdefault(effort_command_stamp(msg), msg.data)
+                torques.setdefault(stamp, tau)
         if len(torques) < len(ee):
             raise StackError(f"{len(ee)} EE states but {len(torques)} commands by the last")
         stamps = sorted(torques)[-len(ee) :]
@@ -293,15 +301,15 @@ class CampaignClient:
         when none has come for `timeout` s. A busy recorder may lag seconds behind, and a
         sample its transport dropped comes again only after the writer's next heartbeat
         (Fast DDS: every 3 s), holding back all that follow."""
-        kept, stamps, parsed = self.recorder.kept, set(), 0
+        kept, commands, stamps = self.recorder.kept, [], set()
         deadline, seen = time.monotonic() + timeout, -1
         while True:
-            for data in kept[COMMAND_TOPIC][parsed:]:
-                stamps.add(effort_command_stamp(deserialize_message(data, Float64MultiArray)))
-                parsed += 1
+            new = self._commands(len(commands))  # each decoded once
+            commands += new
+            stamps.update(stamp for _, stamp, _ in new)
             have = min(len(kept[EE_TOPIC]), len(stamps))
             if have >= expected:
-                return self._run_rows()
+                return self._run_rows(commands)
             if have > seen:
                 deadline, seen = time.monotonic() + timeout, have
             elif time.monotonic() > deadline:
