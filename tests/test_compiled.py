@@ -1,11 +1,17 @@
 """Code generation: cache keys that name what the code was built for, the vector width of
 the CPU, and the rewrite of generated C to vector types on the shapes CasADi emits."""
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import casadi as cs
 import numpy as np
 import pytest
 
 from sens_core import compiled
+from sens_core.closed_loop import COMPILED, ClosedLoop
 from sens_core.compiled import Batch, _split, _vector_expression, _vectorize, native_lanes
 
 
@@ -24,6 +30,60 @@ def test_cache_key_names_the_build_target(tmp_path, monkeypatch):
     monkeypatch.setattr(compiled, "build_target", lambda flags: "gcc 99 -march=elsewhere")
     there = compiled._library(_probe(), False, compiled.CFLAGS, quiet=True)
     assert there != here and there.exists()
+
+
+_BUILD_ONE = """
+import sys, casadi as cs
+from sens_core import compiled
+x = cs.SX.sym("x", 40)
+f = cs.Function("lock_probe", [x], [cs.sumsqr(cs.sin(x) * cs.cos(x[::-1]))])
+print(compiled._library(f, True, compiled.CFLAGS, quiet=False))
+"""
+
+
+def test_one_build_per_key_across_processes(tmp_path):
+    """Processes that need the same library at once: one compiles, the others wait for it
+    and load it; no partial file is left."""
+    env = {**os.environ, "SENSPLAN_CACHE": str(tmp_path)}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _BUILD_ONE],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(3)
+    ]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err for _, err in outs]
+    assert len({out.strip() for out, _ in outs}) == 1  # the same library
+    assert sum(err.count("compiling lock_probe") for _, err in outs) == 1
+    assert [f.suffix for f in tmp_path.iterdir() if not f.name.endswith(".lock")] == [".so"]
+
+
+def test_an_interrupted_build_leaves_no_partial_file(tmp_path, monkeypatch):
+    """gcc stopped half way (Ctrl-C, or it failed): its partial output is removed."""
+    monkeypatch.setenv("SENSPLAN_CACHE", str(tmp_path))
+
+    def interrupted(cmd, **kwargs):
+        Path(cmd[cmd.index("-o") + 1]).write_bytes(b"half a library")
+        raise KeyboardInterrupt
+
+    compiled.build_target(compiled.CFLAGS)  # asks gcc once, before gcc is replaced
+    monkeypatch.setattr(compiled.subprocess, "run", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        compiled._library(_probe(), False, compiled.CFLAGS, quiet=True)
+    assert not [f for f in tmp_path.iterdir() if not f.name.endswith(".lock")]
+
+
+def test_closed_loop_compile_builds_every_compiled_piece(closed_loop):
+    """`ClosedLoop.compile` (sens-compile) leaves nothing for a planner or controller to
+    compile: every compiled piece is built."""
+    loop = ClosedLoop(closed_loop.dynamics)
+    loop.compile()
+    assert set(COMPILED) <= set(loop._built)
+    assert {"compiled_sensitivity_step", "compiled_controller_step"} <= set(COMPILED)
 
 
 @pytest.mark.parametrize(

@@ -58,19 +58,21 @@ def _traj1(dynamics, offset=(0.1, 0.25, -0.15), start=READY_JOINTS, duration=2.2
 class Noise:
     """Garbage on /effort_commands from a second publisher, as issue #10 sent it (NaN, wrong
     sizes), plus well-formed commands for no current state (unstamped, an earlier stamp, a
-    much later one), a burst of 5 every `period_s`. It wedged the lockstep loop: it took the
-    controller's place in the sim's one-deep queue. The later stamp is one no state of the
-    run has: this client lags the sim, and a command stamped for the sim's current state
-    is a valid command whoever sends it (a CI run lagged 5 steps and stepped the sim)."""
+    much later one), a burst of 5 every `every` steps of sim time the client has seen. It
+    wedged the lockstep loop: it took the controller's place in the sim's one-deep queue.
+    The later stamp is one no state of the run has: this client lags the sim, and a command
+    stamped for the sim's current state is a valid command whoever sends it (a CI run lagged
+    5 steps and stepped the sim). Paced by sim time, not wall time: a fast machine runs the
+    same trajectory in fewer seconds and must get the same noise."""
 
-    def __init__(self, client: Client, period_s: float = 0.02):
-        self.client, self.period_s, self.sent, self._last = client, period_s, 0, 0.0
+    def __init__(self, client: Client, every: int = 20):
+        self.client, self.every, self.bursts = client, every, np.zeros(0, np.int64)  # stamps
 
     def __call__(self) -> None:
-        if time.monotonic() - self._last < self.period_s:
-            return
-        self._last = time.monotonic()
         stamp = self.client.states[-1][0] if self.client.states else 0
+        if len(self.bursts) and stamp - self.bursts[-1] < self.every * STEP_NS:
+            return
+        self.bursts = np.append(self.bursts, stamp)
         for bad in (
             effort_command([math.nan] * 7, stamp),
             effort_command([1.0] * 3, stamp),
@@ -79,7 +81,6 @@ class Noise:
             effort_command([50.0] * 7, stamp + 10**6 * STEP_NS),  # 1000 s on
         ):
             self.client.cmd_pub.publish(bad)
-            self.sent += 1
 
 
 # ---- (a) lockstep sim + controller -----------------------------------------------------------
@@ -108,9 +109,6 @@ def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, closed_loop, 
         finally:
             client.close()
     assert status == GoalStatus.STATUS_SUCCEEDED, result.message
-    if noise:
-        print(f"noise: {drive.sent} garbage commands during the run")
-        assert drive.sent >= 1000
     rate = n_during / wall
     print(f"lockstep rate while executing: {rate:.0f} Hz ({n_during} steps in {wall:.2f} s)")
     print(f"result: {result.message}")
@@ -147,6 +145,10 @@ def test_traj1_reaches_target_and_reproduces_closed_loop(dynamics, closed_loop, 
         f"final EE {np.linalg.norm(pos_rec - pos_cl):.2e} m"
     )
     assert err <= 1e-6
+    if noise:  # the noise went on while the arm moved: a burst every `every` steps it saw
+        during = np.count_nonzero((drive.bursts >= moving[k0]) & (drive.bursts <= moving[k0 + N]))
+        print(f"noise: {5 * during} garbage commands while the arm moved")
+        assert during >= N // drive.every // 2  # the client may lag the sim's end
     assert np.abs(q_final - nominal.q[-1]).max() <= 1e-6
     assert np.linalg.norm(pos_rec - pos_cl) <= 1e-6
     assert np.linalg.norm(pos_rec - traj.spec.target) <= 1e-3
@@ -232,10 +234,13 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
                 effort_command([0.0] * 7, waited - STEP_NS),  # for the state before
             ):
                 client.cmd_pub.publish(bad)
-            t_end = time.monotonic() + 0.35
-            client.spin_until(lambda: time.monotonic() > t_end, 1.0, "re-offers")
+            # Two re-offers, each after >= 100 ms without a command (republish_s): bad
+            # commands that made the sim publish would bring more, sooner. A slow machine
+            # only spaces them further.
+            t0 = time.monotonic()
+            client.spin_until(lambda: len(client.states) >= n + 2, 2.0, "two re-offers")
             reoffers = client.states[n:]
-            assert 2 <= len(reoffers) <= 5
+            assert len(reoffers) <= 1 + (time.monotonic() - t0) / 0.08
             assert {s[0] for s in reoffers} == {stamp0 + 40 * STEP_NS}
 
             # Payload service: a draw of the campaign, then reset; a non-physical payload.

@@ -19,4 +19,5 @@ setup(
     maintainer_email="maintainers@sensplan.dev",
     description="ROS-free core of sensplan: model, control law, closed loop, sensitivities.",
     license="Apache-2.0",
+    entry_points={"console_scripts": ["sens-compile = sens_core.precompile:main"]},
 )

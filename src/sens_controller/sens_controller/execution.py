@@ -31,8 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from sens_core.closed_loop import ClosedLoop
-from sens_core.compiled import compiled
-from sens_core.control_law import REF_DIM, TASK_DIM, ControlLaw, Gains
+from sens_core.control_law import REF_DIM, TASK_DIM, Gains
 from sens_core.dynamics import Dynamics
 from sens_core.payload import NOMINAL, check_physical
 from sens_core.robot import CONTROL_PERIOD_S
@@ -114,21 +113,7 @@ class TorqueController:
         self.config = config or ControllerConfig()
         self.dynamics = dynamics or Dynamics()
         self.loop = loop = ClosedLoop(self.dynamics, self.config.control_period)
-        self.law = ControlLaw(self.dynamics).function  # the one control law (6)-(7)
-        # One call per state: the law's Function applied symbolically (same expression graph)
-        # and the closed loop's EE state X = [r_e, v_e], compiled to C (cached on disk): at
-        # 1 kHz the interpreted graph would take most of the period.
-        ins = [cs.SX.sym(self.law.name_in(i), self.law.sparsity_in(i)) for i in range(8)]
-        X = loop.ee_state_sx(cs.vertcat(ins[0], ins[1]))
-        self.step = compiled(
-            cs.Function(
-                "controller_step",
-                ins,
-                [*self.law(*ins), X],
-                self.law.name_in(),
-                [*self.law.name_out(), "X"],
-            )
-        )
+        self.step = loop.compiled_controller_step  # the one control law (6)-(7), compiled
         self.nq = loop.nq
         # The nominal rollout of the goal check, built now (about a second the first time;
         # a build on the checking thread would hold the GIL away from the 1 kHz path).

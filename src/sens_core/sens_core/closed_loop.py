@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import wraps
 
@@ -139,14 +140,28 @@ def _built_once(build):
     """A property built on first use and kept by this loop and its `at_step` copies: the step
     Functions take dt as an input, and building the sensitivity step takes ~1 s."""
 
+    name = build.__name__
+
     @wraps(build)
     def get(self):
-        with self._build_lock:
-            if build.__name__ not in self._built:
-                self._built[build.__name__] = build(self)
-            return self._built[build.__name__]
+        with self._build_lock:  # one lock per piece: pieces build side by side (`compile`)
+            lock = self._piece_locks.setdefault(name, threading.Lock())
+        with lock:
+            if name not in self._built:
+                self._built[name] = build(self)
+            return self._built[name]
 
     return property(get)
+
+
+COMPILED: list[str] = []  # the loop's pieces that are C code, by name (`ClosedLoop.compile`)
+
+
+def _compiled_once(build):
+    """`_built_once` for a piece that is compiled C code (gcc, seconds to a minute the first
+    time on a machine): `ClosedLoop.compile` builds them all."""
+    COMPILED.append(build.__name__)
+    return _built_once(build)
 
 
 class ClosedLoop:
@@ -164,6 +179,7 @@ class ClosedLoop:
         self._built: dict[str, object] = {}
         self._rollouts: dict[tuple, cs.Function] = {}
         self._build_lock = threading.RLock()
+        self._piece_locks: dict[str, threading.Lock] = {}
 
     def at_step(self, dt: float) -> ClosedLoop:
         """This closed loop at time step dt, sharing everything built so far and later (no
@@ -355,19 +371,19 @@ class ClosedLoop:
             ["Pi_next", "Theta", "XPi"],
         )
 
-    @_built_once
+    @_compiled_once
     def _nominal_accumulator(self) -> Accumulator:
         return Accumulator(self.nominal_step)
 
-    @_built_once
+    @_compiled_once
     def _plant_accumulator(self) -> Accumulator:
         return Accumulator(self.step)
 
-    @_built_once
+    @_compiled_once
     def _jacobians_batch(self) -> Batch:
         return Batch(self.step_jacobians)
 
-    @_built_once
+    @_compiled_once
     def _recursion_accumulator(self) -> Accumulator:
         return Accumulator(self.sensitivity_recursion)
 
@@ -379,7 +395,7 @@ class ClosedLoop:
             "ee_direction", [x, pi], [cs.jtimes(self.ee_state_sx(x), x, pi)], ["x", "pi"], ["Xpi"]
         )
 
-    @_built_once
+    @_compiled_once
     def compiled_direction_step(self) -> cs.Function:
         return compiled(self.direction_step, reverse=True)
 
@@ -404,13 +420,33 @@ class ClosedLoop:
         outs = [xs, pis] if every_step else [xs[:, -1], pis[:, -1]]
         return cs.Function(f"direction_rollout_{n_steps}", ins, outs)
 
-    @_built_once
+    @_compiled_once
     def compiled_sensitivity_step(self) -> cs.Function:
         return compiled(self.sensitivity_step, reverse=True)
 
-    @_built_once
+    @_compiled_once
     def compiled_step(self) -> cs.Function:
         return compiled(self.step)
+
+    @_compiled_once
+    def compiled_controller_step(self) -> cs.Function:
+        """controller_step(q, v, z, ref, R_ref, p_c, gains, dt) -> (tau, z_next, s, X): the
+        one law (6)-(7) and the EE state X = [r_e, v_e], compiled: the controller's call per
+        state (at 1 kHz the interpreted graph would take most of the period)."""
+        law = self.law.function
+        ins = [cs.SX.sym(law.name_in(i), law.sparsity_in(i)) for i in range(law.n_in())]
+        X = self.ee_state_sx(cs.vertcat(ins[0], ins[1]))
+        step = cs.Function(
+            "controller_step", ins, [*law(*ins), X], law.name_in(), [*law.name_out(), "X"]
+        )
+        return compiled(step)
+
+    def compile(self, threads: int = 2) -> None:
+        """Build every compiled piece now, `threads` gcc at a time (each cached on disk by
+        content: on a machine that built them once, this loads them in milliseconds)."""
+        with ThreadPoolExecutor(threads) as pool:
+            for done in [pool.submit(getattr, self, name) for name in COMPILED]:
+                done.result()
 
     def rollout_function(self, n_steps: int, sensitivity: bool = True) -> cs.Function:
         key = (n_steps, sensitivity)

@@ -22,6 +22,7 @@ The number of lanes is the width of the CPU's vectors (`native_lanes`).
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import hashlib
 import inspect
 import os
@@ -425,30 +426,44 @@ def _library(
     name = function.name()
     folder = cache_dir()
     library = folder / f"{name}-{key}.so"
-    if not library.exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        start = time.perf_counter()
-        if not quiet:
-            print(f"compiling {name} (once; cached in {folder}) ...", file=sys.stderr, flush=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            source = Path(tmp) / f"{name}.c"
-            generator = cs.CodeGenerator(source.name, {"with_header": False})
-            generator.add(function)
-            if reverse:
-                generator.add(function.reverse(1))
-            generator.generate(str(source.parent) + os.sep)
-            if accumulate:
-                with open(source, "a") as out:
-                    out.write(_ACCUMULATE_C.replace("NAME", name))
-            if batch_lanes:
-                source.write_text(_vectorize(source.read_text(), function, batch_lanes))
-            partial = folder / f".{library.name}.{os.getpid()}.tmp"
+    if library.exists():
+        return library
+    folder.mkdir(parents=True, exist_ok=True)
+    # One build per key across processes: the others wait here, then load the result.
+    with open(folder / f".{library.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not library.exists():
+            _build(function, reverse, flags, quiet, accumulate, batch_lanes, library)
+    return library
+
+
+def _build(function, reverse, flags, quiet, accumulate, batch_lanes, library: Path) -> None:
+    name, folder = function.name(), library.parent
+    start = time.perf_counter()
+    if not quiet:
+        print(f"compiling {name} (once; cached in {folder}) ...", file=sys.stderr, flush=True)
+    partial = folder / f".{library.name}.{os.getpid()}.tmp"
+    with tempfile.TemporaryDirectory() as tmp:
+        source = Path(tmp) / f"{name}.c"
+        generator = cs.CodeGenerator(source.name, {"with_header": False})
+        generator.add(function)
+        if reverse:
+            generator.add(function.reverse(1))
+        generator.generate(str(source.parent) + os.sep)
+        if accumulate:
+            with open(source, "a") as out:
+                out.write(_ACCUMULATE_C.replace("NAME", name))
+        if batch_lanes:
+            source.write_text(_vectorize(source.read_text(), function, batch_lanes))
+        try:
             subprocess.run(
                 ["gcc", *flags, "-shared", "-fPIC", "-o", str(partial), str(source), "-lm"],
                 check=True,
                 capture_output=True,
             )
-            os.replace(partial, library)  # atomic: concurrent builders never see half a file
-        if not quiet:
-            print(f"compiled {name} in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+            os.replace(partial, library)  # atomic: a reader never sees half a file
+        finally:
+            partial.unlink(missing_ok=True)
+    if not quiet:
+        print(f"compiled {name} in {time.perf_counter() - start:.1f} s", file=sys.stderr)
     return library

@@ -1,0 +1,49 @@
+"""`sens-compile`: build the compiled C code of every arm (or those named) before it is needed.
+
+The planner, the controller and the campaigns compile their CasADi pieces to C the first
+time they need them on a machine (up to a minute of gcc per arm) and then load them from
+the cache (`sens_core.compiled`). Compiling here first, two pieces at a time, keeps that out
+of the first plan, the first goal and every process that owns a 1 kHz loop. `make test` and
+`make demo` run it; a second run finds everything cached and takes a few seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from .closed_loop import ClosedLoop
+from .compiled import cache_dir
+from .dynamics import Dynamics
+from .environment import configure
+from .robot import Robot, robot_names
+
+
+def compile_arm(name: str, threads: int = 2) -> None:
+    """Every compiled piece of `name`'s closed loop (planner, controller, campaigns)."""
+    ClosedLoop(Dynamics(Robot(name))).compile(threads)
+
+
+def main(argv: list[str] | None = None) -> int:
+    configure()
+    parser = argparse.ArgumentParser(prog="sens-compile", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--robot",
+        action="append",
+        choices=robot_names(),
+        help="an arm to compile for (repeatable; default: every arm)",
+    )
+    parser.add_argument("--threads", type=int, default=2, help="gcc at a time (default 2)")
+    args = parser.parse_args(argv)
+    if args.threads < 1:
+        parser.error("--threads must be at least 1")
+    for name in args.robot or robot_names():
+        start = time.perf_counter()
+        compile_arm(name, args.threads)
+        print(f"sens-compile: {name} ready in {time.perf_counter() - start:.1f} s ({cache_dir()})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
