@@ -12,7 +12,7 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))
 # plan up to 2x slower on a busy machine; measured in src/sens_core/sens_core/environment.py).
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: setup test lint demo bench lock clean
+.PHONY: setup compile test test-fast lint demo bench lock clean
 
 setup: $(VENV)/.packages
 
@@ -40,8 +40,21 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-test: lint
-	$(BIN)/python -m pytest
+# The compiled C code of every arm, two gcc at a time, before any test or node needs it
+# (cached in ~/.cache/sensplan: seconds once built).
+compile: setup
+	$(BIN)/sens-compile
+
+# Both cores; one file per worker, so a module's fixtures (a Ray instance, a node stack) start once.
+XDIST := -n 2 --dist loadfile
+
+test: lint compile
+	$(BIN)/python -m pytest $(XDIST)
+
+# The core only (tests/conftest.py TIERS): no node processes, franky-sim, Ray, colcon, or
+# whole campaigns; a strict subset of `make test`.
+test-fast: lint compile
+	$(BIN)/python -m pytest $(XDIST) -m "not (slow or ros or fr3 or ray or colcon)"
 
 # The main job on the embedded simulation: model consistency, then the paper's Traj1
 # campaign through the node stack (sim in lockstep, controller and planner as processes):

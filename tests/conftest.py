@@ -1,6 +1,13 @@
-"""Shared fixtures: the frozen robot description and the CasADi model are built once per run."""
+"""Shared fixtures (the frozen robot description and the CasADi model are built once per run)
+and the test tiers: every marker is applied here, from `TIERS`, not in the test files.
+
+`make test-fast` runs what none of the tiers below takes (the model, the law, the closed
+loop and its sensitivities against finite differences, a small OPT, messages, validation,
+the recording round trip); `make test` runs everything.
+"""
 
 import gc
+from fnmatch import fnmatch
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +17,55 @@ from sens_core.closed_loop import ClosedLoop
 from sens_core.dynamics import Dynamics
 from sens_core.payload import UncertainPayload
 from sens_core.robot import Robot
+
+HERE = Path(__file__).parent
+# marker: (why, the test ids it takes: "file.py::test_name[params]", `*` any characters).
+TIERS = {
+    "ros": (
+        "starts ROS 2 nodes as processes (DDS on loopback)",
+        [
+            "test_nodes.py::*", "test_planner_node.py::*", "test_bringup.py::*",
+            "test_replay.py::*", "test_ros_campaign.py::*", "test_fuzz.py::*",
+            "test_bridge.py::test_node_*",
+        ],
+    ),
+    "fr3": ("the FR3 over libfranka against franky-sim, in real time", ["test_fr3.py::*"]),
+    "ray": ("starts a local Ray instance", ["test_executors.py::*"]),
+    "colcon": ("builds the workspace with colcon", ["test_colcon.py::*"]),
+    "slow": (
+        "whole campaigns, worker pools, renders, CLIs in subprocesses",
+        [
+            "test_campaign.py::*", "test_render.py::*", "test_processes.py::*",
+            "test_objective.py::test_worker_processes_*",
+            "test_objective.py::test_max_tilt_holds_along_the_nominal_run*",
+            "test_objective.py::test_perturbed_speed_peak_*",
+            "test_planner.py::test_local_opt_lowers_its_objective_within_the_limits[worst-case]",
+            "test_planner.py::test_cli_*", "test_scene.py::test_bags_without_the_scene_*",
+            "test_imports.py::test_importing_every_module_*",
+        ],
+    ),
+}  # fmt: skip
+
+
+def pytest_configure(config):
+    for marker, (why, _) in TIERS.items():
+        config.addinivalue_line("markers", f"{marker}: {why}")
+
+
+def pytest_collection_modifyitems(config, items):
+    used = set()
+    for item in items:
+        test_id = f"{item.path.name}::{item.name}"
+        for marker, (_, patterns) in TIERS.items():
+            matched = {p for p in patterns if fnmatch(test_id, p.replace("[", "[[]"))}
+            if matched:
+                item.add_marker(marker)
+                used |= matched
+    # A pattern that takes no test (a renamed one) would silently move it to the fast tier.
+    if {item.path.name for item in items} >= {f.name for f in HERE.glob("test_*.py")}:
+        stale = [p for _, patterns in TIERS.values() for p in patterns if p not in used]
+        if stale:
+            raise pytest.UsageError(f"TIERS patterns that match no test: {stale}")
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,14 @@ from sens_core.control_law import Gains
 from sens_core.payload import UncertainPayload
 from sens_core.robot import resolve_recorded_urdf
 from sens_core.trajectory import Trajectory
-from sens_experiments.campaign import CASES, build_parser, run_campaign, simulate_run
+from sens_experiments.campaign import (
+    CASES,
+    aggregate_report,
+    aggregate_summaries,
+    build_parser,
+    run_campaign,
+    simulate_run,
+)
 from sens_experiments.tubes import compare
 from sens_experiments.tubes import main as tubes_main
 from sens_ros.recording import read_run
@@ -100,7 +107,11 @@ def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(
 
 
 def test_random_targets_give_one_campaign_each_and_an_aggregate(tmp_path):
-    argv = ["--random-targets", "2", "--cases", "init,opt", "--runs", "2", "--no-record"]
+    """One campaign per random target, and their aggregate: means over the targets, and
+    each OPT case's change against its INIT per target (INIT cases only here: the pairs'
+    arithmetic is the same whichever planner made the trajectories, and OPT is planned by
+    test_recorded_bags_show_the_improvement_to_an_outside_reader)."""
+    argv = ["--random-targets", "2", "--cases", "init,init_i", "--runs", "2", "--no-record"]
     aggregate = run_campaign(
         build_parser().parse_args([*argv, "--out", str(tmp_path)]), lambda *a: None
     )
@@ -109,17 +120,30 @@ def test_random_targets_give_one_campaign_each_and_an_aggregate(tmp_path):
     ]
     assert [s["spec"]["target"] for s in per_target] == aggregate["targets"]
     assert aggregate["targets"][0] != aggregate["targets"][1]
-    for name in ("init", "opt"):
+    for name in ("init", "init_i"):
         means = [
             next(c for c in s["cases"] if c["case"] == name)["position_error_mean"]
             for s in per_target
         ]
         assert np.isclose(aggregate["cases"][name]["position_error_mean"], np.mean(means))
+    assert "init_i" in (tmp_path / "report.md").read_text()
+    # The same targets with init_i's runs standing for an OPT case of init's gains.
+    as_opt = [
+        {
+            **s,
+            "cases": [
+                {**c, "case": "opt" if c["case"] == "init_i" else c["case"]} for c in s["cases"]
+            ],
+        }
+        for s in per_target
+    ]
+    changes = aggregate_summaries(as_opt, ["init", "opt"])["changes"]
     init = [s["cases"][0]["position_error_mean"] for s in per_target]
     opt = [s["cases"][1]["position_error_mean"] for s in per_target]
     expected = [100 * (o / i - 1) for o, i in zip(opt, init, strict=True)]
-    assert np.allclose(aggregate["changes"]["opt_vs_init"]["percent"], expected)
-    assert "opt vs init" in (tmp_path / "report.md").read_text()
+    assert list(changes) == ["opt_vs_init"]
+    assert np.allclose(changes["opt_vs_init"]["percent"], expected)
+    assert "opt vs init" in aggregate_report(aggregate_summaries(as_opt, ["init", "opt"]))
 
 
 def _outside_final_error(bag) -> float:
