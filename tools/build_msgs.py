@@ -14,8 +14,10 @@ tf2_msgs) is built first.
 Steps:
 1. The wheels' exported CMake files name the build farm's Python and numpy include
    directories; rewrite them to this venv's own (idempotent: once rewritten, nothing
-   matches any more).
-2. Per package, drop ``build/<package>`` if it was configured for another venv.
+   matches any more), each as a new file (the installed one may be a hard link into
+   uv's cache).
+2. Per package, drop ``build/<package>`` if it was configured for another venv or built
+   with other wheels (``build/<package>/sensplan-wheels.txt``).
 3. Configure the package with plain CMake into ``build/<package>`` (Release), build with
    ``-j2`` and install into the venv (``sys.prefix``).
 """
@@ -33,6 +35,19 @@ SOURCES = [REPO / "tools" / "interfaces" / "tf2_msgs", REPO / "src" / "sens_msgs
 # Include directories of the manylinux build farm that produced the wheels.
 FARM_PYTHON_INCLUDE = "/opt/python/cp311-cp311/include/python3.11"
 FARM_NUMPY_INCLUDE = "/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include"
+STAMP = "sensplan-wheels.txt"  # in build/<package>: what the build was made with
+
+
+def replace_file(path: Path, text: str) -> None:
+    """Write ``text`` to a new file put in place of ``path``, never into ``path`` itself.
+
+    uv installs the wheels' files as hard links into its cache: written in place, the
+    rewrite would reach the cache and every other venv installed from it.
+    """
+    tmp = path.with_name(path.name + ".build_msgs")
+    tmp.write_text(text)
+    shutil.copymode(path, tmp)
+    os.replace(tmp, path)
 
 
 def fix_exported_cmake(prefix: Path) -> int:
@@ -50,23 +65,38 @@ def fix_exported_cmake(prefix: Path) -> int:
         for old, repl in replacements.items():
             new = new.replace(old, repl)
         if new != text:
-            path.write_text(new)
+            replace_file(path, new)
             changed += 1
     return changed
 
 
-def drop_stale_build(prefix: Path, build: Path) -> None:
-    """Remove the build dir if it was configured for another venv.
+def installed_wheels() -> str:
+    """The interpreter and the venv's installed wheels (their dist-info names), one a line."""
+    site = Path(sysconfig.get_paths()["purelib"])
+    names = sorted(p.name for p in site.glob("*.dist-info"))
+    return "".join(f"{line}\n" for line in [sys.version, *names])
+
+
+def drop_stale_build(prefix: Path, build: Path, wheels: str) -> None:
+    """Remove the build dir if it was configured for another venv or other wheels.
 
     CMake caches every ``<pkg>_DIR`` it found, so reusing a build dir from another
-    venv would silently build against that venv's packages.
+    venv would silently build against that venv's packages. Within one venv, make
+    rebuilds an object when a header it includes is newer; but uv hard-links the files
+    from its cache, with the cache's times, so wheels swapped for ones cached before
+    the build (a lock taken back) look older than it: ``STAMP`` keeps the wheels that
+    the build was made with.
     """
     cache = build / "CMakeCache.txt"
     if not cache.exists():
         return
     expected = f"ament_cmake_DIR:PATH={prefix / 'share' / 'ament_cmake' / 'cmake'}\n"
+    stamp = build / STAMP
     if expected not in cache.read_text():
         print(f"build_msgs: {build} was configured for another prefix, removing it")
+        shutil.rmtree(build)
+    elif not stamp.exists() or stamp.read_text() != wheels:
+        print(f"build_msgs: {build} was built with other wheels, removing it")
         shutil.rmtree(build)
 
 
@@ -99,13 +129,14 @@ def main() -> int:
         return 1
     print(f"build_msgs: rewrote include paths in {changed} exported CMake file(s)")
 
+    wheels = installed_wheels()
     env = dict(os.environ)
     env["AMENT_PREFIX_PATH"] = str(prefix)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     for source in SOURCES:
         package = source.name
         build = REPO / "build" / package
-        drop_stale_build(prefix, build)
+        drop_stale_build(prefix, build, wheels)
         try:
             run(
                 "configure",
@@ -124,6 +155,7 @@ def main() -> int:
             )
             run("build", ["cmake", "--build", str(build), "-j2"], env)
             run("install", ["cmake", "--install", str(build)], env)
+            (build / STAMP).write_text(wheels)
         except StepFailed as exc:
             print(f"build_msgs: {package} {exc}", file=sys.stderr)
             return 1
