@@ -3,6 +3,10 @@ SHELL := /bin/bash
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
+PIP := $(BIN)/python -m pip install --quiet --disable-pip-version-check
+# What installs requirements.lock: uv (the default, at this version) or pip.
+INSTALLER ?= uv
+UV_VERSION := 0.13.8
 PKGS := sens_core sens_ros sens_planner sens_controller panda_sim sens_bridge sens_bringup sens_experiments
 
 # DDS discovery and data stay on loopback, for every process started from here.
@@ -16,10 +20,20 @@ export OPENBLAS_NUM_THREADS := 1
 
 setup: $(VENV)/.packages
 
+# The lock goes in with uv, bootstrapped into the venv by its pip (uv is the installer, not
+# in the lock: a registry without uv still gets the lock installed, by pip). ~20 s from the
+# registries and ~2 s from uv's cache (~/.cache/uv), where pip takes ~80 s every time.
+# `make INSTALLER=pip` installs it with pip, as does a venv where uv cannot be installed.
+# Both with --no-deps: the lock is the whole set, nothing else is resolved. uv compiles no
+# bytecode (Python does on first import) and hard-links the files from its cache, so whatever
+# edits an installed file in place edits the cache: tools/build_msgs.py replaces them instead.
 $(VENV)/.deps: requirements.lock
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11) and "Python 3.11 is required (the ros-jazzy wheels are cp311)")'
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps -r requirements.lock
+	@if [ "$(INSTALLER)" = uv ] && $(PIP) --only-binary uv uv==$(UV_VERSION); then set -x; \
+		$(BIN)/uv pip install --quiet --python $(BIN)/python --no-deps -r requirements.lock; \
+	else [ "$(INSTALLER)" = pip ] || echo "uv $(UV_VERSION) could not be installed: pip installs the lock"; \
+		set -x; $(PIP) --no-deps -r requirements.lock; fi
 	@touch $@
 
 $(VENV)/.msgs: $(VENV)/.deps tools/build_msgs.py $(shell find src/sens_msgs tools/interfaces -type f)
@@ -29,8 +43,8 @@ $(VENV)/.msgs: $(VENV)/.deps tools/build_msgs.py $(shell find src/sens_msgs tool
 $(VENV)/.packages: $(VENV)/.msgs $(foreach p,$(PKGS),src/$(p)/setup.py src/$(p)/setup.cfg)
 	@# Executables a package no longer has (an older layout's) must not shadow the new ones.
 	@rm -rf $(foreach p,$(PKGS),$(VENV)/lib/$(p)) && find $(BIN) -xtype l -delete
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps \
-		--no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
+	@# pip, not uv: uv's editables (PEP 660) ignore setup.cfg's [develop] script_dir.
+	$(PIP) --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
 	@# setup.cfg puts executables in lib/<package>/, where `ros2 run` looks; put them on PATH too.
 	@for p in $(PKGS); do for exe in $(VENV)/lib/$$p/*; do \
 		[ -e "$$exe" ] && ln -sf "../lib/$$p/$$(basename $$exe)" $(BIN)/; done; done; true
