@@ -1,17 +1,18 @@
 """`make setup` in a fresh clone, cold and warm, with uv and with pip installing the lock.
 
-Run by `make bench` (or `.venv/bin/python bench/setup_bench.py [--installers pip uv]`); on
-2 cores it takes about 10 minutes and fetches the whole lock from the registries once per
-installer. Per installer (`make INSTALLER=...`): a `git clone` of this repository's HEAD
-into a temporary folder, with an empty pip and uv cache of its own there (PIP_CACHE_DIR,
-UV_CACHE_DIR). Cold is `make setup` in the new clone; warm is `rm -rf .venv` and `make setup`
-again, the caches and build/ kept (a developer recreating the venv). Each Makefile step
-(.deps, .msgs, .packages) is its own timed `make` of that target; each run has the time of
-day and the load average at its start, as other processes may be using the 2 cores.
-INSTALLER=pip runs the commands of the Makefile from before uv. Then each venv is checked
-(`sens-plan --help`, lib/sens_planner/sens-plan, the ROS and model imports) and the two
-venvs' `pip freeze --all` are compared, the clone's path taken out and uv left out.
-Prints a table and writes bench/results/setup.json; nothing is asserted.
+Run by `make bench` (or `.venv/bin/python bench/setup_bench.py [--installers pip uv]`); on 2
+cores it takes about 10 minutes and fetches the whole lock from the registries in each cold
+run (pip again in its warm one where, as here, its cache keeps none of it). Per installer
+(`make INSTALLER=...`): a `git clone` of this repository's HEAD into a temporary folder,
+with an empty pip and uv cache of its own there (PIP_CACHE_DIR, UV_CACHE_DIR). Cold is `make
+setup` in the new clone; warm is `rm -rf .venv` and `make setup` again, the caches and
+build/ kept (a developer recreating the venv). Each Makefile step (.deps, .msgs, .packages)
+is its own timed `make` of that target; each run has the time of day and the load average at
+its start, as other processes may be using the 2 cores. INSTALLER=pip runs the commands of
+the Makefile from before uv. Then each venv is checked (`sens-plan --help`,
+lib/sens_planner/sens-plan, the ROS and model imports) and the two venvs' `pip freeze --all`
+are compared, the clone's path taken out and uv left out. Prints a table and writes
+bench/results/setup.json; nothing is asserted.
 """
 
 from __future__ import annotations
