@@ -21,8 +21,9 @@ export OPENBLAS_NUM_THREADS := 1
 setup: $(VENV)/.packages
 
 # The lock goes in with uv, bootstrapped into the venv by its pip (uv is the installer, not
-# in the lock: a registry without uv still gets the lock installed, by pip). ~20 s from the
-# registries and ~2 s from uv's cache (~/.cache/uv), where pip takes ~80 s every time.
+# in the lock: a registry without uv still gets the lock installed, by pip). This step takes
+# ~20 s from the registries and ~8 s from uv's cache (~/.cache/uv), where pip took 75-90 s
+# either way (bench/setup_bench.py).
 # `make INSTALLER=pip` installs it with pip, as does a venv where uv cannot be installed.
 # Both with --no-deps: the lock is the whole set, nothing else is resolved. uv compiles no
 # bytecode (Python does on first import) and hard-links the files from its cache, so whatever
