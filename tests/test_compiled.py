@@ -163,3 +163,19 @@ def test_rewrite_refuses_code_it_cannot_map():
         _vectorize("static int casadi_f1(...)\n", f, 4)
     with pytest.raises(NotImplementedError, match="read before written"):
         _split([("a1=(a2*a3);", "a1")])
+
+
+def test_call_gives_what_casadi_gives_for_the_same_library(closed_loop, rng):
+    """compiled.Call (the controller's per-state call) against CasADi calling the same
+    compiled code, and the interpreted graph, on random inputs: matrices column-major."""
+    function = closed_loop.controller_step
+    call, external = compiled.Call(function), compiled.compiled(function)
+    inputs = [rng.normal(size=function.sparsity_in(i).shape) for i in range(function.n_in())]
+    inputs[7] = np.array([[1e-3]])
+    for i, value in enumerate(inputs):
+        call.set(i, value)
+    ours = [out.copy() for out in call()]
+    for theirs in (external(*inputs), function(*inputs)):
+        for a, b in zip(ours, theirs, strict=True):
+            np.testing.assert_allclose(a, np.asarray(b).ravel(order="F"), rtol=1e-12, atol=1e-12)
+    assert not np.array_equal(ours[0], 0)

@@ -253,18 +253,12 @@ def test_tracking_error_and_joint_speed_abort_into_the_hold(dynamics):
     assert ref is None and np.allclose(tau, core._hold(q, fast))
 
 
-def test_a_non_finite_torque_is_never_returned(dynamics, monkeypatch):
+def test_a_non_finite_torque_is_never_returned(dynamics):
     core = TorqueController(dynamics=dynamics)
     q, v = READY_JOINTS.copy(), np.zeros(7)
     core.update(0, q, v)
     run = core.start(_trajectory(dynamics))
-    step = core.step
-
-    def broken(*args):
-        tau, *rest = step(*args)
-        return (tau * np.nan, *rest)
-
-    monkeypatch.setattr(core, "step", broken)
+    core.step.inputs[5][:] = np.nan  # a NaN nominal payload in the law: a NaN torque
     tau, ref, _ = core.update(STEP_NS, q, v)
     assert run.status == ABORTED and "non-finite torque" in run.outcome.message
     assert np.all(np.isfinite(tau)) and ref is None

@@ -290,7 +290,8 @@ import rclpy
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray
 from sens_core.payload import NOMINAL
-from sens_ros.recording import BagError, BagWriter, TopicRecorder, run_metadata
+from sens_ros.recorder import TopicRecorder
+from sens_ros.recording import BagError, BagWriter, run_metadata
 context = rclpy.Context()  # before the limit: DDS's shared memory files must not hit it
 rclpy.init(context=context, domain_id=int(sys.argv[3]))
 topics = [("/effort_commands", Float64MultiArray)]
@@ -306,10 +307,10 @@ except BagError as err:
     print("direct:", err)
 bag = BagWriter(sys.argv[1] + "/recorder.mcap", meta)
 recorder.record(bag)
-info = {"source_timestamp": time.time_ns() + 10**12}
-for k in range(20000):  # what the subscription hands the callback
+sent_ns = time.time_ns() + 10**12
+for k in range(20000):  # what a take hands on
     data = serialize_message(Float64MultiArray(data=[float(k)] * 7))
-    recorder._on_message("/effort_commands", "std_msgs/msg/Float64MultiArray", data, info)
+    recorder._on_message("/effort_commands", "std_msgs/msg/Float64MultiArray", data, sent_ns)
 print("recorder:", recorder.error, bag.closed, recorder.counts["/effort_commands"])
 recorder.destroy_node()
 rclpy.shutdown(context=context)

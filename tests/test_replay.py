@@ -37,9 +37,9 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from sens_core.payload import NOMINAL  # noqa: E402
 from sens_core.robot import BASE_FRAME, READY_JOINTS  # noqa: E402
+from sens_ros.recorder import TopicRecorder  # noqa: E402
 from sens_ros.recording import (  # noqa: E402
     BagWriter,
-    TopicRecorder,
     load_bag,
     read_run,
     run_metadata,

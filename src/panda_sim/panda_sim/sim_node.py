@@ -12,6 +12,7 @@ period p50/p99/max, late and held steps, re-offers). The stepping logic is `step
 
 from __future__ import annotations
 
+import array
 import time
 
 import numpy as np
@@ -70,6 +71,7 @@ class SimNode(Node):
         self.sim.set_payload(applied)
         self.run = SimRun(self.sim, joints)
         self.names = list(self.sim.robot.joint_names)
+        self._state_msg = JointState(name=self.names)
         self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
         self.clock_pub = (
             self.create_publisher(Clock, "/clock", LATEST_QOS) if publish_clock else None
@@ -94,10 +96,13 @@ class SimNode(Node):
 
     # ---- publishing ------------------------------------------------------------------------
     def publish(self, state) -> None:
-        msg = JointState(name=self.names)
+        # One message, refilled: arrays go in as array('d'), which the generated setters
+        # take as they are (a list is checked value by value: most of a publish's time).
+        msg = self._state_msg
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(state.stamp_ns, 1_000_000_000)
-        msg.position, msg.velocity = state.q.tolist(), state.v.tolist()
-        msg.effort = state.effort.tolist()
+        msg.position = array.array("d", state.q)
+        msg.velocity = array.array("d", state.v)
+        msg.effort = array.array("d", state.effort)
         self.state_pub.publish(msg)
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=msg.header.stamp))

@@ -18,6 +18,7 @@ SingleThreadedExecutor at ~840 Hz (GIL and wait-set overhead).
 
 from __future__ import annotations
 
+import array
 import time
 import traceback
 from concurrent.futures import ThreadPoolExecutor
@@ -108,6 +109,7 @@ class ControllerNode(Node):
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", HISTORY_QOS)
         self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", HISTORY_QOS)
         self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", HISTORY_QOS)
+        self._ref_msg, self._ee_msg = Float64MultiArray(), Float64MultiArray()
         self.create_subscription(JointState, "joint_states", self.on_joint_state, LATEST_QOS)
         self.action = ActionServer(
             self,
@@ -154,9 +156,11 @@ class ControllerNode(Node):
         tau, ref, ee = out
         self.cmd_pub.publish(effort_command(tau, stamp_ns, self._command))
         self._answered = True
-        if ref is not None:
-            self.ref_pub.publish(Float64MultiArray(data=ref.tolist()))
-            self.ee_pub.publish(Float64MultiArray(data=ee.tolist()))
+        if ref is not None:  # refilled messages, arrays as array('d'): see effort_command
+            self._ref_msg.data = array.array("d", ref)
+            self.ref_pub.publish(self._ref_msg)
+            self._ee_msg.data = array.array("d", ee)
+            self.ee_pub.publish(self._ee_msg)
 
     def _ordered(self, msg: JointState) -> tuple[np.ndarray, np.ndarray]:
         """q, v in the robot's joint order (NaN when a joint is missing: the core refuses it)."""

@@ -114,6 +114,7 @@ class TorqueController:
         self.dynamics = dynamics or Dynamics()
         self.loop = loop = ClosedLoop(self.dynamics, self.config.control_period)
         self.step = loop.compiled_controller_step  # the one control law (6)-(7), compiled
+        self._q, self._v, self._z, self._ref = self.step.inputs[:4]  # written per state
         self.nq = loop.nq
         # The nominal rollout of the goal check, built now (about a second the first time;
         # a build on the checking thread would hold the GIL away from the 1 kHz path).
@@ -135,10 +136,10 @@ class TorqueController:
         if self.run is not None and self.run.status == RUNNING:
             raise ValueError("cannot reconfigure while a trajectory runs")
         self.config = config
-        # Constant inputs of the law, converted once.
-        self._p_c = cs.DM(config.payload_nominal)
-        self._gains = cs.DM(config.gains.vector())
-        self._dt = cs.DM(config.control_period)
+        # Constant inputs of the law (R_ref is the run's: set at its first state).
+        self.step.set(5, config.payload_nominal)
+        self.step.set(6, config.gains.vector())
+        self.step.set(7, config.control_period)
 
     def reset(self) -> None:
         """Forget the run and the last state: the next state starts an independent history."""
@@ -316,10 +317,11 @@ class TorqueController:
                 self.abort(f"the arm moved before the start: {reason}")
                 return self._idle(q, v)
             run.t0_ns = stamp_ns
+            self.step.set(4, run.R_ref)
         t = (stamp_ns - run.t0_ns) / 1e9
         ref = self._reference(run, t)
-        out = self.step(q, v, run.z, ref, run.R_ref, self._p_c, self._gains, self._dt)
-        tau, z_next, s, X = (np.asarray(o).ravel() for o in out)
+        self._q[:], self._v[:], self._z[:], self._ref[:] = q, v, run.z, ref
+        tau, z_next, s, X = (out.copy() for out in self.step())
         run.z, run.t = z_next, t
         run.tracking_error = float(np.linalg.norm(ref[:3] - s[:3]))
         reason = self._fault(run, v, tau)

@@ -31,7 +31,7 @@ from functools import wraps
 import casadi as cs
 import numpy as np
 
-from .compiled import Accumulator, Batch, compiled
+from .compiled import Accumulator, Batch, Call, compiled
 from .control_law import N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
 from .dynamics import Dynamics
 from .payload import N_PARAMS
@@ -428,18 +428,23 @@ class ClosedLoop:
     def compiled_step(self) -> cs.Function:
         return compiled(self.step)
 
-    @_compiled_once
-    def compiled_controller_step(self) -> cs.Function:
+    @_built_once
+    def controller_step(self) -> cs.Function:
         """controller_step(q, v, z, ref, R_ref, p_c, gains, dt) -> (tau, z_next, s, X): the
-        one law (6)-(7) and the EE state X = [r_e, v_e], compiled: the controller's call per
-        state (at 1 kHz the interpreted graph would take most of the period)."""
+        one law (6)-(7) and the EE state X = [r_e, v_e], what the controller runs per state."""
         law = self.law.function
         ins = [cs.SX.sym(law.name_in(i), law.sparsity_in(i)) for i in range(law.n_in())]
         X = self.ee_state_sx(cs.vertcat(ins[0], ins[1]))
-        step = cs.Function(
+        return cs.Function(
             "controller_step", ins, [*law(*ins), X], law.name_in(), [*law.name_out(), "X"]
         )
-        return compiled(step)
+
+    @_compiled_once
+    def compiled_controller_step(self) -> Call:
+        """controller_step compiled, on fixed buffers (`compiled.Call`): at 1 kHz the
+        interpreted graph, or CasADi's call of the compiled one, would take most of the
+        period. One caller at a time."""
+        return Call(self.controller_step)
 
     def compile(self, threads: int = 2) -> None:
         """Build every compiled piece now, `threads` gcc at a time (each cached on disk by

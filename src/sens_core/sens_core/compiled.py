@@ -108,6 +108,52 @@ def compiled(
     return cs.external(function.name(), str(_library(function, reverse, flags, quiet)))
 
 
+class Call:
+    """`function` compiled, evaluated once per call on fixed numpy buffers, without CasADi.
+
+    CasADi's own call of a compiled Function converts every argument and result (about
+    230 µs for the controller's step, most of a 1 kHz period's budget); here the inputs are
+    written into `inputs[i]` (flat arrays of each input's nonzeros, column-major as CasADi's;
+    `set(i, value)` does it), `call()` runs the C code and the results are in `outputs[i]`.
+    The same library as `compiled(function)`. Dense inputs and outputs only. Not
+    thread-safe: one caller (its buffers are shared).
+    """
+
+    def __init__(self, function: cs.Function, flags: tuple[str, ...] = CFLAGS, quiet=False):
+        sparsities = [function.sparsity_in(i) for i in range(function.n_in())]
+        sparsities += [function.sparsity_out(i) for i in range(function.n_out())]
+        if not all(sp.is_dense() for sp in sparsities):
+            raise ValueError(f"{function.name()}: Call takes dense inputs and outputs only")
+        library = ctypes.CDLL(str(_library(function, False, flags, quiet)))
+        self._c = getattr(library, function.name())
+        self._c.restype = ctypes.c_int
+        sizes = (ctypes.c_longlong * 4)()
+        work = getattr(library, f"{function.name()}_work")
+        work(*(ctypes.byref(sizes, 8 * k) for k in range(4)))
+        n_arg, n_res, n_iw, n_w = (int(x) for x in sizes)
+        self.inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self.outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        double_p = ctypes.POINTER(ctypes.c_double)
+        self._arg = (double_p * max(n_arg, len(self.inputs)))(
+            *[a.ctypes.data_as(double_p) for a in self.inputs]
+        )
+        self._res = (double_p * max(n_res, len(self.outputs)))(
+            *[a.ctypes.data_as(double_p) for a in self.outputs]
+        )
+        self._iw = (ctypes.c_longlong * max(n_iw, 1))()
+        self._w = (ctypes.c_double * max(n_w, 1))()
+        self.name = function.name()
+
+    def set(self, i: int, value) -> None:
+        """Input i from a scalar, vector or matrix (taken column-major, as CasADi does)."""
+        self.inputs[i][:] = np.ravel(np.asarray(value, dtype=float), order="F")
+
+    def __call__(self) -> list[np.ndarray]:
+        if self._c(self._arg, self._res, self._iw, self._w, 0):
+            raise RuntimeError(f"{self.name} failed")
+        return self.outputs
+
+
 class Accumulator:
     """`function` compiled with a C loop over steps that works on numpy arrays in place.
 

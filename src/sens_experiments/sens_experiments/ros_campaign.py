@@ -35,12 +35,8 @@ from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.action import ExecuteTrajectory
 from sens_msgs.srv import PlanTrajectory, SetPayload
 from sens_ros.messages import effort_command_stamp, trajectory_from_msg, trajectory_to_msg
-from sens_ros.recording import (
-    RUN_TOPICS,
-    BagWriter,
-    TopicRecorder,
-    write_scene,
-)
+from sens_ros.recorder import TopicRecorder
+from sens_ros.recording import RUN_TOPICS, BagWriter, write_scene
 
 from .campaign import RunFailed
 
@@ -93,8 +89,7 @@ class CampaignClient:
         self.context = rclpy.Context()
         dds_on_loopback()  # before this context starts DDS
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        # No parameter services: each is one more entity that every wait of this busy
-        # executor (4 topics at 1 kHz, one message per wait) walks through.
+        # No parameter services: nobody sets this process's parameters.
         quiet = dict(context=self.context, start_parameter_services=False)
         self.node = rclpy.create_node("sens_campaign", **quiet)
         self.recorder = TopicRecorder(
@@ -107,8 +102,7 @@ class CampaignClient:
         )
         self.recorder.pause()
         self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.recorder)
+        self.executor.add_node(self.node)  # the recorder takes its messages itself
         node = self.node
         self.plan_client = node.create_client(PlanTrajectory, bringup.PLAN_SERVICE)
         self.payload_client = node.create_client(SetPayload, f"{SIM}/set_payload")
@@ -248,7 +242,8 @@ class CampaignClient:
         return self._drain(round(seconds / CONTROL_PERIOD_S) + 1)
 
     def _write_scene(self, writer: BagWriter, markers) -> None:
-        states = [deserialize_message(m, JointState) for m in self.recorder.kept[STATE_TOPIC]]
+        kept, _ = self.recorder.kept_since(STATE_TOPIC)
+        states = [deserialize_message(m, JointState) for m in kept]
         stamps = [s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec for s in states]
         q = np.array([s.position for s in states], float).reshape(len(states), -1)
         write_scene(writer, stamps, q, markers)
@@ -260,19 +255,13 @@ class CampaignClient:
             raise StackError("the controller rejected the goal (see its log)")
         return self._wait(handle.get_result_async(), timeout, "execution").result
 
-    def _rows(self, topic: str) -> np.ndarray:
-        return np.array(
-            [deserialize_message(m, Float64MultiArray).data for m in self.recorder.kept[topic]],
-            float,
-        )
-
     def _commands(self, start: int = 0) -> list[tuple[int, int | None, list]]:
         """(sent ns, state stamp, torques) of the kept /effort_commands from index `start`."""
-        kept, sent = self.recorder.kept[COMMAND_TOPIC], self.recorder.kept_sent[COMMAND_TOPIC]
-        decoded = (deserialize_message(data, Float64MultiArray) for data in kept[start:])
+        kept, sent = self.recorder.kept_since(COMMAND_TOPIC, start)
+        decoded = (deserialize_message(data, Float64MultiArray) for data in kept)
         return [
             (sent_ns, effort_command_stamp(msg), msg.data)
-            for sent_ns, msg in zip(sent[start:], decoded, strict=True)
+            for sent_ns, msg in zip(sent, decoded, strict=True)
         ]
 
     def _run_rows(self, commands=None) -> tuple[np.ndarray, np.ndarray]:
@@ -284,10 +273,11 @@ class CampaignClient:
         last len(ee) by stamp of those sent by the last EE row: hold commands from before or
         after the run (a real-time arm is held when idle) are not the run's. `commands`:
         `_commands()`, if already decoded."""
-        ee = self._rows(EE_TOPIC)
+        rows, sent = self.recorder.kept_since(EE_TOPIC)
+        ee = np.array([deserialize_message(m, Float64MultiArray).data for m in rows], float)
         if len(ee) == 0:
             raise StackError("the run published no EE states")
-        last_row_ns, torques = self.recorder.kept_sent[EE_TOPIC][-1], {}
+        last_row_ns, torques = sent[-1], {}
         for sent_ns, stamp, tau in self._commands() if commands is None else commands:
             if sent_ns <= last_row_ns:
                 torques.setdefault(stamp, tau)

@@ -1,4 +1,5 @@
-"""Runs as ROS 2 MCAP files: `BagWriter`, `write_run`, `TopicRecorder` write them, `read_run` reads.
+"""Runs as ROS 2 MCAP files: `BagWriter` and `write_run` write them (live topics through
+`recorder.TopicRecorder`), `read_run` reads.
 
 The files are what rosbag2's MCAP storage writes, so `ros2 bag info/play`, Foxglove and
 `rosbags` read them: profile `ros2`; one schema per message type, named `pkg/msg/Type`,
@@ -17,7 +18,7 @@ of example-robot-data by package:// URI), `/tf_static` (transient local, once) a
 100 Hz from the recorded joints (tf2_msgs/TFMessage), and the plan on `PLAN_MARKERS_TOPIC`
 (visualization_msgs/MarkerArray, transient local, once; see `scene.py`).
 
-ROS-free except for rclpy's serialization, QoS and message classes, and `TopicRecorder`.
+ROS-free except for rclpy's serialization, QoS and message classes.
 """
 
 from __future__ import annotations
@@ -27,11 +28,10 @@ import json
 import re
 import struct
 import sys
-import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
-from functools import lru_cache, partial
+from functools import lru_cache
 from pathlib import Path
 
 import mcap
@@ -45,7 +45,6 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.duration import Infinite
-from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -59,7 +58,6 @@ from std_msgs.msg import Float64MultiArray, String
 
 from sens_core.robot import DEFAULT_ROBOT, description_with_meshes, shared_robot
 
-from .qos import HISTORY_QOS
 from .scene import PLAN_MARKERS_TOPIC, TF_PERIOD_NS, TfTree
 
 CHUNK_SIZE = 128 * 1024  # bytes, about 0.3 s of a 1 kHz run: what a crash can lose
@@ -474,95 +472,6 @@ def write_run(
                 if k < len(rows):
                     bag.write(topic, Float64MultiArray(data=rows[k].tolist()), stamp)
     return Path(path)
-
-
-def header_stamp_ns(data: bytes) -> int:
-    """The stamp (ns) of a serialized message whose first field is a std_msgs/Header: after
-    the 4-byte CDR encapsulation, int32 sec and uint32 nanosec, in the byte order it names."""
-    order = "<" if data[1] & 1 else ">"
-    sec, nanosec = struct.unpack_from(f"{order}iI", data, 4)
-    return sec * 1_000_000_000 + nanosec
-
-
-class TopicRecorder(Node):
-    """A node that writes every message of `topics` [(name, message class)] to `bag`.
-
-    `TopicRecorder(bag, RUN_TOPICS.items())` records what write_run writes for a live run.
-
-    Reliable subscriptions with a deep queue, raw bytes (nothing is deserialised); log time =
-    the node's clock at reception (sim time with use_sim_time, like `ros2 bag record
-    --use-sim-time`), publish time = the publisher's source timestamp; each channel carries the
-    QoS its publishers offered. The caller spins it, and closes the bag after destroying it.
-    `record(bag)` switches to another bag (None: no bag) and `pause()` drops what arrives,
-    without re-subscribing, so a campaign loses nothing to discovery between runs; from
-    `record` on, only messages published after it count (a backlog still being delivered is
-    dropped), and the raw messages of the `keep` topics are in `kept[topic]`, their
-    publishers' source timestamps (ns) in `kept_sent[topic]`. A write that
-    fails (BagError) stops the recording into that bag and is kept in `error`.
-
-    `clock_topic` (a recorded topic with a std_msgs/Header first, e.g. the sim's
-    /joint_states): log time = the stamp of its latest message instead of the node's clock.
-    A lockstep sim's states carry its time, so this is sim time without use_sim_time's /clock
-    subscription, one 1 kHz callback fewer for a recorder that takes one message per wait.
-    """
-
-    def __init__(
-        self,
-        bag: BagWriter | None,
-        topics,
-        node_name: str = "sens_recorder",
-        keep=(),
-        clock_topic: str | None = None,
-        **node_kwargs,
-    ):
-        super().__init__(node_name, **node_kwargs)
-        self.bag, self.active, self.since_ns = bag, True, 0
-        self.clock_topic = None if clock_topic is None else self.resolve_topic_name(clock_topic)
-        self.clock_ns = 0  # the latest stamp on clock_topic
-        self.error: BagError | None = None  # the write that failed, if one did
-        self.counts: dict[str, int] = {}
-        self.kept = {self.resolve_topic_name(t): [] for t in keep}
-        self.kept_sent = {topic: [] for topic in self.kept}
-        for topic, msg_type in topics:
-            name = self.resolve_topic_name(topic)
-            callback = partial(self._on_message, name, type_name(msg_type))
-            self.create_subscription(msg_type, name, callback, HISTORY_QOS, raw=True)
-            self.counts[name] = 0
-
-    def record(self, bag: BagWriter | None) -> None:
-        """Record into `bag` what is published from now on; counts and kept messages anew."""
-        self.bag, self.active, self.since_ns = bag, True, time.time_ns()
-        self.error = None
-        self.counts = dict.fromkeys(self.counts, 0)
-        for kept in (*self.kept.values(), *self.kept_sent.values()):
-            kept.clear()
-
-    def pause(self) -> None:
-        """Drop what arrives until the next `record` (the caller closes the bag)."""
-        self.bag, self.active = None, False
-
-    def _on_message(self, topic: str, type_: str, data: bytes, info: dict) -> None:
-        if topic == self.clock_topic:
-            self.clock_ns = header_stamp_ns(data)
-        if not self.active or info["source_timestamp"] < self.since_ns:
-            return
-        if topic in self.kept:
-            self.kept[topic].append(data)
-            self.kept_sent[topic].append(info["source_timestamp"])
-        if self.bag is None:
-            return
-        try:
-            if self.counts[topic] == 0:
-                offers = [e.qos_profile for e in self.get_publishers_info_by_topic(topic)]
-                self.bag.add_topic(topic, type_, offers or [LIVE_OFFER])
-            now_ns = (
-                self.get_clock().now().nanoseconds if self.clock_topic is None else self.clock_ns
-            )
-            self.bag.write_serialized(topic, type_, data, now_ns, info["source_timestamp"])
-        except BagError as err:  # a full disk: the owner reads `error`; the node lives on
-            self.error, self.bag = err, None
-            return
-        self.counts[topic] += 1
 
 
 # ---- reading -------------------------------------------------------------------------------
