@@ -35,7 +35,7 @@ from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.action import ExecuteTrajectory
 from sens_msgs.srv import PlanTrajectory, SetPayload
 from sens_ros.messages import effort_command_stamp, trajectory_from_msg, trajectory_to_msg
-from sens_ros.recorder import TopicRecorder
+from sens_ros.recorder import TopicRecorder, header_stamp_ns
 from sens_ros.recording import RUN_TOPICS, BagWriter, write_scene
 
 from .campaign import RunFailed
@@ -47,6 +47,16 @@ STATE_TOPIC = "/joint_states"
 COMMAND_TOPIC = "/effort_commands"
 CALL_TIMEOUT_S = 10.0
 PLAN_TIMEOUT_S = 600.0
+
+
+class _Positions:
+    """q[k] of raw joint states, decoded when read: /tf takes one state in ten."""
+
+    def __init__(self, states: list[bytes]):
+        self.states = states
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        return np.asarray(deserialize_message(self.states[k], JointState).position, float)
 
 
 class StackError(RuntimeError):
@@ -110,6 +120,7 @@ class CampaignClient:
         self.controller_params = node.create_client(SetParameters, f"{CONTROLLER}/set_parameters")
         self.action = ActionClient(node, ExecuteTrajectory, bringup.EXECUTE_ACTION)
         self._configured: tuple[bool, float] | None = None  # (integral, extra_time) last set
+        self._decoded: dict[str, list] = {EE_TOPIC: [], COMMAND_TOPIC: []}  # of the run
         self._wait_ready(ready_timeout)
 
     def close(self) -> None:
@@ -141,12 +152,15 @@ class CampaignClient:
         if mode != "lockstep":
             raise StackError(f"the sim runs in {mode!r} mode; campaigns need lockstep")
 
-    def _wait(self, future, timeout: float, what: str):
+    def _wait(self, future, timeout: float, what: str, between=None):
+        """The future's result; `between()` runs while it is not done."""
         deadline = time.monotonic() + timeout
         while not future.done():
             if time.monotonic() > deadline:
                 future.cancel()
                 raise StackError(f"{what}: no answer after {timeout:.0f} s")
+            if between is not None:
+                between()
             self.executor.spin_once(timeout_sec=0.05)
         return future.result()
 
@@ -212,6 +226,7 @@ class CampaignClient:
         if bag is not None:
             writer = BagWriter(bag, case.metadata(traj, payload, sample, seed, path=self.PATH))
         self.recorder.record(writer)
+        self._decoded = {EE_TOPIC: [], COMMAND_TOPIC: []}
         try:
             result = self._execute(traj, timeout=60.0 + 20.0 * (traj.duration + case.extra_time))
             ee, tau = self._collect(traj.duration + case.extra_time)
@@ -243,44 +258,41 @@ class CampaignClient:
 
     def _write_scene(self, writer: BagWriter, markers) -> None:
         kept, _ = self.recorder.kept_since(STATE_TOPIC)
-        states = [deserialize_message(m, JointState) for m in kept]
-        stamps = [s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec for s in states]
-        q = np.array([s.position for s in states], float).reshape(len(states), -1)
-        write_scene(writer, stamps, q, markers)
+        write_scene(writer, [header_stamp_ns(m) for m in kept], _Positions(kept), markers)
 
     def _execute(self, traj: Trajectory, timeout: float):
         goal = ExecuteTrajectory.Goal(trajectory=trajectory_to_msg(traj))
         handle = self._wait(self.action.send_goal_async(goal), CALL_TIMEOUT_S, "goal")
         if not handle.accepted:
             raise StackError("the controller rejected the goal (see its log)")
-        return self._wait(handle.get_result_async(), timeout, "execution").result
+        # Decoding what is recorded while the run goes on: not all of it at its end.
+        return self._wait(handle.get_result_async(), timeout, "execution", self._decode).result
 
-    def _commands(self, start: int = 0) -> list[tuple[int, int | None, list]]:
-        """(sent ns, state stamp, torques) of the kept /effort_commands from index `start`."""
-        kept, sent = self.recorder.kept_since(COMMAND_TOPIC, start)
-        decoded = (deserialize_message(data, Float64MultiArray) for data in kept)
-        return [
-            (sent_ns, effort_command_stamp(msg), msg.data)
-            for sent_ns, msg in zip(sent, decoded, strict=True)
-        ]
+    def _decode(self) -> None:
+        """The kept EE rows and commands decoded (each once) into `_decoded`: (sent ns, msg)."""
+        for topic, decoded in self._decoded.items():
+            kept, sent = self.recorder.kept_since(topic, len(decoded))
+            decoded += zip(
+                sent, (deserialize_message(m, Float64MultiArray) for m in kept), strict=True
+            )
 
-    def _run_rows(self, commands=None) -> tuple[np.ndarray, np.ndarray]:
+    def _run_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """The run's EE rows and, one per EE row, the torque commands that answered its states.
 
         A command carries the stamp of the state it answers (`effort_command_stamp`); one
         the controller sent again for a re-offered state counts once. The controller sends a
         state's command, then its EE row, from one callback, so the run's commands are the
         last len(ee) by stamp of those sent by the last EE row: hold commands from before or
-        after the run (a real-time arm is held when idle) are not the run's. `commands`:
-        `_commands()`, if already decoded."""
-        rows, sent = self.recorder.kept_since(EE_TOPIC)
-        ee = np.array([deserialize_message(m, Float64MultiArray).data for m in rows], float)
+        after the run (a real-time arm is held when idle) are not the run's."""
+        self._decode()
+        rows = self._decoded[EE_TOPIC]
+        ee = np.array([msg.data for _, msg in rows], float)
         if len(ee) == 0:
             raise StackError("the run published no EE states")
-        last_row_ns, torques = sent[-1], {}
-        for sent_ns, stamp, tau in self._commands() if commands is None else commands:
+        last_row_ns, torques = rows[-1][0], {}
+        for sent_ns, msg in self._decoded[COMMAND_TOPIC]:
             if sent_ns <= last_row_ns:
-                torques.setdefault(stamp, tau)
+                torques.setdefault(effort_command_stamp(msg), msg.data)
         if len(torques) < len(ee):
             raise StackError(f"{len(ee)} EE states but {len(torques)} commands by the last")
         stamps = sorted(torques)[-len(ee) :]
@@ -291,18 +303,19 @@ class CampaignClient:
         when none has come for `timeout` s. A busy recorder may lag seconds behind, and a
         sample its transport dropped comes again only after the writer's next heartbeat
         (Fast DDS: every 3 s), holding back all that follow."""
-        kept, commands, stamps = self.recorder.kept, [], set()
-        deadline, seen = time.monotonic() + timeout, -1
+        deadline, seen, stamps, counted = time.monotonic() + timeout, -1, set(), 0
         while True:
-            new = self._commands(len(commands))  # each decoded once
-            commands += new
-            stamps.update(stamp for _, stamp, _ in new)
-            have = min(len(kept[EE_TOPIC]), len(stamps))
+            self.recorder.take()  # what waits now, not at the recorder's next take
+            self._decode()
+            new = self._decoded[COMMAND_TOPIC][counted:]
+            counted += len(new)
+            stamps.update(effort_command_stamp(msg) for _, msg in new)
+            have = min(len(self._decoded[EE_TOPIC]), len(stamps))
             if have >= expected:
-                return self._run_rows(commands)
+                return self._run_rows()
             if have > seen:
                 deadline, seen = time.monotonic() + timeout, have
             elif time.monotonic() > deadline:
-                counts = {t: len(m) for t, m in kept.items()}
+                counts = {t: len(m) for t, m in self.recorder.kept.items()}
                 raise RunFailed(f"lost messages: {counts}, expected {expected} of each")
             self.executor.spin_once(timeout_sec=0.01)
