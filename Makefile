@@ -77,6 +77,7 @@ test-fast: lint compile
 # without integral action, planned by the service, 30 payloads per case executed by the
 # controller. Then the pictures beside the report: the INIT vs OPT still and OPT's video.
 demo: setup
+	$(BIN)/sens-compile --robot panda
 	$(BIN)/sens-check
 	$(BIN)/sens-campaign --ros --preset traj1 --runs 30 --out bags/demo
 	MUJOCO_GL=egl $(BIN)/sens-render bags/demo

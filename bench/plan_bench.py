@@ -108,9 +108,19 @@ def main() -> int:
     for name, r in rollout.items():
         print(f"  {name:8} {r['steps']:5d} steps  median {1e3 * r['median_s']:7.1f} ms")
 
-    print("Traj1, gradient solver ...", flush=True)
-    plan(planner, PRESETS["traj1"]["target"])  # the worker processes start and warm up
-    t1_grad = plan(planner, PRESETS["traj1"]["target"])
+    print("Traj1, gradient solver: the first plan, then 5 more ...", flush=True)
+    first = plan(planner, PRESETS["traj1"]["target"])  # the worker processes start and warm up
+    solves = sorted(
+        (plan(planner, PRESETS["traj1"]["target"]) for _ in range(5)),
+        key=lambda r: r["opt_seconds"],
+    )
+    t1_grad = solves[2]  # the median solve, as a planner node (warm) answers it
+    print(
+        f"  first {first['opt_seconds']:.1f} s, then "
+        + ", ".join(f"{r['opt_seconds']:.1f}" for r in solves)
+        + f" s: median {t1_grad['opt_seconds']:.1f} s (target 5 s)",
+        flush=True,
+    )
     print("Traj1, gradient solver, worst case (14) ...", flush=True)
     plan(worst_case, PRESETS["traj1"]["target"])
     t1_wc = plan(worst_case, PRESETS["traj1"]["target"])
@@ -141,6 +151,8 @@ def main() -> int:
         "machine": {"cpu_count": __import__("os").cpu_count(), "python": platform.python_version()},
         "rollout": rollout,
         "traj1_gradient": t1_grad,
+        "traj1_first_plan_seconds": first["opt_seconds"],
+        "traj1_opt_seconds_5": [r["opt_seconds"] for r in solves],
         "traj1_worst_case": t1_wc,
         "traj1_cobyla": t1_cobyla,
         "random": runs,

@@ -2,9 +2,12 @@
 holding what `ros2 run <package> <executable>` resolves.
 
 colcon (colcon-core, -ros, -cmake, -python-setup-py from PyPI) runs with this venv as the
-underlay: AMENT_PREFIX_PATH / CMAKE_PREFIX_PATH = the venv, whose ament_cmake and rosidl
-CMake packages build sens_msgs; the ament_python packages install their executables under
-`lib/<package>/`. A merged install (`--merge-install`) puts everything under one prefix.
+underlay: AMENT_PREFIX_PATH / CMAKE_PREFIX_PATH = the venv; the ament_python packages install
+their executables under `lib/<package>/`. A merged install (`--merge-install`) puts
+everything under one prefix. The interface package sens_msgs comes from the underlay, as an
+overlay takes a package that is built already (it is left out of `--base-paths`): its CMake
+build, with the venv's ament_cmake and rosidl, is what `make setup` runs
+(tools/build_msgs.py), and building its C++ type support again here took most of a minute.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = (
-    "sens_msgs", "sens_core", "sens_ros", "sens_planner", "sens_controller", "panda_sim",
+    "sens_core", "sens_ros", "sens_planner", "sens_controller", "panda_sim",
     "sens_bridge", "sens_bringup", "sens_experiments",
 )  # fmt: skip
 NODES_AND_CLIS = {  # at least these; every console script of every package is checked
@@ -32,7 +35,7 @@ NODES_AND_CLIS = {  # at least these; every console script of every package is c
     "sens_bringup": {"sens-bringup"},
     "sens_experiments": {"sens-campaign", "sens-tubes", "sens-render"},
 }
-BUILD_TIMEOUT_S = 480  # idle ~100 s; 240 s ran out beside two CPU hogs
+BUILD_TIMEOUT_S = 300  # with sens_msgs it took ~100 s idle, and 240 s ran out beside two hogs
 
 
 def console_scripts(setup_py: Path) -> set[str]:
@@ -59,8 +62,8 @@ def test_colcon_build_installs_what_ros2_run_finds(tmp_path):
         OPENBLAS_NUM_THREADS="1",
     )
     cmd = [str(venv / "bin" / "colcon"), "--log-base", str(tmp_path / "log"), "build"]
-    cmd += ["--base-paths", str(REPO / "src"), "--build-base", str(build)]
-    cmd += ["--install-base", str(install), "--merge-install"]
+    cmd += ["--base-paths", *(str(REPO / "src" / p) for p in PACKAGES)]  # not sens_msgs
+    cmd += ["--build-base", str(build), "--install-base", str(install), "--merge-install"]
     cmd += ["--cmake-args", f"-DPython3_EXECUTABLE={sys.executable}", "-DCMAKE_BUILD_TYPE=Release"]
     start = time.monotonic()
     out = subprocess.run(
@@ -87,12 +90,13 @@ def test_colcon_build_installs_what_ros2_run_finds(tmp_path):
     assert (share / "sens_bringup" / "launch" / "sensplan.launch.py").is_file()
     for arm in ("panda", "fr3"):
         assert (share / "sens_core" / "description" / f"{arm}.urdf").is_file()
-    assert (install / "lib" / "libsens_msgs__rosidl_typesupport_c.so").is_file()
+    assert not (install / "lib" / "libsens_msgs__rosidl_typesupport_c.so").exists()
 
     # The installed Python packages are the ones the install tree's executables import.
     site = install / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}"
     site = site / "site-packages"
     probe = "import sens_bringup, sens_bridge, sens_controller, sens_core, sens_ros, panda_sim\n"
+    probe += "import sens_msgs.srv\n"  # from the underlay
     probe += "import sens_core.robot, sens_planner\n"
     probe += "print(sens_planner.__file__); print(sens_core.robot.URDF_PATH)"
     env["PYTHONPATH"] = str(site)
