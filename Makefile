@@ -63,8 +63,11 @@ compile: setup
 # Both cores; one file per worker, so a module's fixtures (a Ray instance, a node stack) start once.
 XDIST := -n 2 --dist loadfile
 
+# The real-time tests (franky-sim, the bridge and the controller at 1 kHz of wall time) first
+# and alone: beside the other worker's node stacks they miss their deadlines. Then the rest.
 test: lint compile
-	$(BIN)/python -m pytest $(XDIST)
+	$(BIN)/python -m pytest -m fr3
+	$(BIN)/python -m pytest $(XDIST) -m "not fr3"
 
 # The core only (tests/conftest.py TIERS): no node processes, franky-sim, Ray, colcon, or
 # whole campaigns; a strict subset of `make test`.

@@ -156,8 +156,8 @@ def main() -> int:
         "traj1_worst_case": t1_wc,
         "traj1_cobyla": t1_cobyla,
         "random": runs,
-        "random_ratio_median": statistics.median(ratios),
-        "random_opt_seconds_median": statistics.median(seconds),
+        "random_ratio_median": statistics.median(ratios) if runs else None,
+        "random_opt_seconds_median": statistics.median(seconds) if runs else None,
         "peak_memory_mb": memory_mb,
     }
     RESULTS.mkdir(exist_ok=True)
@@ -183,10 +183,11 @@ def main() -> int:
             f"| {name} | {r['ratio']:.3f} | {r['norm_ratio']:.3f} | {tube} | "
             f"{r['opt_seconds']:.1f} |"
         )
-    print(
-        f"| {len(runs)} random, median | {statistics.median(ratios):.3f} | | | "
-        f"{statistics.median(seconds):.1f} |"
-    )
+    if runs:
+        print(
+            f"| {len(runs)} random, median | {statistics.median(ratios):.3f} | | | "
+            f"{statistics.median(seconds):.1f} |"
+        )
     print(
         f"sensitivity rollout at 1 kHz: {1e3 * rollout['1kHz']['median_s']:.0f} ms (target 20 ms); "
         f"peak memory of one plan: {memory_mb:.0f} MB (target 2048)"

@@ -6,10 +6,7 @@ loop and its sensitivities against finite differences, a small OPT, messages, va
 the recording round trip); `make test` runs everything.
 """
 
-import fcntl
 import gc
-import os
-import tempfile
 from fnmatch import fnmatch
 from pathlib import Path
 
@@ -125,31 +122,6 @@ def log_dir(tmp_path):
     yield tmp_path
     for log in sorted(tmp_path.glob("*.log")):  # shown by pytest when a test fails
         print(f"---- {log.name}\n{log.read_text()[-4000:]}")
-
-
-@pytest.fixture(autouse=True)
-def _machine(request):
-    """Real-time tests (`fr3`: franky-sim, the bridge and the controller at 1 kHz in real
-    time) have the machine to themselves; under xdist the other worker waits for them.
-
-    A gate and a room, both flock()ed: a real-time test closes the gate (no new test goes
-    in), waits for the room to empty and takes it; any other test passes the gate and
-    shares the room. Without the gate, the other worker's back-to-back tests could keep the
-    room shared for ever."""
-    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if run is None:  # one process: tests run one at a time anyway
-        yield
-        return
-    folder = Path(tempfile.gettempdir())
-    exclusive = request.node.get_closest_marker("fr3") is not None
-    with open(folder / f"sensplan-gate-{run}.lock", "a") as gate:
-        with open(folder / f"sensplan-room-{run}.lock", "a") as room:
-            fcntl.flock(gate, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
-            fcntl.flock(room, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
-            if not exclusive:
-                fcntl.flock(gate, fcntl.LOCK_UN)
-            yield
-    # closing the files releases both locks
 
 
 @pytest.fixture(autouse=True)
