@@ -25,14 +25,16 @@ setup: $(VENV)/.packages
 # ~20 s from the registries and ~8 s from uv's cache (~/.cache/uv), where pip took 75-90 s
 # either way (bench/setup_bench.py).
 # `make INSTALLER=pip` installs it with pip, as does a venv where uv cannot be installed.
-# Both with --no-deps: the lock is the whole set, nothing else is resolved. uv compiles no
-# bytecode (Python does on first import) and hard-links the files from its cache, so whatever
-# edits an installed file in place edits the cache: tools/build_msgs.py replaces them instead.
+# Both with --no-deps: the lock is the whole set, nothing else is resolved. Bytecode is
+# compiled at install, as pip does (without it every process of a new venv's first test run
+# compiled its imports, and a node came up too late for its test). uv hard-links the files
+# from its cache, so whatever edits an installed file in place edits the cache:
+# tools/build_msgs.py replaces them instead.
 $(VENV)/.deps: requirements.lock
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11) and "Python 3.11 is required (the ros-jazzy wheels are cp311)")'
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@if [ "$(INSTALLER)" = uv ] && $(PIP) --only-binary uv uv==$(UV_VERSION); then set -x; \
-		$(BIN)/uv pip install --quiet --python $(BIN)/python --no-deps -r requirements.lock; \
+		$(BIN)/uv pip install --quiet --python $(BIN)/python --no-deps --compile-bytecode -r requirements.lock; \
 	else [ "$(INSTALLER)" = pip ] || echo "uv $(UV_VERSION) could not be installed: pip installs the lock"; \
 		set -x; $(PIP) --no-deps -r requirements.lock; fi
 	@touch $@

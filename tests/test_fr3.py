@@ -38,6 +38,7 @@ from ros_harness import (  # noqa: E402
     stop,
 )
 from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from sens_bridge.fr3_sim import start_franky_sim  # noqa: E402
 from sens_bridge.franka_bridge import BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
@@ -91,6 +92,17 @@ def _current_joints(client: Client) -> np.ndarray:
     return latest[-1]
 
 
+def _wait_for_the_hold(client: Client) -> None:
+    """The controller holds the arm: it answers the bridge's states (a goal before its first
+    state is refused, "no joint state received yet", and a new venv starts slowly)."""
+    held = []
+    sub = client.node.create_subscription(
+        Float64MultiArray, "effort_commands", lambda m: held.append(m), RELIABLE
+    )
+    client.spin_until(lambda: len(held) > 5, DISCOVERY_S, "the controller's hold commands")
+    client.node.destroy_subscription(sub)
+
+
 def _execute(domain: int, path, *extra) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "sens_controller.execute", str(path), "--json", *extra]
     return subprocess.run(cmd, env=node_env(domain), capture_output=True, text=True, timeout=90)
@@ -115,6 +127,7 @@ def test_fr3_runs_refuses_a_panda_trajectory_and_stops_when_its_controller_dies(
         client = Client(domain, record_commands=False)
         try:
             client.wait_for_controller()
+            _wait_for_the_hold(client)
             done = _execute(domain, log_dir / "fr3.traj.json")
             assert done.returncode == 0, done.stdout + done.stderr
             result = json.loads(done.stdout)
