@@ -5,7 +5,8 @@ processes), with the expected objective unless said; "ratio" is the predicted me
 error OPT / INIT, "norm_ratio" the paper's norm (14) OPT / INIT.
 
 Run by `make bench` (or `.venv/bin/python bench/plan_bench.py [--targets N] [--cobyla-factor F]`).
-Prints a table and writes bench/results/plan.json. Nothing here is asserted: the figures
+Prints a table and writes bench/results/plan.json (plan_traj1.json with --targets 0, Traj1
+only, so a quick run keeps the full one's record). Nothing here is asserted: the figures
 are measurements to compare with the targets of the planner issue and the paper.
 """
 
@@ -161,7 +162,8 @@ def main() -> int:
         "peak_memory_mb": memory_mb,
     }
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "plan.json").write_text(json.dumps(summary, indent=1) + "\n")
+    out = RESULTS / ("plan.json" if runs else "plan_traj1.json")
+    out.write_text(json.dumps(summary, indent=1) + "\n")
 
     print()
     print(
@@ -192,7 +194,7 @@ def main() -> int:
         f"sensitivity rollout at 1 kHz: {1e3 * rollout['1kHz']['median_s']:.0f} ms (target 20 ms); "
         f"peak memory of one plan: {memory_mb:.0f} MB (target 2048)"
     )
-    print(f"wrote {RESULTS / 'plan.json'}")
+    print(f"wrote {out}")
     return 0
 
 
