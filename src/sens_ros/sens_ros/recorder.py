@@ -13,7 +13,6 @@ from __future__ import annotations
 import struct
 import threading
 import time
-from contextlib import ExitStack
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -128,9 +127,6 @@ class TopicRecorder(Node):
         self._stop.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join()
-        with ExitStack() as handles:
-            for handle, *_ in self._subscriptions_taken:
-                handles.enter_context(handle)
         for handle, *_ in self._subscriptions_taken:
             handle.destroy_when_not_in_use()
         self._subscriptions_taken = []
