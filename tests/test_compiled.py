@@ -2,8 +2,10 @@
 the CPU, and the rewrite of generated C to vector types on the shapes CasADi emits."""
 
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import casadi as cs
@@ -63,18 +65,92 @@ def test_one_build_per_key_across_processes(tmp_path):
 
 
 def test_an_interrupted_build_leaves_no_partial_file(tmp_path, monkeypatch):
-    """gcc stopped half way (Ctrl-C, or it failed): its partial output is removed."""
+    """gcc stopped half way (Ctrl-C, or it failed): its partial output is removed, and a
+    partial file a builder killed outright left is removed by the next build of its key."""
     monkeypatch.setenv("SENSPLAN_CACHE", str(tmp_path))
 
-    def interrupted(cmd, **kwargs):
+    def interrupted(cmd, leftovers):
         Path(cmd[cmd.index("-o") + 1]).write_bytes(b"half a library")
         raise KeyboardInterrupt
 
     compiled.build_target(compiled.CFLAGS)  # asks gcc once, before gcc is replaced
-    monkeypatch.setattr(compiled.subprocess, "run", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        compiled._library(_probe(), False, compiled.CFLAGS, quiet=True)
+    with monkeypatch.context() as patch:
+        patch.setattr(compiled, "_compile", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            compiled._library(_probe(), False, compiled.CFLAGS, quiet=True)
     assert not [f for f in tmp_path.iterdir() if not f.name.endswith(".lock")]
+    library = compiled._library(_probe(), False, compiled.CFLAGS, quiet=True)
+    library.unlink()
+    stale = tmp_path / f".{library.name}.99999999.tmp"
+    stale.write_bytes(b"half a library")
+    compiled._library(_probe(), False, compiled.CFLAGS, quiet=True)
+    assert not stale.exists() and library.exists()
+
+
+# A function whose gcc -O2 takes far longer than the test waits (killed once cc1 runs).
+_BUILD_SLOW = """
+import casadi as cs
+from sens_core import compiled
+x = cs.SX.sym("x", 60)
+y = x
+for k in range(150):
+    y = cs.sin(y * x[::-1]) + cs.cos(y[::-1] * 0.5 + k)
+compiled._library(cs.Function("slow_probe", [x], [cs.sumsqr(y)]), False, ("-O2",), quiet=True)
+"""
+
+
+def _processes() -> dict[int, tuple[int, str, list[str]]]:
+    """pid: (parent pid, state, argv) of every live process (zombies left out)."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except (FileNotFoundError, ProcessLookupError, PermissionError):
+            continue
+        state, ppid = stat[stat.rindex(")") + 2 :].split()[:2]
+        if state != "Z":
+            found[int(entry.name)] = (int(ppid), state, [a.decode() for a in argv if a])
+    return found
+
+
+def _descendants(pid: int, table) -> set[int]:
+    below = {p for p, (ppid, _, _) in table.items() if ppid == pid}
+    return below.union(*(_descendants(p, table) for p in below))
+
+
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=str)
+def test_a_process_killed_mid_compile_leaves_no_compiler_and_no_files(tmp_path, how):
+    """Whatever ends the process that compiles (SIGKILL, SIGTERM, Ctrl-C), its gcc, cc1, as
+    and ld end too, and neither the partial library nor the generated source stays."""
+    cache = tmp_path / "cache"
+    env = {**os.environ, "SENSPLAN_CACHE": str(cache)}
+    builder = subprocess.Popen([sys.executable, "-c", _BUILD_SLOW], env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            table = _processes()
+            tree = _descendants(builder.pid, table)
+            if any(Path(table[p][2][0]).name == "cc1" for p in tree if table[p][2]):
+                break
+            assert builder.poll() is None and time.monotonic() < deadline, "no cc1 started"
+            time.sleep(0.05)
+        guard = next(p for p in tree if table[p][2][2:3] == [compiled._GUARD])
+        leftovers = table[guard][2][4 : table[guard][2].index("--")]
+        assert len(leftovers) == 2  # the partial library, the source's folder
+        builder.send_signal(how)
+        builder.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while tree & set(_processes()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not tree & set(_processes()), [table[p][2][:1] for p in tree & set(_processes())]
+        assert not [p for p in leftovers if Path(p).exists()]
+        assert not [f for f in cache.iterdir() if not f.name.endswith(".lock")]
+    finally:
+        builder.kill()
+        builder.wait()
 
 
 def test_closed_loop_compile_builds_every_compiled_piece(closed_loop):

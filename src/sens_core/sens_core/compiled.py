@@ -38,6 +38,7 @@ import casadi as cs
 import numpy as np
 
 CFLAGS = ("-O1", "-march=native")
+_GUARD = str(Path(__file__).with_name("compile_guard.py"))
 
 
 def cache_dir() -> Path:
@@ -478,9 +479,28 @@ def _library(
     # One build per key across processes: the others wait here, then load the result.
     with open(folder / f".{library.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
+        for stale in folder.glob(f".{library.name}.*.tmp"):  # of a builder killed outright
+            stale.unlink(missing_ok=True)
         if not library.exists():
             _build(function, reverse, flags, quiet, accumulate, batch_lanes, library)
     return library
+
+
+def _compile(command: list[str], leftovers: list) -> None:
+    """Run the compiler under `compile_guard` (its module doc: gcc, cc1, as and ld end with
+    this thread, and `leftovers` are removed, even when this process is killed)."""
+    guard = [sys.executable, "-S", _GUARD, str(os.getpid()), *map(str, leftovers), "--"]
+    proc = subprocess.Popen(
+        guard + command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    try:
+        out, err = proc.communicate()
+    except BaseException:  # Ctrl-C, or the thread is stopped: the guard ends the compiler
+        proc.terminate()
+        proc.wait()
+        raise
+    if proc.returncode:
+        raise subprocess.CalledProcessError(proc.returncode, command, out, err)
 
 
 def _build(function, reverse, flags, quiet, accumulate, batch_lanes, library: Path) -> None:
@@ -501,12 +521,9 @@ def _build(function, reverse, flags, quiet, accumulate, batch_lanes, library: Pa
                 out.write(_ACCUMULATE_C.replace("NAME", name))
         if batch_lanes:
             source.write_text(_vectorize(source.read_text(), function, batch_lanes))
+        gcc = ["gcc", *flags, "-shared", "-fPIC", "-o", str(partial), str(source), "-lm"]
         try:
-            subprocess.run(
-                ["gcc", *flags, "-shared", "-fPIC", "-o", str(partial), str(source), "-lm"],
-                check=True,
-                capture_output=True,
-            )
+            _compile(gcc, [partial, tmp])
             os.replace(partial, library)  # atomic: a reader never sees half a file
         finally:
             partial.unlink(missing_ok=True)
