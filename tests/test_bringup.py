@@ -197,29 +197,36 @@ def test_bad_usage_exits_2(capsys, argv, message):
 
 
 def test_command_lines_of_the_real_robot():
-    args = bringup.parse_args(
-        ["--robot", "real", "--robot-ip", "172.16.0.2", "--enable-torque-control"]
-    )
+    """A robot is owned by the controller (its `hardware`); with --split by the bridge."""
+    argv = ["--robot", "real", "--robot-ip", "172.16.0.2", "--enable-torque-control"]
+    args = bringup.parse_args(argv)
     children = bringup.stack(args, bringup.prefixes())
-    assert [c.name for c in children] == ["franka_bridge", "sens_controller", "sens_planner"]
-    assert children[0].argv[0].endswith("lib/sens_bridge/franka_bridge_node")
+    assert [c.name for c in children] == ["sens_controller", "sens_planner"]
+    assert children[0].argv[0].endswith("lib/sens_controller/controller_node")
     overrides = [
         "robot:=panda",
-        "backend:=panda_py",
+        "hardware:=panda_py",
         "robot_ip:=172.16.0.2",
         "enable_torque_control:=true",
     ]
     assert children[0].argv[1:4] == ["--ros-args", "--params-file", str(PARAMS)]
     assert children[0].argv[4:] == [arg for o in overrides for arg in ("-p", o)]
+    assert children[1].argv[4:] == ["-p", "robot:=panda"]
     assert args.mode == "realtime"
+    split = bringup.stack(bringup.parse_args([*argv, "--split"]), bringup.prefixes())
+    assert [c.name for c in split] == ["franka_bridge", "sens_controller", "sens_planner"]
+    assert split[0].argv[0].endswith("lib/sens_bridge/franka_bridge_node")
+    overrides[1] = "backend:=panda_py"
+    assert split[0].argv[4:] == [arg for o in overrides for arg in ("-p", o)]
+    assert split[1].argv[4:] == ["-p", "robot:=panda"]
 
 
 def test_command_lines_of_an_fr3():
-    """--robot fr3 with an address: the bridge with the FR3 backend, robot:=fr3 everywhere."""
+    """--robot fr3 with an address: the controller on the FR3 backend, robot:=fr3 everywhere."""
     args = bringup.parse_args(["--robot", "fr3", "--robot-ip", "127.0.0.20"])
     children = bringup.stack(args, bringup.prefixes())
-    assert args.plant == "real" and children[0].name == "franka_bridge"
-    assert ["-p", "backend:=fr3"] == children[0].argv[6:8]
+    assert args.plant == "real" and children[0].name == "sens_controller"
+    assert ["-p", "hardware:=fr3"] == children[0].argv[6:8]
     for child in children:
         assert child.argv[4:6] == ["-p", "robot:=fr3"], child.name
     sim = bringup.stack(bringup.parse_args(["--robot", "fr3"]), bringup.prefixes())
@@ -245,9 +252,15 @@ def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
         assert f'"{robot}"' in LAUNCH.read_text()
     # What both set over the file, per plant and arm.
     args = argparse.Namespace(
-        robot="fr3", plant="real", mode="lockstep", robot_ip="10.0.0.2", enable_torque_control=True
+        robot="fr3",
+        plant="real",
+        mode="lockstep",
+        robot_ip="10.0.0.2",
+        enable_torque_control=True,
+        split=True,
     )
-    assert bringup.stack_roles("real") == ("bridge", "controller", "planner")
+    assert bringup.stack_roles("real") == ("controller", "planner")
+    assert bringup.stack_roles("real", split=True) == ("bridge", "controller", "planner")
     assert bringup.node_parameters("bridge", args) == {
         "robot": "fr3",
         "backend": "fr3",

@@ -121,7 +121,10 @@ def _descendants(pid: int, table) -> set[int]:
     return below.union(*(_descendants(p, table) for p in below))
 
 
-@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=str)
+KILLS = [signal.SIGKILL, signal.SIGTERM, signal.SIGINT]
+
+
+@pytest.mark.parametrize("how", KILLS, ids=[s.name for s in KILLS])
 def test_a_process_killed_mid_compile_leaves_no_compiler_and_no_files(tmp_path, how):
     """Whatever ends the process that compiles (SIGKILL, SIGTERM, Ctrl-C), its gcc, cc1, as
     and ld end too, and neither the partial library nor the generated source stays."""

@@ -1,13 +1,14 @@
 """An FR3 over the real libfranka protocol: pylibfranka against franky-sim, real processes.
 
 `sens-fr3-sim` (franky-sim with the nominal box in its hand, on a free loopback address
-127.0.0.N, N >= 20, slowed 4x: the machine's two cores are shared), `franka_bridge_node`
-(backend fr3) and `controller_node` (robot fr3) on their own ROS domain:
+127.0.0.N, N >= 20, slowed 4x: the machine's two cores are shared), on their own ROS domain:
 
-* `sens-execute` runs an FR3 INIT to success through the action; the bridge's loop log is read;
-* a Panda trajectory is refused: by sens-execute (exit 2) and by the controller itself;
-* killing the controller mid-run: the bridge stops the robot and exits 1 within its watchdog;
-* killing the simulator: a fresh bridge exits 1 with libfranka's error in its log.
+* `controller_node` owning the FR3 (`hardware:=fr3`, what sens-bringup starts): it holds the
+  arm, `sens-execute` runs an INIT to success, a Panda trajectory is refused, and the
+  simulator dying mid-run aborts the goal and ends the controller with libfranka's error;
+* the older design, `franka_bridge_node` (backend fr3) with the controller over topics:
+  killing the controller mid-run, the bridge stops the robot and exits 1 within its
+  watchdog; killing the simulator, a fresh bridge exits 1 with libfranka's error.
 
 And, offline, the FR3 backend's calls against a stand-in pylibfranka (the call order libfranka
 requires: one command per read cycle, motion_finished at the end). Skipped only when
@@ -108,7 +109,21 @@ def _execute(domain: int, path, *extra) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, env=node_env(domain), capture_output=True, text=True, timeout=90)
 
 
-def test_fr3_runs_refuses_a_panda_trajectory_and_stops_when_its_controller_dies(fr3_sim):
+def _controller_args(host: str) -> list[str]:
+    """The controller owning the FR3 (`hardware`), as sens-bringup starts it. A slowed
+    simulator's states come late by wall time; their stamps stay 1 ms apart."""
+    return [
+        *("-p", "robot:=fr3", "-p", "hardware:=fr3", "-p", f"robot_ip:={host}"),
+        *("-p", "enable_torque_control:=true", "-p", f"command_timeout:={WATCHDOG_S}"),
+        *("-p", "stale_timeout:=0.02"),
+    ]
+
+
+def test_fr3_in_the_controller_runs_refuses_a_panda_trajectory_and_ends_with_its_robot(fr3_sim):
+    """The controller owns the FR3 (no bridge, no topic in the loop): it holds the arm and
+    publishes its states and commands; sens-execute runs an INIT to success; a Panda
+    trajectory is refused; the simulator dying mid-run aborts the goal with libfranka's
+    error, and the controller stops the robot and exits 1."""
     sim, host, log_dir = fr3_sim
     domain = _DOMAINS[0]
     fr3, panda = Robot("fr3"), Robot("panda")
@@ -116,14 +131,9 @@ def test_fr3_runs_refuses_a_panda_trajectory_and_stops_when_its_controller_dies(
     panda_traj = _min_snap(panda, (0.05, 0.10, -0.08), 1.5)
     traj.save(log_dir / "fr3.traj.json")
     panda_traj.save(log_dir / "panda.traj.json")
-    # A slowed simulator's states come late by wall time; their stamps stay 1 ms apart.
-    controller = ["-p", "robot:=fr3", "-p", "stale_timeout:=0.02"]
     with processes(
-        domain,
-        log_dir,
-        ("sens_bridge.franka_bridge_node", _bridge_args(host)),
-        ("sens_controller.controller_node", controller),
-    ) as (bridge, ctl):
+        domain, log_dir, ("sens_controller.controller_node", _controller_args(host))
+    ) as (ctl,):
         client = Client(domain, record_commands=False)
         try:
             client.wait_for_controller()
@@ -134,54 +144,94 @@ def test_fr3_runs_refuses_a_panda_trajectory_and_stops_when_its_controller_dies(
             assert result["success"] and result["status"] == "succeeded"
             # franky-sim's joint friction (~1 N·m) holds the arm off the target: mm, not µm
             assert 1e-5 < result["position_error_norm"] < 0.01
+            client.spin_for(1.0)  # the states published while sens-execute ran
+            stamps = np.array([s[0] for s in client.states])
+            # Robot time, every cycle once the torque control runs (its start takes a few).
+            assert len(stamps) > 1000 and set(np.diff(stamps[10:])) == {1_000_000}
 
             refused = _execute(domain, log_dir / "panda.traj.json")
             assert refused.returncode == 2 and "planned for robot 'panda'" in refused.stderr
             handle = client.send(trajectory_to_msg(panda_traj))  # past sens-execute's check
             assert not handle.accepted
-            client.spin_until(
-                lambda: (
-                    "planned for robot 'panda', this controller drives 'fr3'"
-                    in (log_dir / "controller_node.log").read_text()
-                ),
-                5.0,
-                "the controller's refusal",
-            )
 
-            # Kill the controller mid-run: the bridge's watchdog stops the robot and exits 1.
+            # The simulator dies mid-run: the goal aborts with the robot's error.
             here = _current_joints(client)  # where the first run left the arm
-            handle = client.send(trajectory_to_msg(_min_snap(fr3, (0.0, 0.0, 0.03), 5.0, here)))
+            progress = []
+            handle = client.send(
+                trajectory_to_msg(_min_snap(fr3, (0.0, 0.0, 0.03), 5.0, here)),
+                feedback=lambda m: progress.append(m.feedback.time_from_start),
+            )
             assert handle.accepted
-            client.spin_until(lambda: len(client.states) > 300, 30.0, "the run to go on")
-            ctl.kill()
-            killed = time.monotonic()
-            bridge.wait(timeout=10)
-            exited = time.monotonic() - killed
+            client.spin_until(lambda: progress and progress[-1] > 0.3, 30.0, "the run to go on")
+            sim.kill()
+            sim.wait()
+            _, ended = client.result(handle, 15.0)
+            ctl.wait(timeout=15)
         finally:
             client.close()
-    log = (log_dir / "franka_bridge_node.log").read_text()
-    assert bridge.returncode == 1 and "no valid torque command" in log and "robot stopped" in log
-    assert exited < WATCHDOG_S + 2.0, exited  # the watchdog, then the process's exit
+    log = (log_dir / "controller_node.log").read_text()
+    assert "planned for robot 'panda', this controller drives 'fr3'" in log
+    # Whichever sees it first: the goal's own 1 s without states, or libfranka's timeout.
+    assert not ended.success and "aborted" in ended.message
+    assert "no joint state" in ended.message or "the robot stopped" in ended.message
+    assert ctl.returncode == 1 and "libfranka" in log, log[-3000:]
     loop = json.loads(log.split("torque control loop: ")[-1].splitlines()[0])
-    print(f"FR3 on franky-sim (slowed {SLOWDOWN:g}x): {result['message']}; loop {loop}")
-    assert loop["steps"] > 500 and loop["period_p50_ms"] < 20 * SLOWDOWN
+    print(f"FR3 in the controller (franky-sim slowed {SLOWDOWN:g}x): {result['message']}; {loop}")
+    assert loop["steps"] > 1000 and loop["held_steps"] == 0  # every state got its command
 
 
-def test_a_dead_simulator_ends_the_bridge_with_libfranka_s_error(fr3_sim):
-    sim, host, log_dir = fr3_sim
-    with processes(
-        _DOMAINS[1], log_dir, ("sens_bridge.franka_bridge_node", _bridge_args(host))
-    ) as (bridge,):
-        client = Client(_DOMAINS[1], record_commands=False)
-        try:
-            client.spin_until(lambda: len(client.states) > 10, DISCOVERY_S, "the bridge's states")
-        finally:
-            client.close()
-        sim.kill()
-        sim.wait()
-        bridge.wait(timeout=15)  # libfranka gives up after ~1 s without the robot's packets
-    log = (log_dir / "franka_bridge_node.log").read_text()
-    assert bridge.returncode == 1 and "libfranka" in log, log
+def test_fr3_behind_the_bridge_runs_and_the_bridge_stops_it_when_its_controller_dies(tmp_path):
+    """The older design (sens-bringup --split): franka_bridge_node owns the FR3 and relays
+    it over topics; killing the controller mid-run, the bridge's watchdog stops the robot
+    and the bridge exits 1; a dead simulator ends a fresh bridge with libfranka's error."""
+    pytest.importorskip("pylibfranka", reason="pylibfranka (pip install pylibfranka) missing")
+    pytest.importorskip("franky_sim", reason="franky-sim (pip install franky-sim) missing")
+    sim, host = start_franky_sim(tmp_path, ["--slowdown", str(SLOWDOWN)])
+    domain, fr3 = _DOMAINS[1], Robot("fr3")
+    controller = ["-p", "robot:=fr3", "-p", "stale_timeout:=0.02"]
+    try:
+        with processes(
+            domain,
+            tmp_path,
+            ("sens_bridge.franka_bridge_node", _bridge_args(host)),
+            ("sens_controller.controller_node", controller),
+        ) as (bridge, ctl):
+            client = Client(domain, record_commands=False)
+            try:
+                client.wait_for_controller()
+                _wait_for_the_hold(client)
+                here = _current_joints(client)
+                handle = client.send(trajectory_to_msg(_min_snap(fr3, (0, 0, 0.03), 5.0, here)))
+                assert handle.accepted
+                client.spin_until(lambda: len(client.states) > 300, 30.0, "the run to go on")
+                ctl.kill()
+                killed = time.monotonic()
+                bridge.wait(timeout=10)
+                exited = time.monotonic() - killed
+            finally:
+                client.close()
+        log = (tmp_path / "franka_bridge_node.log").read_text()
+        assert bridge.returncode == 1 and "no valid torque command" in log
+        assert "robot stopped" in log
+        assert exited < WATCHDOG_S + 2.0, exited  # the watchdog, then the process's exit
+        loop = json.loads(log.split("torque control loop: ")[-1].splitlines()[0])
+        assert loop["steps"] > 300 and loop["period_p50_ms"] < 20 * SLOWDOWN
+
+        with processes(
+            domain, tmp_path, ("sens_bridge.franka_bridge_node", _bridge_args(host))
+        ) as (bridge,):
+            client = Client(domain, record_commands=False)
+            try:
+                client.spin_until(lambda: len(client.states) > 10, DISCOVERY_S, "the states")
+            finally:
+                client.close()
+            sim.kill()
+            sim.wait()
+            bridge.wait(timeout=15)  # libfranka gives up after ~1 s without the robot's packets
+        log = (tmp_path / "franka_bridge_node.log").read_text()
+        assert bridge.returncode == 1 and "libfranka" in log, log
+    finally:
+        stop(sim)
 
 
 # ---- offline: the backend's libfranka calls ----------------------------------------------------

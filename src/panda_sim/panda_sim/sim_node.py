@@ -12,7 +12,6 @@ period p50/p99/max, late and held steps, re-offers). The stepping logic is `step
 
 from __future__ import annotations
 
-import array
 import time
 
 import numpy as np
@@ -29,7 +28,7 @@ from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_msgs.srv import SetPayload
-from sens_ros.messages import effort_command_stamp
+from sens_ros.messages import effort_command_stamp, joint_state
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS
 from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, answer, spin_node
 
@@ -96,13 +95,7 @@ class SimNode(Node):
 
     # ---- publishing ------------------------------------------------------------------------
     def publish(self, state) -> None:
-        # One message, refilled: arrays go in as array('d'), which the generated setters
-        # take as they are (a list is checked value by value: most of a publish's time).
-        msg = self._state_msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(state.stamp_ns, 1_000_000_000)
-        msg.position = array.array("d", state.q)
-        msg.velocity = array.array("d", state.v)
-        msg.effort = array.array("d", state.effort)
+        msg = joint_state(self._state_msg, state.stamp_ns, state.q, state.v, state.effort)
         self.state_pub.publish(msg)
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=msg.header.stamp))

@@ -36,7 +36,7 @@ from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
-from sens_ros.messages import effort_command_stamp
+from sens_ros.messages import effort_command_stamp, joint_state
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS
 
 from .franka_bridge import (
@@ -93,6 +93,7 @@ class FrankaBridgeNode(Node):
         self.cycle_s, self._new_state_s = POLL_PERIOD_S, None  # robot cycle, averaged (wall)
         self.stats = LoopStats()  # of the states published under torque control
         self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
+        self._state_msg = JointState(name=self.names)
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, LATEST_QOS)
 
     def poll(self) -> bool:
@@ -112,11 +113,8 @@ class FrankaBridgeNode(Node):
             if self.bridge.status == ACTIVE:
                 self.stats.stepped(now, fresh=self.answered)
             self.last_stamp, self.answered = reading.stamp_ns, False
-            msg = JointState(name=self.names)
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(reading.stamp_ns, 10**9)
-            msg.position, msg.velocity = reading.q.tolist(), reading.dq.tolist()
-            msg.effort = reading.tau_measured.tolist()
-            self.state_pub.publish(msg)
+            state = (reading.stamp_ns, reading.q, reading.dq, reading.tau_measured)
+            self.state_pub.publish(joint_state(self._state_msg, *state))
         reason = self.bridge.check(time.monotonic())
         if reason is not None:
             self.fail(reason)

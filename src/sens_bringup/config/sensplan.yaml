@@ -44,6 +44,12 @@ sens_controller:          # controller_node: law (6)-(7) with the paper's gains
     start_position_tolerance: 0.01     # m, largest |r_d(0) - r_e| of a goal's curve at the start
     start_orientation_tolerance: 0.05  # rad, largest |phi_d(0) - phi_e| at the start
     max_tracking_error: 0.05           # m, |r_d - r_e| that aborts a goal (and refuses a plan)
+    # The robot in this process (sens-bringup --plant real / fake sets it): fr3 | panda_py | fake;
+    # "": joint_states in, effort_commands out (the sim, or franka_bridge_node with --split)
+    hardware: ""
+    robot_ip: ""          # the control unit's address (sens-bringup --robot-ip)
+    enable_torque_control: false   # with hardware: refuses to command torques until true
+    command_timeout: 0.05 # s without a valid command before zero torque and stop (docs/real-robot.md)
     thread_priority: 0   # > 0: SCHED_FIFO priority (real time; needs rtprio rights)
 
 sens_planner:             # planner_node: /sens_planner/plan

@@ -4,13 +4,16 @@
         [mode:=lockstep|realtime] [robot_ip:=IP] [enable_torque_control:=true]
         [params_file:=FILE]
 
-Starts sim_node (plant:=sim) or franka_bridge_node (plant:=real, the arm's backend: panda_py
-for a Panda, fr3 for an FR3; plant:=fake, its simulated backend), controller_node and
-planner_node, all with the same parameter file (default: this package's
+Starts sim_node (plant:=sim), or for plant:=real (the arm's backend: panda_py for a Panda,
+fr3 for an FR3) and plant:=fake (its simulated backend) the controller owning the robot
+(split:=true: franka_bridge_node owns it, the controller talks to it over topics), then
+controller_node and planner_node, all with the same parameter file (default: this package's
 config/sensplan.yaml) and robot:= the arm. As with sens-bringup, `robot:=sim|real|fake` is the
 older spelling of plant:= for the Panda, `robot_ip` and
-`enable_torque_control` override the file only when given, and `mode` applies to the sim (the
-bridge runs in real time). In realtime sim mode call /panda_sim/reset once the controller runs
+`enable_torque_control` override the file only when given, and `mode` applies to the sim (a
+robot runs in real time). Unlike sens-bringup, the launch file does not build the arm's
+compiled code first: run `sens-compile --robot ARM` once. In realtime sim mode call
+/panda_sim/reset once the controller runs
 (the arm falls until then); sens-bringup does that itself.
 """
 
@@ -46,6 +49,7 @@ def nodes(context):
         enable_torque_control=(
             LaunchConfiguration("enable_torque_control").perform(context).lower() == "true"
         ),
+        split=LaunchConfiguration("split").perform(context).lower() == "true",
     )
     params = LaunchConfiguration("params_file").perform(context)
     return [
@@ -56,7 +60,7 @@ def nodes(context):
             parameters=[params, node_parameters(role, args)],
             output="screen",
         )
-        for role in stack_roles(plant)
+        for role in stack_roles(plant, args.split)
         for package, executable, name in [NODES[role]]
     ]
 
@@ -74,6 +78,9 @@ def generate_launch_description():
             ),
             DeclareLaunchArgument("robot_ip", default_value="", description="with plant:=real"),
             DeclareLaunchArgument("enable_torque_control", default_value="false"),
+            DeclareLaunchArgument(
+                "split", default_value="false", description="the robot behind the bridge node"
+            ),
             DeclareLaunchArgument("params_file", default_value=shipped),
             OpaqueFunction(function=nodes),
         ]

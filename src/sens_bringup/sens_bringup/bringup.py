@@ -2,19 +2,25 @@
 
     sens-bringup [--robot panda|fr3] [--plant sim|real|fake] [--robot-ip IP]
                  [--mode lockstep|realtime] [--params FILE] [--enable-torque-control]
-                 [--ready-timeout S]
+                 [--split] [--no-compile] [--ready-timeout S]
 
 `--robot` is the arm (robot.py's entries; every node gets `robot:=`), `--plant` what moves it:
-the MuJoCo sim (`panda_sim/sim_node`, default without `--robot-ip`), the real arm
-(`sens_bridge/franka_bridge_node` with the arm's backend: panda_py for a Panda, fr3 for an FR3;
-default with `--robot-ip`) or the bridge's simulated backend (`fake`). The older spelling
-`--robot sim|real|fake` still means `--plant` for the Panda. Then `sens_controller/controller_node`
-and `sens_planner/planner_node`, each as `<prefix>/lib/<package>/<executable> --ros-args
---params-file FILE` (where `ros2 run` finds them; prefixes from AMENT_PREFIX_PATH, then this
-Python's), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced. It waits, bounded, until the
-planner service, the controller's action server and `/joint_states` are discoverable, prints
-"ready" with the processes and the ROS node list, and then waits. Ctrl-C / SIGTERM, or any
-child ending, stops all of them (SIGINT, then SIGKILL after `--stop-timeout`).
+the MuJoCo sim (`panda_sim/sim_node`, default without `--robot-ip`), the real arm (the arm's
+backend: panda_py for a Panda, fr3 for an FR3; default with `--robot-ip`) or the simulated
+backend (`fake`). A robot is owned by `sens_controller/controller_node` itself (its
+`hardware` parameter: the 1 kHz loop in one process, no middleware in it); with `--split`,
+by `sens_bridge/franka_bridge_node`, the controller talking to it over topics (the older
+design, kept to compare). The older spelling `--robot sim|real|fake` still means `--plant`
+for the Panda. Then `sens_planner/planner_node`. Each runs as `<prefix>/lib/<package>/<executable>
+--ros-args --params-file FILE` (where `ros2 run` finds them; prefixes from
+AMENT_PREFIX_PATH, then this Python's), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced.
+
+Before any node starts, the arm's compiled code is built (`sens-compile --robot ARM`, in a
+child process; seconds when cached, a few minutes on a new machine) unless `--no-compile`:
+no node then compiles beside the 1 kHz loop. Then it waits, bounded, until the planner
+service, the controller's action server and `/joint_states` are discoverable, prints
+"ready in S s" with the processes and the ROS node list, and then waits. Ctrl-C / SIGTERM,
+or any child ending, stops all of them (SIGINT, then SIGKILL after `--stop-timeout`).
 
 Exit codes: 0 when stopped by a signal and every child stopped cleanly; 1 when a child ended
 on its own or failed to stop cleanly, or the stack was not ready in time; 2 on bad usage.
@@ -161,13 +167,16 @@ def bridge_backend(plant: str, robot: str) -> str:
 
 def node_parameters(role: str, args) -> dict:
     """The parameters of one node that the command line (or the launch arguments) sets over
-    the parameter file: the arm always; the sim's mode; the bridge's backend, and its address
-    and torque enable when given."""
+    the parameter file: the arm always; the sim's mode; the robot's backend (the bridge's, or
+    the controller's `hardware` when it hosts the robot), and its address and torque enable
+    when given."""
     values: dict = {"robot": args.robot}
     if role == "sim":
         values["mode"] = args.mode
-    if role == "bridge":
-        values["backend"] = bridge_backend(args.plant, args.robot)
+    hosts = role == "bridge" or (role == "controller" and args.plant != "sim" and not args.split)
+    if hosts:
+        backend = bridge_backend(args.plant, args.robot)
+        values["backend" if role == "bridge" else "hardware"] = backend
         if args.robot_ip:
             values["robot_ip"] = args.robot_ip
         if args.enable_torque_control:
@@ -185,15 +194,19 @@ def node_overrides(role: str, args) -> list[str]:
     ]
 
 
-def stack_roles(plant: str) -> tuple[str, str, str]:
-    """The roles of the stack for `plant`, robot node first."""
+def stack_roles(plant: str, split: bool = False) -> tuple[str, ...]:
+    """The roles of the stack for `plant`, the node that owns the robot first: the sim, or
+    the controller itself for a robot (its `hardware`), or with `split` the bridge node that
+    relays the robot's states and commands over topics (the older design)."""
+    if plant != "sim" and not split:
+        return "controller", "planner"
     return ROBOT_NODE[plant], "controller", "planner"
 
 
 def stack(args, search: list[Path], roles=None) -> list[Child]:
     """The children to start, robot node first (or those of `roles`, in that order)."""
     children = []
-    for role in stack_roles(args.plant) if roles is None else roles:
+    for role in stack_roles(args.plant, args.split) if roles is None else roles:
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
         argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
@@ -253,6 +266,27 @@ def wait_ready(
         rclpy.try_shutdown(context=context)
 
 
+def compile_arm(robot: str, stop: threading.Event, stop_timeout: float) -> int | None:
+    """`sens-compile --robot ROBOT` in a child process, before any node starts: a first
+    goal or plan then compiles nothing beside the 1 kHz loop (the FR3's sensitivity code is
+    37 s of gcc at 1.2 GB). Seconds when cached. None when done, else the exit code."""
+    argv = [sys.executable, "-m", "sens_core.precompile", "--robot", robot]
+    child = Child("sens-compile", argv)
+    supervisor = Supervisor([child], child_env(), stop_timeout)
+    _say(f"building the {robot}'s compiled code (once per machine; seconds when cached) ...")
+    supervisor.start()
+    while child.process.poll() is None and not stop.is_set():
+        stop.wait(0.1)
+    codes = supervisor.stop()  # a stop: SIGINT, its compiler ends with it (compile_guard)
+    if stop.is_set():
+        _say("stopped while compiling")
+        return 0 if codes["sens-compile"] in (0, -signal.SIGINT) else 1
+    if codes["sens-compile"] != 0:
+        _say(f"sens-compile failed with exit code {codes['sens-compile']}")
+        return 1
+    return None
+
+
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(prog="sens-bringup", description=__doc__.split("\n")[0])
     from sens_core.limits import WAIT_S, argument
@@ -272,7 +306,16 @@ def parse_args(argv=None):
     parser.add_argument("--mode", choices=["lockstep", "realtime"], help="sim mode (lockstep)")
     parser.add_argument("--params", type=Path, help="ROS 2 parameter file (shipped sensplan.yaml)")
     parser.add_argument(
-        "--enable-torque-control", action="store_true", help="let the bridge command torques"
+        "--enable-torque-control", action="store_true", help="let the stack command torques"
+    )
+    parser.add_argument(
+        "--split",
+        action="store_true",
+        help="a robot behind franka_bridge_node, the controller over topics (the older design; "
+        "default: the controller owns the robot)",
+    )
+    parser.add_argument(
+        "--no-compile", action="store_true", help="skip building the arm's code before the start"
     )
     wait = argument(WAIT_S)
     parser.add_argument("--ready-timeout", type=wait, default=60.0, help="s (default 60)")
@@ -285,8 +328,8 @@ def parse_args(argv=None):
     args.plant = args.plant or ("real" if args.robot_ip else "sim")
     if args.plant == "sim":
         args.mode = args.mode or "lockstep"
-        if args.robot_ip or args.enable_torque_control:
-            parser.error("--robot-ip and --enable-torque-control are for --plant real / fake")
+        if args.robot_ip or args.enable_torque_control or args.split:
+            parser.error("--robot-ip, --enable-torque-control, --split are for --plant real / fake")
     else:
         if args.mode == "lockstep":
             parser.error(f"--plant {args.plant} runs in real time: --mode lockstep needs the sim")
@@ -314,8 +357,12 @@ def main(argv=None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    supervisor = Supervisor(children, child_env(), args.stop_timeout)
     t0 = time.monotonic()
+    if not args.no_compile:
+        code = compile_arm(args.robot, stop, args.stop_timeout)
+        if code is not None:
+            return code
+    supervisor = Supervisor(children, child_env(), args.stop_timeout)
     supervisor.start()
     code = 0
     try:

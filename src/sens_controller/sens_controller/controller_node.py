@@ -9,6 +9,14 @@ While a trajectory is tracked it also publishes, per state, `~/reference`
 [t, r_e(3), v_e(3)]), t = reference time (s since the first state of the run), base frame,
 m, rad, m/s. The work is done by `execution.TorqueController`.
 
+With the parameter `hardware` (a backend: `fr3`, `panda_py`, `fake`) the node owns the robot
+instead (`hardware.HardwareLoop`, the ros2_control way): its own thread reads the robot,
+runs the law and writes the torque, with no middleware in the loop; it then publishes
+`joint_states` (robot time) and the command on `effort_commands` for everyone else. The load
+announced to the robot (setLoad) is `payload_nominal` at start. A robot error or the
+watchdog (`command_timeout`) stops the robot and ends the node with exit code 1; exit 2 when
+torque control is not enabled or the backend cannot be used.
+
 Executor: rclpy's EventsExecutor on one thread (`sens_ros.spinning`), with the goal
 execution a coroutine that wakes at 20 Hz (feedback, cancel, outcome), so the action server
 never blocks the joint-state callback and no lock is needed. Measured on 2 cores, a
@@ -19,11 +27,14 @@ SingleThreadedExecutor at ~840 Hz (GIL and wait-set overhead).
 from __future__ import annotations
 
 import array
+import sys
+import threading
 import time
 import traceback
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.node import Node
@@ -31,6 +42,7 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from sens_bridge.franka_bridge import DEFAULT_COMMAND_TIMEOUT_S
 from sens_core.control_law import NULL_SPACE_DAMPING, Gains
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
@@ -38,7 +50,7 @@ from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
-from sens_ros.messages import effort_command, trajectory_from_msg
+from sens_ros.messages import effort_command, joint_state, trajectory_from_msg
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS
 from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
@@ -64,8 +76,13 @@ PARAMETERS = {  # name: (default, description)
     "start_position_tolerance": (0.01, "largest |r_d(0) - r_e| of a goal's curve at its start, m"),
     "start_orientation_tolerance": (0.05, "largest |phi_d(0) - phi_e| at the start, rad"),
     "max_tracking_error": (0.05, "|r_d - r_e| that aborts a running goal (and refuses a plan), m"),
+    "hardware": ("", 'the robot in this process: "fr3", "panda_py" or "fake"; "": topics'),
+    "robot_ip": ("", "address of the robot's control unit (hardware fr3, panda_py)"),
+    "enable_torque_control": (False, "hardware: must be true to command torques"),
+    "command_timeout": (DEFAULT_COMMAND_TIMEOUT_S, "hardware: s without a command: robot stopped"),
     PRIORITY_PARAMETER: (0, PRIORITY_HELP),
 }
+READ_ONLY = ("robot", "hardware", "robot_ip", "enable_torque_control", "command_timeout")
 
 
 def config_from(values: dict) -> ControllerConfig:
@@ -96,21 +113,30 @@ class ControllerNode(Node):
         super().__init__("sens_controller")
         values = {
             name: self.declare_parameter(
-                name, default, ParameterDescriptor(description=d, read_only=name == "robot")
+                name, default, ParameterDescriptor(description=d, read_only=name in READ_ONLY)
             ).value
             for name, (default, d) in PARAMETERS.items()
         }
-        self.core = TorqueController(config_from(values), Dynamics(Robot(values["robot"])))
+        self.hardware = values["hardware"]
+        config = self._checked(config_from(values))
+        self.core = TorqueController(config, Dynamics(Robot(values["robot"])))
+        self.lock = threading.Lock()  # the core's state: the loop's thread and the executor's
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.names = list(self.core.dynamics.robot.joint_names)
         self._command = effort_command([], 0)  # reused: the answer to core.answered_ns
         self._answered = False
         self.last_state_wall = time.monotonic()
+        self.exit_code = 0
+        self.fault: str | None = None  # why the robot stopped (hardware): nothing runs again
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", HISTORY_QOS)
         self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", HISTORY_QOS)
         self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", HISTORY_QOS)
         self._ref_msg, self._ee_msg = Float64MultiArray(), Float64MultiArray()
-        self.create_subscription(JointState, "joint_states", self.on_joint_state, LATEST_QOS)
+        self.robot_loop = None
+        if self.hardware:
+            self.robot_loop = self._host_robot(values)
+        else:
+            self.create_subscription(JointState, "joint_states", self.on_joint_state, LATEST_QOS)
         self.action = ActionServer(
             self,
             ExecuteTrajectory,
@@ -125,42 +151,118 @@ class ControllerNode(Node):
         self._executing = 0  # goals whose execute coroutine runs
         self.create_timer(FEEDBACK_PERIOD_S, self.on_tick)
 
+    def _checked(self, config: ControllerConfig) -> ControllerConfig:
+        if self.hardware and not config.hold_when_idle:
+            raise ValueError("hold_when_idle must stay true with hardware: the arm would fall")
+        return config
+
+    def _host_robot(self, values: dict):
+        """The robot's backend in this process, connected and its load set (not yet torque
+        controlled: that starts with the loop's first command)."""
+        from sens_bridge.franka_bridge import BridgeConfig, TorqueBridge, make_backend
+
+        from .hardware import HardwareLoop
+
+        robot = self.core.dynamics.robot
+        backend = make_backend(self.hardware, values["robot_ip"], robot)
+        bridge_config = BridgeConfig(
+            self.core.config.payload_nominal,
+            values["command_timeout"],
+            values["enable_torque_control"],
+        )
+        bridge = TorqueBridge(backend, bridge_config, self.core.dynamics)
+        load = bridge.start()  # TorqueControlRefused / BackendUnavailable
+        self.get_logger().info(
+            f"robot {robot.name} on backend {self.hardware}: load {load.mass:.3f} kg at "
+            f"{np.array2string(load.com_flange_m, precision=4)} m (flange) set; torque "
+            f"control starts with the first command, watchdog {bridge_config.command_timeout} s"
+        )
+        self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
+        self._state_msg = JointState(name=self.names)
+        self._out = None  # the law's answer to the latest state, for `_report`
+        return HardwareLoop(
+            bridge, self._control, self._report, self._on_fault, self.get_logger().info
+        )
+
+    def activate(self) -> None:
+        """Start the robot's loop (spinning.spin_node: once the node is built and frozen)."""
+        if self.robot_loop is not None:
+            self.robot_loop.start()
+
+    def destroy_node(self):
+        if self.robot_loop is not None:
+            self.robot_loop.stop()  # zero torque, then stop, whatever ended the node
+        return super().destroy_node()
+
     def on_set_parameters(self, parameters) -> SetParametersResult:
         """Parameters set at run time (`ros2 param set`) apply from the next joint state;
         refused while a trajectory runs, or when the new configuration is invalid."""
         values = {name: self.get_parameter(name).value for name in PARAMETERS}
         values.update({p.name: p.value for p in parameters if p.name in PARAMETERS})
         try:
-            self.core.configure(config_from(values))
+            with self.lock:
+                self.core.configure(self._checked(config_from(values)))
         except Exception as err:  # noqa: BLE001 - a refused value, never a dead node
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
     # ---- 1 kHz path ------------------------------------------------------------------------
+    def _update(self, stamp_ns: int, q, v):
+        """The core's answer to one state (`TorqueController.update`), or None."""
+        try:
+            with self.lock:
+                out = self.core.update(stamp_ns, q, v)
+        except Exception:  # noqa: BLE001 - a bug stops the run, not the node
+            self.get_logger().error(f"joint state failed:\n{traceback.format_exc()}")
+            with self.lock:
+                self.core.abort("controller error (see the log)")
+            return None
+        self.last_state_wall = time.monotonic()
+        return out
+
+    def _publish(self, tau, stamp_ns: int, ref, ee) -> None:
+        """The command (and the run's reference and EE state, while one runs)."""
+        self.cmd_pub.publish(effort_command(tau, stamp_ns, self._command))
+        if ref is not None:  # refilled messages, arrays as array('d'): see effort_command
+            self._ref_msg.data = array.array("d", ref)
+            self.ref_pub.publish(self._ref_msg)
+            self._ee_msg.data = array.array("d", ee)
+            self.ee_pub.publish(self._ee_msg)
+
     def on_joint_state(self, msg: JointState) -> None:
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         q, v = self._ordered(msg)
-        try:
-            out = self.core.update(stamp_ns, q, v)
-        except Exception:  # noqa: BLE001 - a bug stops the run, not the node
-            self.get_logger().error(f"joint state failed:\n{traceback.format_exc()}")
-            self.core.abort("controller error (see the log)")
-            return
-        self.last_state_wall = time.monotonic()
+        out = self._update(stamp_ns, q, v)
         if out is None:
             if self._answered and stamp_ns == self.core.answered_ns:
                 # A re-offer: our command was lost or is late; the same one again (the sim
                 # ignores it if it has stepped already, so this never steps twice).
                 self.cmd_pub.publish(self._command)
             return
-        tau, ref, ee = out
-        self.cmd_pub.publish(effort_command(tau, stamp_ns, self._command))
+        self._publish(out[0], stamp_ns, *out[1:])
         self._answered = True
-        if ref is not None:  # refilled messages, arrays as array('d'): see effort_command
-            self._ref_msg.data = array.array("d", ref)
-            self.ref_pub.publish(self._ref_msg)
-            self._ee_msg.data = array.array("d", ee)
-            self.ee_pub.publish(self._ee_msg)
+
+    # ---- the robot in this process (hardware) ----------------------------------------------
+    def _control(self, reading):
+        """The loop's torque for one robot state (the same law and checks as a topic's)."""
+        self._out = self._update(reading.stamp_ns, reading.q, reading.dq)
+        return None if self._out is None else self._out[0]
+
+    def _report(self, reading, tau) -> None:
+        """After the torque went to the robot: the state, and the command it was sent."""
+        state = (reading.stamp_ns, reading.q, reading.dq, reading.tau_measured)
+        self.state_pub.publish(joint_state(self._state_msg, *state))
+        if tau is not None:
+            self._publish(tau, reading.stamp_ns, *self._out[1:])
+
+    def _on_fault(self, reason: str) -> None:
+        """The robot stopped (its error, or the watchdog): the run aborts, goals from now on
+        are refused with the reason, and the node ends."""
+        self.get_logger().error(reason)
+        with self.lock:
+            self.fault = f"the robot stopped: {reason}"
+            self.core.abort(self.fault)
+        self.exit_code = 1
 
     def _ordered(self, msg: JointState) -> tuple[np.ndarray, np.ndarray]:
         """q, v in the robot's joint order (NaN when a joint is missing: the core refuses it)."""
@@ -191,7 +293,8 @@ class ControllerNode(Node):
         this one keeps answering joint states); the checked trajectory is what `execute` runs."""
         try:
             traj = self._trajectory(goal)
-            reason = self.core.check(traj)
+            with self.lock:
+                reason = self.fault or self.core.check(traj)
             if reason is None:
                 work = self._checker.submit(
                     self.core.check_motion, traj, self.core.last_q, self.core.last_v
@@ -217,7 +320,8 @@ class ControllerNode(Node):
     def finish(self):
         """At shutdown (`spinning.spin_node`): abort the running goal, so its client gets
         the result instead of waiting for ever; the predicate says when every goal ended."""
-        self.core.abort("controller_node is shutting down")
+        with self.lock:
+            self.core.abort(self.fault or "controller_node is shutting down")
         return lambda: self._executing == 0
 
     async def execute(self, goal_handle):
@@ -226,7 +330,8 @@ class ControllerNode(Node):
             return await self._execute(goal_handle)
         except Exception as err:  # noqa: BLE001 - the goal ends, the node goes on
             self.get_logger().error(f"goal failed:\n{traceback.format_exc()}")
-            self.core.abort(f"controller error: {err!r}")
+            with self.lock:
+                self.core.abort(f"controller error: {err!r}")
             goal_handle.abort()
             return ExecuteTrajectory.Result(message=f"controller error: {err!r}")
         finally:
@@ -235,8 +340,12 @@ class ControllerNode(Node):
     async def _execute(self, goal_handle):
         result = ExecuteTrajectory.Result()
         try:
-            traj = self._checked.pop(id(goal_handle.request))
-            run = self.core.start(traj)
+            run = self.core.prepare(self._checked.pop(id(goal_handle.request)))
+            with self.lock:  # the run's references were sampled before: microseconds here
+                if self.fault:
+                    raise ValueError(self.fault)
+                self.core.start(run)
+            traj = run.traj
         except ValueError as err:
             goal_handle.abort()
             result.message = str(err)
@@ -251,10 +360,12 @@ class ControllerNode(Node):
             if run.outcome is not None:
                 break
             if goal_handle.is_cancel_requested:
-                self.core.cancel(run)
+                with self.lock:
+                    self.core.cancel(run)
                 break
             if time.monotonic() - self.last_state_wall > NO_STATE_TIMEOUT_S:
-                self.core.abort(f"no joint state for {NO_STATE_TIMEOUT_S} s")
+                with self.lock:
+                    self.core.abort(f"no joint state for {NO_STATE_TIMEOUT_S} s")
                 break
             feedback.progress, feedback.time_from_start = run.progress, run.t
             feedback.tracking_error = run.tracking_error
@@ -280,10 +391,16 @@ class ControllerNode(Node):
         return result
 
 
-def main(args=None):
+def main(args=None) -> int:
     configure()  # the process's environment first (sens_core.environment)
-    spin_node(ControllerNode, args)
+    from sens_bridge.franka_bridge import BackendUnavailable, TorqueControlRefused
+
+    try:
+        return spin_node(ControllerNode, args)
+    except (TorqueControlRefused, BackendUnavailable) as err:
+        rclpy.logging.get_logger("sens_controller").error(f"not started: {err}")
+        return 2
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -231,14 +231,20 @@ class TorqueController:
         mid, half = (self.q_max + self.q_min) / 2, (self.q_max - self.q_min) / 2
         return np.abs(q - mid) / half
 
-    def start(self, traj: Trajectory) -> Run:
-        """Begin `traj` at the next joint state; ValueError with the reason if it cannot."""
-        reason = self.check(traj)
+    def prepare(self, traj: Trajectory) -> Run:
+        """The run of `traj`, its references sampled (milliseconds of work; no state of the
+        controller is touched, so another thread can do it while the loop runs)."""
+        return Run(traj, self.config.control_period, traj.duration + self.config.extra_time)
+
+    def start(self, traj: Trajectory | Run) -> Run:
+        """Begin `traj` (or its prepared run) at the next joint state; ValueError with the
+        reason if it cannot."""
+        run = traj if isinstance(traj, Run) else self.prepare(traj)
+        reason = self.check(run.traj)
         if reason is not None:
             raise ValueError(reason)
-        end = traj.duration + self.config.extra_time
-        self.run = Run(traj, self.config.control_period, end)
-        return self.run
+        self.run = run
+        return run
 
     def cancel(self, run: Run) -> None:
         if run is self.run and run.status == RUNNING:

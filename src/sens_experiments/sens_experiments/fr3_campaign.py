@@ -44,6 +44,7 @@ def _child(role: str, host: str | None = None) -> bringup.Child:
         plant="real",
         robot_ip=host,
         enable_torque_control=True,
+        split=True,  # the plant restarts per run, the controller stays up
         params=bringup.default_params(search),
     )
     (child,) = bringup.stack(args, search, roles=[role])

@@ -69,7 +69,11 @@ def node_stack(log, robot: str = DEFAULT_ROBOT, ready_timeout: float = 60.0):
     starts them."""
     search = bringup.prefixes()
     args = Namespace(
-        robot=robot, plant="sim", mode="lockstep", params=bringup.default_params(search)
+        robot=robot,
+        plant="sim",
+        mode="lockstep",
+        split=False,
+        params=bringup.default_params(search),
     )
     children = bringup.stack(args, search)
     for child in children:  # per-goal INFO lines would bury the progress

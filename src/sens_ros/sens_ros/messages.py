@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import pinocchio as pin
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from sens_core import limits
@@ -220,3 +221,15 @@ def effort_command_stamp(msg: Float64MultiArray) -> int | None:
         return int(msg.layout.dim[0].label[len(_STAMP_LABEL) :])
     except ValueError:
         return None
+
+
+# ---- joint states ------------------------------------------------------------------------------
+def joint_state(msg: JointState, stamp_ns: int, q, v, effort) -> JointState:
+    """`msg` (names set once) refilled with one state: stamp (ns), rad, rad/s, N·m. Arrays go
+    in as array('d'), which the generated setters take as they are (a list is checked value
+    by value: most of a 1 kHz publish's time)."""
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    msg.position = array.array("d", q)
+    msg.velocity = array.array("d", v)
+    msg.effort = array.array("d", effort)
+    return msg

@@ -53,10 +53,14 @@ def set_realtime_priority(priority: int) -> str | None:
     return None
 
 
-def spin_node(make_node: Callable[[], Node], args=None) -> None:
-    """rclpy.init, build the node, spin it until SIGINT/SIGTERM or shutdown, clean up.
+def spin_node(make_node: Callable[[], Node], args=None) -> int:
+    """rclpy.init, build the node, spin it until SIGINT/SIGTERM or shutdown, clean up;
+    returns the node's `exit_code` (0 without one).
 
     A node that declares `thread_priority` > 0 runs under SCHED_FIFO (a warning if denied).
+    A node's `activate()`, when it has one, runs once it is built, frozen and prioritised
+    (threads it starts inherit the priority); a node whose `exit_code` becomes non-zero ends
+    the spinning (its own thread ended its work).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
@@ -73,6 +77,7 @@ def spin_node(make_node: Callable[[], Node], args=None) -> None:
             problem = set_realtime_priority(priority) if priority else None
             if problem:
                 node.get_logger().warning(problem)
+        getattr(node, "activate", lambda: None)()
         executor = EventsExecutor()
         executor.add_node(node)
         _spin(executor, node, stop)
@@ -83,6 +88,7 @@ def spin_node(make_node: Callable[[], Node], args=None) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return getattr(node, "exit_code", 0)
 
 
 def _finish(executor, node: Node) -> None:
@@ -107,7 +113,7 @@ def _spin(executor, node: Node, stop: list) -> None:
     # rclpy.ok() (a lock and a call into C++) took 5 % of the controller's time at one pass
     # per message; a shutdown from outside the stop flag is rare: every OK_EVERY-th pass.
     for passes in itertools.count():
-        if stop or (passes % OK_EVERY == 0 and not rclpy.ok()):
+        if stop or getattr(node, "exit_code", 0) or (passes % OK_EVERY == 0 and not rclpy.ok()):
             break
         due = next_deadline()
         if due is None:

@@ -1,0 +1,111 @@
+"""The robot inside the controller's process: the 1 kHz loop with no middleware in it.
+
+With the parameter `hardware` set to one of sens_bridge's backends (`fr3`, `panda_py`,
+`fake`), controller_node owns the robot as a ros2_control hardware interface does: one thread
+of its own reads the robot's state, runs the law and writes the torque (through
+`TorqueBridge`: clamp, gravity subtraction, watchdog), then publishes what happened
+(`joint_states`, `effort_commands`, the run's topics) for everyone else. The action server,
+parameters and the goal check run on the executor's thread beside it, and share the law's
+state with it under one lock, held for microseconds (a run's references are sampled before).
+
+Why (measured on 2 cores against franky-sim, docs/real-robot.md): with the robot in another
+process, every cycle crossed DDS twice between three busy Python processes, and the bridge's
+watchdog stopped the arm in 5 of 7 bring-ups.
+
+pylibfranka holds the GIL while it waits for the robot's next cycle (97 % of the loop's
+time). Any other thread of the process that wants the GIL then waits the interpreter's
+switch interval for it, and once it has it, keeps it as long: 5 ms by default, five missed
+cycles. The loop sets the interval to SWITCH_INTERVAL_S. Measured with a thread waking every
+0.5 ms: at 5 ms it got 154 wakes/s and the loop's longest period was 5.4 ms; at 0.2 ms it got
+915/s and the longest period was 1.8 ms (p99 1.3 ms either way).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+from panda_sim.stepping import LoopStats
+from sens_bridge.franka_bridge import ACTIVE, Reading, TorqueBridge
+
+SWITCH_INTERVAL_S = 2e-4
+# A backend whose read returns the latest state at once (panda_py, fake) is polled this often.
+POLL_S = 2e-4
+STOP_WAIT_S = 2.0  # for the loop thread to end its cycle at shutdown
+
+
+class HardwareLoop:
+    """Read, control, write, then report, once per robot state, on a thread of its own.
+
+    `control(reading)` returns the full torque for the state (or None: no command), and
+    `report(reading, tau)` publishes after the torque is written. A robot error or the
+    watchdog ends the loop: the robot is stopped, and `on_fault(reason)` is called once.
+    """
+
+    def __init__(
+        self,
+        bridge: TorqueBridge,
+        control: Callable[[Reading], object],
+        report: Callable[[Reading, object], None],
+        on_fault: Callable[[str], None],
+        log: Callable[[str], None],
+    ):
+        self.bridge, self.control, self.report = bridge, control, report
+        self.on_fault, self.log = on_fault, log
+        self.stats = LoopStats()  # of the states under torque control
+        self.fault: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hardware_loop")
+        self._last_stamp: int | None = None
+
+    def start(self) -> None:
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """End the loop, then zero torque and stop the robot; the loop's timing is logged."""
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(STOP_WAIT_S)
+        self._stop_robot()
+
+    def _run(self) -> None:
+        while not self._stop.is_set() and self.fault is None:
+            try:
+                self._cycle()
+            except Exception as err:  # noqa: BLE001 - the robot's errors (reflexes, link)
+                self._fail(f"robot: {err!r}")
+
+    def _cycle(self) -> None:
+        reading = self.bridge.read()  # an FR3's waits for its next 1 ms cycle
+        if reading.stamp_ns == self._last_stamp:
+            time.sleep(POLL_S)
+        else:
+            self._last_stamp = reading.stamp_ns
+            tau = self.control(reading)
+            now = time.monotonic()
+            sent = tau is not None and self.bridge.command(tau, now) is None
+            if self.bridge.status == ACTIVE:
+                self.stats.stepped(now, fresh=sent)
+            self.report(reading, tau if sent else None)
+        reason = self.bridge.check(time.monotonic())
+        if reason is not None:
+            self._fail(reason)
+
+    def _fail(self, reason: str) -> None:
+        if self.fault is None:
+            self.fault = reason
+            self._stop_robot()
+            self.on_fault(reason)
+
+    def _stop_robot(self) -> None:
+        try:
+            self.bridge.stop()
+        except Exception as err:  # noqa: BLE001 - the connection is gone: nothing to stop
+            self.log(f"stopping the robot: {err!r}")
+        if self.stats.steps:
+            self.log(f"torque control loop: {json.dumps(self.stats.summary())}")
+            self.stats.reset()
