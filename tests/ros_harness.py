@@ -33,6 +33,7 @@ from sens_msgs.action import ExecuteTrajectory  # noqa: E402
 
 DISCOVERY_S = 20.0  # bound on start-up + discovery (imports and CasADi builds included)
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+SENS_CAMPAIGN = Path(sys.prefix) / "bin" / "sens-campaign"
 
 
 def claim_domains(n: int) -> list[int]:
@@ -92,6 +93,30 @@ def processes(domain: int, log_dir: Path, *modules: tuple[str, list[str]]):
             stop(p)
         for log in logs:
             log.close()
+
+
+def campaign(domain: int, log_path: Path, *args: str, timeout: float = 240) -> None:
+    """`sens-campaign ARGS` in `domain`, to completion; always stopped: SIGINT to its process
+    group (it stops its own nodes and simulators), SIGKILL after 15 s."""
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(
+            [str(SENS_CAMPAIGN), *args],
+            env=node_env(domain),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        try:
+            code = proc.wait(timeout=timeout)
+            assert code == 0, f"exit code {code}:\n{log_path.read_text()[-3000:]}"
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
 
 
 class Client:

@@ -3,14 +3,11 @@
 import json
 
 import numpy as np
-import pinocchio as pin
 import pytest
-from mcap.reader import make_reader
-from rosbags.highlevel import AnyReader
+from outside_reader import final_error
 
 from sens_core.control_law import Gains
 from sens_core.payload import UncertainPayload
-from sens_core.robot import resolve_recorded_urdf
 from sens_core.trajectory import Trajectory
 from sens_experiments.campaign import (
     CASES,
@@ -146,32 +143,6 @@ def test_random_targets_give_one_campaign_each_and_an_aggregate(tmp_path):
     assert "opt vs init" in aggregate_report(aggregate_summaries(as_opt, ["init", "opt"]))
 
 
-def _outside_final_error(bag) -> float:
-    """‖r_e(t̄) − target‖ of a recorded run, by readers that are not the project's: `mcap` for
-    the sensplan metadata record, `rosbags` for /joint_states, plain Pinocchio on the URDF
-    the record names for the forward kinematics."""
-    with open(bag, "rb") as f:
-        meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "sensplan")
-    with AnyReader([bag]) as reader:
-        connections = [c for c in reader.connections if c.topic == "/joint_states"]
-        states = [
-            (stamp, reader.deserialize(raw, c.msgtype))
-            for c, stamp, raw in reader.messages(connections=connections)
-        ]
-    t0 = states[0][1].header.stamp.sec * 10**9 + states[0][1].header.stamp.nanosec
-    tbar_ns = round(float(meta["tbar"]) * 1e9)
-
-    def stamp(msg):
-        return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec - t0
-
-    _, msg = min(states, key=lambda s: abs(stamp(s[1]) - tbar_ns))
-    model = pin.buildModelFromUrdf(str(resolve_recorded_urdf(meta["urdf"])))
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, np.asarray(msg.position))
-    ee = data.oMf[model.getFrameId(meta["ee_frame"])].translation
-    return float(np.linalg.norm(ee - np.array(meta["target"].split(), dtype=float)))
-
-
 def test_recorded_bags_show_the_improvement_to_an_outside_reader(tmp_path):
     """`sens-campaign --target ... --cases init,opt --objective expected` records bags whose
     final errors, recomputed from /joint_states and the metadata alone, show OPT's gain."""
@@ -180,7 +151,7 @@ def test_recorded_bags_show_the_improvement_to_an_outside_reader(tmp_path):
     summary = run_campaign(build_parser().parse_args(argv), lambda *a: None)
     mean = {}
     for case in ("init", "opt"):
-        errors = [_outside_final_error(b) for b in sorted((tmp_path / case).glob("*.mcap"))]
+        errors = [np.linalg.norm(final_error(b)) for b in sorted((tmp_path / case).glob("*.mcap"))]
         assert len(errors) == 6
         mean[case] = np.mean(errors)
         reported = next(c for c in summary["cases"] if c["case"] == case)

@@ -7,7 +7,9 @@
 * `sens-execute` runs an FR3 INIT to success through the action; the bridge's loop log is read;
 * a Panda trajectory is refused: by sens-execute (exit 2) and by the controller itself;
 * killing the controller mid-run: the bridge stops the robot and exits 1 within its watchdog;
-* killing the simulator: a fresh bridge exits 1 with libfranka's error in its log.
+* killing the simulator: a fresh bridge exits 1 with libfranka's error in its log;
+* `sens-campaign --robot fr3 --franky-sim` runs and records a bag on the robot's clock in
+  which an outside reader (`outside_reader`: rosbags, Pinocchio) finds the campaign's error.
 
 And, offline, the FR3 backend's calls against a stand-in pylibfranka (the call order libfranka
 requires: one command per read cycle, motion_finished at the end). Skipped only when
@@ -28,10 +30,19 @@ import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
 
+from outside_reader import (  # noqa: E402
+    SAME_STATE_M,
+    ee_position,
+    final_error,
+    messages,
+    sensplan,
+    stamp_ns,
+)
 from ros_harness import (  # noqa: E402
     DISCOVERY_S,
     RELIABLE,
     Client,
+    campaign,
     claim_domains,
     node_env,
     processes,
@@ -50,6 +61,7 @@ from sens_ros.messages import trajectory_to_msg  # noqa: E402
 SLOWDOWN = 4.0  # wall ms per simulated ms
 WATCHDOG_S = 0.5  # the bridge's command_timeout here (wall time: 125 robot cycles)
 _DOMAINS = claim_domains(3)
+LAG_NS = 100_000_000  # a busy recorder's take: the latest state's stamp it has is this old
 
 
 def _min_snap(robot: Robot, offset, duration: float, q0=None) -> Trajectory:
@@ -232,22 +244,16 @@ def _stand_in_pylibfranka(monkeypatch):
 
 
 @pytest.mark.timeout(400)
-def test_sens_campaign_runs_on_franky_sim(tmp_path):
+def test_sens_campaign_runs_on_franky_sim(tmp_path, log_dir):
     """`sens-campaign --robot fr3 --franky-sim`: Traj1's INIT planned here, run through the
     controller and the bridge on a franky-sim with the drawn payload in its hand, recorded;
     summary, report and bag say so. franky-sim has friction our model has not: the error is
     millimetres (2.4 mm on average in the bench), not the MuJoCo sim's 0.6."""
     pytest.importorskip("pylibfranka", reason="pylibfranka (pip install pylibfranka) missing")
     pytest.importorskip("franky_sim", reason="franky-sim (pip install franky-sim) missing")
-    from sens_ros.recording import load_bag
-
     out = tmp_path / "campaign"
-    cmd = [sys.executable, "-m", "sens_experiments.campaign", "--robot", "fr3", "--franky-sim"]
-    cmd += ["--cases", "init", "--runs", "1", "--out", str(out)]
-    done = subprocess.run(
-        cmd, env=node_env(_DOMAINS[2]), capture_output=True, text=True, timeout=360
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
+    args = ["--robot", "fr3", "--franky-sim", "--cases", "init", "--runs", "1", "--out", str(out)]
+    campaign(_DOMAINS[2], log_dir / "campaign.log", *args, timeout=360)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["path"] == "franky-sim" and summary["failed"] == []
     (case,) = summary["cases"]
@@ -255,8 +261,41 @@ def test_sens_campaign_runs_on_franky_sim(tmp_path):
     assert 1e-4 < case["position_error_mean"] < 10e-3  # friction: not the prediction, but near
     assert all(0.0 <= f <= 1.0 for f in case["tube_coverage_xyz"])
     assert "| init |" in (out / "report.md").read_text()
-    meta = load_bag(out / "init" / "run_000.mcap").metadata["sensplan"]
+    bag = out / "init" / "run_000.mcap"
+    meta = sensplan(bag)
     assert meta["robot"] == "fr3" and meta["path"] == "franky-sim"
+    # One clock for every topic, franky-sim's robot time (each simulator starts near 0), not
+    # the epoch: states logged at their stamps, the rest at the latest state's the recorder
+    # took (the controller's rows may come a few steps before or after the states they
+    # answer, stamped start + t), the robot for viewers at the first state's.
+    msgs = messages(bag)
+    states = msgs["/joint_states"]
+    stamps = np.array([stamp_ns(m.header) for _, m in states])
+    start = int(meta["start_ns"])
+    assert np.array_equal([log for log, _ in states], stamps) and np.all(np.diff(stamps) > 0)
+    assert stamps[0] < start < stamps[-1] < 600e9
+    for topic, logged in msgs.items():
+        times = np.array([log for log, _ in logged])
+        assert stamps[0] - LAG_NS <= times.min() and times.max() <= stamps[-1], topic
+    for topic in ("/sens_controller/reference", "/sens_controller/ee_state"):
+        lag = [log - start - round(m.data[0] * 1e9) for log, m in msgs[topic]]
+        assert max(map(abs, lag)) <= LAG_NS, topic
+    # EE rows are the FK of the states stamped start + t, all along the run.
+    fk = ee_position(msgs["/robot_description"][0][1].data, meta["ee_frame"])
+    by_stamp = {stamp_ns(m.header): m for _, m in states}
+    rows = [m.data for _, m in msgs["/sens_controller/ee_state"]]
+    worst = max(np.abs(fk(by_stamp[start + round(r[0] * 1e9)]) - r[1:4]).max() for r in rows)
+    assert worst <= SAME_STATE_M
+    # So an outside reader finds the campaign's own final error from the bag alone.
+    (error,) = case["errors"]
+    outside = final_error(bag)
+    print(
+        f"franky-sim final error: outside reader {np.linalg.norm(outside) * 1e3:.6f} mm, "
+        f"campaign {np.linalg.norm(error['position']) * 1e3:.6f} mm, "
+        f"largest difference {np.abs(outside - error['position']).max():.2g} m; "
+        f"EE rows vs FK at start + t: {worst:.2g} m over {len(rows)} rows"
+    )
+    assert np.abs(outside - error["position"]).max() <= SAME_STATE_M
     bad = [sys.executable, "-m", "sens_experiments.campaign", "--franky-sim"]  # the Panda
     refused = subprocess.run(bad, env=node_env(_DOMAINS[2]), capture_output=True, text=True)
     assert refused.returncode == 2 and "--franky-sim needs --robot fr3" in refused.stderr

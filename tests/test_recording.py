@@ -5,6 +5,7 @@
 * custom (sens_msgs) types round-trip the same way;
 * layout: profile ros2, ros2msg schemas with their dependencies, cdr channels with offered
   QoS, Statistics, the `sensplan` record with every key, the `rosbag2` record as metadata.yaml;
+* values known after the run (a live run's start) come in a second, whole `sensplan` record;
 * a bag cut at 60 % (and one whose writer was killed) reads up to its last whole chunk;
 * a full disk (a file size limit) gives a clear error and a bag that reads back.
 """
@@ -30,6 +31,7 @@ from mcap.stream_reader import breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2.metadata import parse_qos
+from sensor_msgs.msg import JointState
 
 from sens_core.payload import NOMINAL
 from sens_core.robot import EE_FRAME, URDF_REPO_PATH
@@ -37,6 +39,7 @@ from sens_msgs.msg import BezierTrajectory, PayloadParameters
 from sens_ros.recording import (
     RUN_TOPICS,
     SENSPLAN_KEYS,
+    START_KEY,
     BagWriter,
     message_definition,
     read_run,
@@ -50,6 +53,7 @@ N_TF = 221  # /tf at 100 Hz over 2.2 s
 N_MESSAGES = 4 * N_STATES - 3 + N_TF + 2  # the run's topics, /tf, /robot_description, /tf_static
 LATCHED = {"/robot_description", "/tf_static"}
 METADATA = run_metadata("traj1", [0.45, 0.3, 0.3], 2.2, NOMINAL, sample=7, seed=3, method="opt")
+WRITTEN = {**METADATA, START_KEY: "0"}  # write_run's: the run starts at its first state
 
 
 @pytest.fixture(scope="module")
@@ -195,7 +199,7 @@ def test_layout_schemas_channels_statistics_and_metadata(run):
         assert offer.reliability.name == "RELIABLE" and offer.durability.name == durability
         assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
 
-    assert records["sensplan"] == METADATA
+    assert records["sensplan"] == WRITTEN
     assert set(SENSPLAN_KEYS) <= set(records["sensplan"])
     assert records["sensplan"]["urdf"] == URDF_REPO_PATH
     assert records["sensplan"]["target"] == "0.45 0.3 0.3"
@@ -205,7 +209,27 @@ def test_layout_schemas_channels_statistics_and_metadata(run):
     assert (info["version"], info["storage_identifier"], info["ros_distro"]) == (9, "mcap", "jazzy")
     assert info["message_count"] == summary.statistics.message_count
     assert info["duration"]["nanoseconds"] == round(2.2e9)
-    assert info["custom_data"] == METADATA
+    assert info["custom_data"] == WRITTEN
+
+
+def test_values_known_after_the_run_come_in_a_second_whole_sensplan_record(tmp_path):
+    """A live run's start: the first record stays as it was (what a crash leaves), the last
+    one and the rosbag2 custom_data have every value, and rosbags reads the bag as before."""
+    path = tmp_path / "live.mcap"
+    with BagWriter(path, METADATA) as bag:
+        bag.write("/joint_states", JointState(), 635_000_000)
+        with pytest.raises(ValueError, match="strings"):
+            bag.update_metadata({START_KEY: 635_000_000})
+        bag.update_metadata({START_KEY: "635000000"})
+    with open(path, "rb") as f:
+        records = [(m.name, m.metadata) for m in make_reader(f).iter_metadata()]
+    complete = {**METADATA, START_KEY: "635000000"}
+    assert records[:2] == [("sensplan", METADATA), ("sensplan", complete)]
+    assert records[2][0] == "rosbag2" and len(records) == 3
+    assert yaml.safe_load(records[2][1]["serialized_metadata"])["custom_data"] == complete
+    assert read_run(path)["metadata"] == complete
+    with AnyReader([path]) as reader:
+        assert reader.message_count == 1 and reader.start_time == 635_000_000
 
 
 def test_rosbag2_record_is_a_valid_metadata_yaml(run, tmp_path):
@@ -245,7 +269,7 @@ def test_truncated_bag_reads_up_to_its_last_whole_chunk(run, tmp_path):
 
     got = read_run(cut)
     assert not got["complete"]
-    assert got["metadata"] == METADATA  # written first
+    assert got["metadata"] == WRITTEN  # written first
     n_read = sum(len(t["log_time_ns"]) for t in got["topics"].values())
     assert n_read == expected
     full = read_run(path)["topics"]

@@ -7,15 +7,11 @@ the same trajectory and payload (MuJoCo + the controller core) to 1e-6 m.
 """
 
 import json
-import os
-import signal
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
+from outside_reader import SAME_STATE_M, final_error
 from rclpy.serialization import deserialize_message
-from ros_harness import claim_domains, node_env, processes
+from ros_harness import campaign, claim_domains, processes
 from std_msgs.msg import Float64MultiArray
 
 from sens_core.payload import UncertainPayload
@@ -24,38 +20,16 @@ from sens_experiments.campaign import CASES, simulate_run
 from sens_ros.messages import effort_command_stamp
 from sens_ros.recording import load_bag, read_run
 
-SENS_CAMPAIGN = Path(sys.prefix) / "bin" / "sens-campaign"
 RUNS = 2
-
-
-def _campaign(domain: int, log_path: Path, *args: str, timeout: float = 240) -> None:
-    """`sens-campaign --ros ARGS` in `domain`, to completion; always stopped."""
-    with open(log_path, "w") as log:
-        proc = subprocess.Popen(
-            [str(SENS_CAMPAIGN), "--ros", *args],
-            env=node_env(domain),
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        try:
-            assert proc.wait(timeout=timeout) == 0, log_path.read_text()[-3000:]
-        finally:
-            if proc.poll() is None:  # stops its own stack on SIGINT
-                os.killpg(proc.pid, signal.SIGINT)
-                try:
-                    proc.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait()
 
 
 def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
     (domain,) = claim_domains(1)
     out = tmp_path / "campaign"
-    _campaign(
+    campaign(
         domain,
         log_dir / "campaign.log",
+        "--ros",
         "--cases",
         "init_i",
         "--runs",
@@ -79,6 +53,10 @@ def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
     # The bags hold the live topics of exactly the run, with its metadata.
     bag = read_run(out / "init_i" / "run_001.mcap")
     assert bag["complete"] and bag["metadata"]["sample"] == "1"
+    # The run starts at sim time 0, and an outside reader finds its final error there.
+    assert bag["metadata"]["start_ns"] == "0"
+    (error,) = [e["position"] for e in case["errors"] if e["sample"] == 1]
+    assert np.abs(final_error(out / "init_i" / "run_001.mcap") - error).max() <= SAME_STATE_M
     assert np.allclose([float(x) for x in bag["metadata"]["payload"].split()], samples[1])
     topics = bag["topics"]
     ee = topics["/sens_controller/ee_state"]["data"]
@@ -125,7 +103,7 @@ def test_ros_campaign_attaches_to_running_nodes(tmp_path, log_dir):
     ]
     with processes(domain, log_dir, *nodes):
         args = ["--attach", "--cases", "init", "--runs", "1", "--no-record", "--out", str(out)]
-        _campaign(domain, log_dir / "attached.log", *args)
+        campaign(domain, log_dir / "attached.log", "--ros", *args)
     (case,) = json.loads((out / "summary.json").read_text())["cases"]
     (e,) = case["errors"]
     traj = Trajectory.load(out / "init.traj.json")

@@ -13,13 +13,12 @@ schema texts):
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
 import yaml
-from rosbags.highlevel import AnyReader
+from outside_reader import messages, stamp_ns
 
 from sens_core.control_law import Gains
 from sens_core.robot import BASE_FRAME, EE_FRAME, URDF_PATH, package_file
@@ -32,29 +31,15 @@ from sens_ros.scene import PLAN_MARKERS_TOPIC, TUBE_TBAR_NS, tube_markers_radius
 SCENE_TOPICS = ("/robot_description", "/tf", "/tf_static", PLAN_MARKERS_TOPIC)
 
 
-def _messages(bag: Path) -> dict[str, list]:
-    """topic -> [(log time, message)] deserialised by rosbags."""
-    out: dict[str, list] = {}
-    with AnyReader([bag]) as reader:
-        for connection, stamp, raw in reader.messages():
-            msg = reader.deserialize(raw, connection.msgtype)
-            out.setdefault(connection.topic, []).append((stamp, msg))
-    return out
-
-
-def _stamp(header) -> int:
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
-
-
 def _se3(tf) -> pin.SE3:
     r, t = tf.transform.rotation, tf.transform.translation
     return pin.SE3(pin.Quaternion(r.w, r.x, r.y, r.z).matrix(), np.array([t.x, t.y, t.z]))
 
 
 def test_tf_tree_gives_the_fk_of_the_recorded_joints(recorded_campaign, robot):
-    msgs = _messages(recorded_campaign / "init" / "run_001.mcap")
+    msgs = messages(recorded_campaign / "init" / "run_001.mcap")
     static = {tf.child_frame_id: tf for _, m in msgs["/tf_static"] for tf in m.transforms}
-    joints = {_stamp(m.header): np.array(m.position) for _, m in msgs["/joint_states"]}
+    joints = {stamp_ns(m.header): np.array(m.position) for _, m in msgs["/joint_states"]}
     data = robot.model.createData()
     worst, count = 0.0, 0
     for _, m in msgs["/tf"]:
@@ -64,7 +49,7 @@ def test_tf_tree_gives_the_fk_of_the_recorded_joints(recorded_campaign, robot):
             tf = edges[frame]
             ee_in_base = _se3(tf) * ee_in_base
             frame = tf.header.frame_id
-        q = joints[_stamp(m.transforms[0].header)]
+        q = joints[stamp_ns(m.transforms[0].header)]
         pin.framesForwardKinematics(robot.model, data, q)
         expected = data.oMf[robot.ee_frame_id].translation
         worst = max(worst, float(np.abs(ee_in_base.translation - expected).max()))
@@ -76,7 +61,7 @@ def test_tf_tree_gives_the_fk_of_the_recorded_joints(recorded_campaign, robot):
 
 def test_robot_description_is_the_one_urdf_with_resolvable_meshes(recorded_campaign, robot):
     bag = recorded_campaign / "init" / "run_000.mcap"
-    ((_, description),) = _messages(bag)["/robot_description"]
+    ((_, description),) = messages(bag)["/robot_description"]
     model = pin.buildModelFromXML(description.data)
     assert model.names.tolist() == robot.model.names.tolist()
     for a, b in zip(model.inertias, robot.model.inertias, strict=True):
@@ -101,7 +86,7 @@ def test_tube_marker_at_tbar_is_the_planners_tube(recorded_campaign):
     planner = Planner(PlannerConfig(gains=Gains.paper(True)))
     tubes = predicted_tubes(planner.evaluate(traj), traj.spec)
     k = int(np.argmin(np.abs(tubes["t"] - traj.spec.tbar)))
-    ((_, markers),) = _messages(recorded_campaign / "init_i" / "run_000.mcap")[PLAN_MARKERS_TOPIC]
+    ((_, markers),) = messages(recorded_campaign / "init_i" / "run_000.mcap")[PLAN_MARKERS_TOPIC]
     (at_tbar,) = [m for m in markers.markers if m.ns == TUBE_TBAR_NS]
     assert at_tbar.header.frame_id == BASE_FRAME
     center = [at_tbar.pose.position.x, at_tbar.pose.position.y, at_tbar.pose.position.z]

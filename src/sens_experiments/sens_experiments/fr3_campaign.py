@@ -5,8 +5,9 @@ One controller node (robot fr3, holding the arm between runs) stays up for the c
 run, `sens-fr3-sim --payload P` starts with the run's payload welded into the hand and the
 arm at its ready pose (a restart is the reset: franky-sim cannot change the box), and a
 `franka_bridge_node` (backend fr3, torque control enabled) connects to it; the run goes
-through the controller's action and is recorded from the live topics (wall time), like
-`--ros`. Then bridge and simulator stop. The timeouts are those of a PC shared with other
+through the controller's action and is recorded from the live topics like `--ros`, on the
+robot's clock (the stamps of /joint_states: franky-sim's robot time, which starts anew with
+each simulator). Then bridge and simulator stop. The timeouts are those of a PC shared with other
 work (docs/real-robot.md): the bridge's watchdog 0.5 s, the controller's largest gap
 between states 0.02 s.
 """
@@ -64,7 +65,7 @@ class Fr3Client(CampaignClient):
         log("starting the FR3 controller node ...")
         self.controller.start()
         try:
-            super().__init__(ready_timeout, sim_time=False)
+            super().__init__(ready_timeout)
         except BaseException:
             self.controller.stop()
             raise

@@ -6,8 +6,10 @@ and `hold_when_idle` off, so that between runs the lockstep sim stands still); p
 sim gets the true payload and is reset to the trajectory's start by `~/set_payload`, then
 the trajectory goes to `/sens_controller/execute`. The run therefore starts at rest exactly
 at the start joints, at sim time 0, like the in-process path, and gives the same errors to
-round-off. One `TopicRecorder` (sim time) writes `RUN_TOPICS` into each run's bag, and the
-robot and the plan for viewers (`write_scene`, /tf from the recorded joint states) at its end.
+round-off. One `TopicRecorder` writes `RUN_TOPICS` into each run's bag, and the robot and
+the plan for viewers (`write_scene`, /tf from the recorded joint states) at its end. Its log
+time is the plant's clock, the stamp of the latest joint state (sim time here, robot time on
+franky-sim), and the run's start on that clock (`_start_ns`) completes the bag's metadata.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from sens_msgs.action import ExecuteTrajectory
 from sens_msgs.srv import PlanTrajectory, SetPayload
 from sens_ros.messages import effort_command_stamp, trajectory_from_msg, trajectory_to_msg
 from sens_ros.recorder import TopicRecorder, header_stamp_ns
-from sens_ros.recording import RUN_TOPICS, BagWriter, write_scene
+from sens_ros.recording import RUN_TOPICS, START_KEY, BagWriter, write_scene
 
 from .campaign import RunFailed
 
@@ -95,7 +97,7 @@ class CampaignClient:
     HOLD_WHEN_IDLE = False  # the lockstep sim stands still between runs
     PATH = "ros"  # the bags' `path`
 
-    def __init__(self, ready_timeout: float = 30.0, sim_time: bool = True):
+    def __init__(self, ready_timeout: float = 30.0):
         self.context = rclpy.Context()
         dds_on_loopback()  # before this context starts DDS
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
@@ -107,7 +109,7 @@ class CampaignClient:
             RUN_TOPICS.items(),
             "sens_campaign_recorder",
             keep=(EE_TOPIC, COMMAND_TOPIC, STATE_TOPIC),
-            clock_topic=STATE_TOPIC if sim_time else None,  # log time: sim time, or wall
+            clock_topic=STATE_TOPIC,  # log time: the plant's, as the states' stamps
             **quiet,
         )
         self.recorder.pause()
@@ -230,6 +232,8 @@ class CampaignClient:
         try:
             result = self._execute(traj, timeout=60.0 + 20.0 * (traj.duration + case.extra_time))
             ee, tau = self._collect(traj.duration + case.extra_time)
+            if writer is not None and not writer.closed:
+                writer.update_metadata({START_KEY: str(self._start_ns())})
         finally:
             self.recorder.pause()
             if writer is not None and not writer.closed:
@@ -275,6 +279,19 @@ class CampaignClient:
             decoded += zip(
                 sent, (deserialize_message(m, Float64MultiArray) for m in kept), strict=True
             )
+
+    def _start_ns(self) -> int:
+        """The plant stamp of the run's t = 0, the state its first EE row answers. The
+        controller sends a state's command, then its reference and EE row, from one
+        callback: the stamp is that of the command sent last before the row."""
+        first_ns, first = self._decoded[EE_TOPIC][0]
+        before = [(sent, msg) for sent, msg in self._decoded[COMMAND_TOPIC] if sent <= first_ns]
+        stamp = effort_command_stamp(max(before, key=lambda c: c[0])[1]) if before else None
+        if first.data[0] != 0.0 or stamp is None:
+            raise RunFailed(
+                f"the run's start is not recorded (first EE row at t = {first.data[0]} s)"
+            )
+        return stamp
 
     def _run_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """The run's EE rows and, one per EE row, the torque commands that answered its states.

@@ -10,7 +10,14 @@ metadata `offered_qos_profiles` (rosbag2's YAML, bag metadata version 9) and `to
 (RIHS01); zstd chunks of `CHUNK_SIZE` bytes, so a file cut short by a crash still reads up to
 its last whole chunk. The metadata record `sensplan` (written first) describes the run; at
 close come the record `rosbag2` (`serialized_metadata`: what rosbag2 writes as metadata.yaml)
-and the summary (Statistics, indexes).
+and the summary (Statistics, indexes). Values known only when the run is over (a live run's
+`start_ns`, `BagWriter.update_metadata`) make close write the whole `sensplan` record again,
+before `rosbag2`: the last `sensplan` record is the complete one, the first survives a crash.
+
+One clock per bag: log times, header stamps and `start_ns` are all the plant's time, the
+stamps of its joint states (sim time, or franky-sim's robot time; the plan markers are
+stamped 0, the latest transform). The controller's rows carry reference time t instead of
+a stamp: the state a row answers is stamped `start_ns` + t.
 
 Every run also carries what a viewer needs to show the robot (`write_scene`):
 `/robot_description` (std_msgs/String, transient local, once: the one URDF with the meshes
@@ -68,6 +75,9 @@ SENSPLAN_RECORD = "sensplan"
 SENSPLAN_KEYS = (
     "case", "target", "tbar", "payload", "sample", "seed", "robot", "urdf", "ee_frame",
 )  # fmt: skip
+# Not in SENSPLAN_KEYS, since a live run knows it only at its end: `start_ns`, the plant stamp
+# (ns) of the run's first state, where the controller's reference time t is 0.
+START_KEY = "start_ns"
 MAGIC = b"\x89MCAP0\r\n"
 
 # The topics the live nodes publish (sim_node, controller_node), as write_run writes them.
@@ -137,10 +147,14 @@ def _checked_metadata(metadata: Mapping[str, str]) -> dict[str, str]:
     missing = [key for key in SENSPLAN_KEYS if key not in full]
     if missing:
         raise ValueError(f"sensplan metadata lacks {missing} (see run_metadata)")
-    wrong = [key for key, value in full.items() if not isinstance(value, str)]
+    _check_strings(full)
+    return full
+
+
+def _check_strings(metadata: Mapping[str, str]) -> None:
+    wrong = [key for key, value in metadata.items() if not isinstance(value, str)]
     if wrong:
         raise ValueError(f"sensplan metadata values must be strings: {wrong}")
-    return full
 
 
 # ---- message definitions -------------------------------------------------------------------
@@ -262,6 +276,7 @@ class BagWriter:
         self._start_ns: int | None = None  # first and last log time
         self._end_ns: int | None = None
         self._closed = False
+        self._updated = False  # values added after the first `sensplan` record
         with self._writing():
             self._mcap.start(profile="ros2", library=LIBRARY)
             self._mcap.add_metadata(SENSPLAN_RECORD, self.metadata)
@@ -334,6 +349,15 @@ class BagWriter:
             self._start_ns = self._end_ns = stamp_ns
         self._start_ns, self._end_ns = min(self._start_ns, stamp_ns), max(self._end_ns, stamp_ns)
 
+    def update_metadata(self, values: Mapping[str, str]) -> None:
+        """Add or change `sensplan` values known only after the run (`START_KEY`): close
+        writes the whole record again (module doc)."""
+        if self._closed:
+            raise ValueError(f"{self.path} is closed")
+        _check_strings(values)
+        self.metadata.update(values)
+        self._updated = True
+
     @property
     def closed(self) -> bool:
         """Closed, or failed (a full disk): no more writes."""
@@ -343,6 +367,8 @@ class BagWriter:
         if self._closed:
             return
         with self._writing():
+            if self._updated:
+                self._mcap.add_metadata(SENSPLAN_RECORD, self.metadata)
             self._mcap.add_metadata("rosbag2", {"serialized_metadata": self._rosbag2_metadata()})
             self._mcap.finish()
             self._file.close()
@@ -444,11 +470,14 @@ def write_run(
     topics. tau, reference, ee_state have one row per answered state, from state 0 (so one
     fewer than q for a Rollout; reference/ee_state may be None). Every message has the log time
     of its state, stamps_ns (default round(t·1e9)): sim time, as `ros2 bag record
-    --use-sim-time` records. `write_scene` adds the robot, its /tf and the plan `markers`.
+    --use-sim-time` records; state 0 is the run's start (`START_KEY`, unless `metadata` has
+    it). `write_scene` adds the robot, its /tf and the plan `markers`.
     """
     stamps = np.round(np.asarray(t, float) * 1e9) if stamps_ns is None else stamps_ns
     stamps = np.asarray(stamps, dtype=np.int64).ravel()
     n = stamps.size
+    if n:
+        metadata = {START_KEY: str(int(stamps[0])), **metadata}
     names = list(joint_names or shared_robot(metadata.get("robot", DEFAULT_ROBOT)).joint_names)
     q, v = (_rows(x, n, len(names), w) for x, w in ((q, "q"), (v, "v")))
     if q.shape[0] != n or v.shape[0] != n:
@@ -518,7 +547,7 @@ class Bag:
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     messages: list[Message] = field(default_factory=list)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # record name -> values
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # name -> the last's values
     complete: bool = False  # the footer was reached (False: cut short)
 
     def type_of(self, channel_id: int) -> str:
@@ -563,7 +592,7 @@ COLUMNS = {  # schema name -> decoded messages -> arrays (other types: the decod
 
 
 def read_run(path, topics=None, every: int = 1) -> dict:
-    """A recording as arrays: {"metadata": sensplan values, "complete": bool, "topics": {...}}.
+    """A recording as arrays: {"metadata": the last sensplan values, "complete", "topics"}.
 
     `topics`: decode only these (default all; those the bag lacks are left out); `every`:
     only every `every`-th message of each topic, from its first (decoding is most of the time).
