@@ -118,7 +118,7 @@ class ControllerNode(Node):
             for name, (default, d) in PARAMETERS.items()
         }
         self.hardware = values["hardware"]
-        config = self._checked(config_from(values))
+        config = self._allowed(config_from(values))
         self.core = TorqueController(config, Dynamics(Robot(values["robot"])))
         self.lock = threading.Lock()  # the core's state: the loop's thread and the executor's
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -151,7 +151,7 @@ class ControllerNode(Node):
         self._executing = 0  # goals whose execute coroutine runs
         self.create_timer(FEEDBACK_PERIOD_S, self.on_tick)
 
-    def _checked(self, config: ControllerConfig) -> ControllerConfig:
+    def _allowed(self, config: ControllerConfig) -> ControllerConfig:
         if self.hardware and not config.hold_when_idle:
             raise ValueError("hold_when_idle must stay true with hardware: the arm would fall")
         return config
@@ -201,7 +201,7 @@ class ControllerNode(Node):
         values.update({p.name: p.value for p in parameters if p.name in PARAMETERS})
         try:
             with self.lock:
-                self.core.configure(self._checked(config_from(values)))
+                self.core.configure(self._allowed(config_from(values)))
         except Exception as err:  # noqa: BLE001 - a refused value, never a dead node
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
