@@ -10,11 +10,13 @@ until it is stopped, after which the bridge's watchdog stops the robot and exits
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 import signal
 import subprocess
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -199,6 +201,69 @@ def test_held_arm_stays_put_through_the_bridge(dynamics):
         reading = bridge.read()
     assert reading.stamp_ns == 1000 * 1_000_000
     assert np.abs(reading.q - READY_JOINTS).max() < 1e-9
+
+
+# ---- the robot in the controller's process (controller_node's hardware) ----------------------
+def _hardware_loop(dynamics, control, timeout=0.05):
+    """A HardwareLoop on the fake robot (wall clock), recording what it reports."""
+    from sens_controller.hardware import HardwareLoop
+
+    fake = FakeBackend()
+    fake.calls = collections.deque()  # all of them
+    bridge = TorqueBridge(fake, BridgeConfig(NOMINAL, timeout, True), dynamics)
+    bridge.start()
+    seen = {"reports": [], "faults": [], "logs": []}
+    loop = HardwareLoop(
+        bridge,
+        control,
+        lambda reading, tau: seen["reports"].append((reading.stamp_ns, tau)),
+        seen["faults"].append,
+        seen["logs"].append,
+    )
+    return loop, fake, seen
+
+
+def test_hardware_loop_commands_each_state_once_and_its_watchdog_keeps_its_meaning(dynamics):
+    """Each new robot state gets one command, written before it is reported; a law that
+    takes longer than command_timeout sends nothing late: the robot is stopped (zero torque,
+    then stop), the fault reported once, the loop ends."""
+    calls = []
+
+    def control(reading):
+        calls.append(reading.stamp_ns)
+        if len(calls) == 300:
+            time.sleep(0.2)  # a stalled law: 4x the watchdog
+        return _gravity(dynamics, reading.q) - 5.0 * reading.dq
+
+    loop, fake, seen = _hardware_loop(dynamics, control)
+    loop.start()
+    loop._thread.join(30)
+    assert not loop._thread.is_alive()
+    assert len(seen["faults"]) == 1 and "no valid torque command" in seen["faults"][0]
+    stamps = [stamp for stamp, _ in seen["reports"]]
+    assert stamps == calls[:299] and len(set(stamps)) == len(stamps)  # once each, in order
+    assert all(tau is not None for _, tau in seen["reports"])
+    assert len(_sent(fake)) == 300  # 299 answers and the zero torque: never the late one
+    (name_zero, zero), (name_stop, _) = list(fake.calls)[-2:]
+    assert name_zero == "send_torque" and not np.any(zero) and name_stop == "stop"
+    assert np.abs(fake.sim.q - READY_JOINTS).max() < 1e-3  # held until then
+    assert any(line.startswith("torque control loop: ") for line in seen["logs"])
+    loop.stop()  # idempotent after a fault
+    assert [name for name, _ in fake.calls].count("stop") == 1
+
+
+def test_hardware_loop_ends_on_a_robot_error(dynamics):
+    loop, fake, seen = _hardware_loop(dynamics, lambda r: _gravity(dynamics, r.q))
+
+    def broken():
+        raise RuntimeError("libfranka: UDP receive: Timeout")
+
+    loop.start()
+    time.sleep(0.1)
+    fake.read_state = broken
+    loop._thread.join(10)
+    assert not loop._thread.is_alive() and len(seen["faults"]) == 1
+    assert "UDP receive: Timeout" in seen["faults"][0] and not fake.controlling
 
 
 # ---- backends --------------------------------------------------------------------------------

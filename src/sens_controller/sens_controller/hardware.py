@@ -81,17 +81,22 @@ class HardwareLoop:
 
     def _cycle(self) -> None:
         reading = self.bridge.read()  # an FR3's waits for its next 1 ms cycle
+        reason = None
         if reading.stamp_ns == self._last_stamp:
             time.sleep(POLL_S)
         else:
             self._last_stamp = reading.stamp_ns
             tau = self.control(reading)
             now = time.monotonic()
-            sent = tau is not None and self.bridge.command(tau, now) is None
-            if self.bridge.status == ACTIVE:
-                self.stats.stepped(now, fresh=sent)
-            self.report(reading, tau if sent else None)
-        reason = self.bridge.check(time.monotonic())
+            # The watchdog before the write: a law that took longer than command_timeout
+            # sends nothing late, the robot stops.
+            reason = self.bridge.check(now)
+            if reason is None:
+                sent = tau is not None and self.bridge.command(tau, now) is None
+                if self.bridge.status == ACTIVE:
+                    self.stats.stepped(now, fresh=sent)
+                self.report(reading, tau if sent else None)
+        reason = reason or self.bridge.check(time.monotonic())
         if reason is not None:
             self._fail(reason)
 
