@@ -210,7 +210,8 @@ def test_command_lines_of_the_real_robot():
         "enable_torque_control:=true",
     ]
     assert children[0].argv[1:4] == ["--ros-args", "--params-file", str(PARAMS)]
-    assert children[0].argv[4:] == [arg for o in overrides for arg in ("-p", o)]
+    realtime = ["thread_priority:=50"]  # the controller driving a robot: SCHED_FIFO
+    assert children[0].argv[4:] == [arg for o in overrides + realtime for arg in ("-p", o)]
     assert children[1].argv[4:] == ["-p", "robot:=panda"]
     assert args.mode == "realtime"
     split = bringup.stack(bringup.parse_args([*argv, "--split"]), bringup.prefixes())
@@ -218,7 +219,9 @@ def test_command_lines_of_the_real_robot():
     assert split[0].argv[0].endswith("lib/sens_bridge/franka_bridge_node")
     overrides[1] = "backend:=panda_py"
     assert split[0].argv[4:] == [arg for o in overrides for arg in ("-p", o)]
-    assert split[1].argv[4:] == ["-p", "robot:=panda"]
+    assert split[1].argv[4:] == ["-p", "robot:=panda", *("-p", "thread_priority:=50")]
+    normal = bringup.stack(bringup.parse_args([*argv, "--priority", "0"]), bringup.prefixes())
+    assert "thread_priority:=50" not in normal[0].argv
 
 
 def test_command_lines_of_an_fr3():

@@ -193,6 +193,8 @@ class LoopStats:
 
     def reset(self) -> None:
         self.histogram = np.zeros(self.BINS + 1, dtype=np.int64)
+        self.answers = np.zeros(self.BINS + 1, dtype=np.int64)  # state read to torque sent
+        self.max_answer_s = 0.0
         self.steps = self.late = self.held = self.reoffers = self._pending_reoffers = 0
         self.max_period_s = 0.0
         self._first_s: float | None = None
@@ -218,12 +220,19 @@ class LoopStats:
         step or after the last one the sim is waiting for a run, not missing a command."""
         self._pending_reoffers += self._last_s is not None
 
-    def percentile_ms(self, q: float) -> float:
-        """Upper edge of the bin holding the q-th percentile of the periods, ms."""
-        total = self.histogram.sum()
+    def answered(self, seconds: float) -> None:
+        """How long a state took from its read to its torque's write (a loop that owns both)."""
+        self.answers[min(int(seconds / self.BIN_S), self.BINS)] += 1
+        self.max_answer_s = max(self.max_answer_s, seconds)
+
+    def percentile_ms(self, q: float, histogram=None) -> float:
+        """Upper edge of the bin holding the q-th percentile of the periods (or of another
+        histogram of these bins), ms."""
+        histogram = self.histogram if histogram is None else histogram
+        total = histogram.sum()
         if total == 0:
             return float("nan")
-        k = int(np.searchsorted(np.cumsum(self.histogram), q / 100 * total))
+        k = int(np.searchsorted(np.cumsum(histogram), q / 100 * total))
         return (k + 1) * self.BIN_S * 1e3
 
     def summary(self) -> dict[str, float]:
@@ -238,4 +247,12 @@ class LoopStats:
             "late_steps": self.late,
             "held_steps": self.held,
             "reoffers": self.reoffers,
+            **(
+                {
+                    "answer_p99_ms": self.percentile_ms(99, self.answers),
+                    "answer_max_ms": self.max_answer_s * 1e3,
+                }
+                if self.answers.any()
+                else {}
+            ),
         }

@@ -2,6 +2,7 @@
 payload box welded into its hand, as the stand-in for a real FR3.
 
     sens-fr3-sim [--hostname 127.0.0.N] [--payload VALUES | --sample K --seed S]
+                 [--slowdown S] [--priority N]
 
 franky-sim (optional: pip install franky-sim) is an independent simulator: its model has joint
 friction, damping and armature, and its own gravity compensation (of its URDF, its hand and
@@ -33,7 +34,7 @@ import pinocchio as pin
 
 from panda_sim.mujoco_model import principal_inertia
 from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
-from sens_core.environment import child_env, configure
+from sens_core.environment import child_env, configure, set_realtime_priority
 from sens_core.limits import N_SAMPLES, SEED, Range, argument
 from sens_core.payload import NOMINAL
 from sens_core.robot import Robot
@@ -116,6 +117,13 @@ def main(argv=None) -> int:
         default=1.0,
         help="wall-clock ms per 1 ms step (default 1: real time; >1 where the CPU is shared)",
     )
+    parser.add_argument(
+        "--priority",
+        type=argument(Range(0, 99), integer=True),
+        default=0,
+        help="> 0: SCHED_FIFO at this priority, where permitted (the stand-in for a robot's "
+        "own real-time hardware, on a PC shared with the stack; default 0: normal)",
+    )
     args = parser.parse_args(argv)
     robot = Robot("fr3")
     try:
@@ -139,6 +147,9 @@ def main(argv=None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored (&)
         signal.signal(sig, _interrupt)
     server_kwargs = {} if args.hostname is None else {"hostname_candidates": [args.hostname]}
+    problem = set_realtime_priority(args.priority, "--priority") if args.priority else None
+    if problem:  # threads started from here on inherit the policy
+        print(f"sens-fr3-sim: {problem}", file=sys.stderr, flush=True)
     try:
         with MujocoSimulator() as sim:
             arm = sim.add_robot(initial_q=tuple(robot.ready_joints))

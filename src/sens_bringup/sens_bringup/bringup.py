@@ -2,7 +2,7 @@
 
     sens-bringup [--robot panda|fr3] [--plant sim|real|fake] [--robot-ip IP]
                  [--mode lockstep|realtime] [--params FILE] [--enable-torque-control]
-                 [--split] [--no-compile] [--ready-timeout S]
+                 [--split] [--priority N] [--no-compile] [--ready-timeout S]
 
 `--robot` is the arm (robot.py's entries; every node gets `robot:=`), `--plant` what moves it:
 the MuJoCo sim (`panda_sim/sim_node`, default without `--robot-ip`), the real arm (the arm's
@@ -10,10 +10,13 @@ backend: panda_py for a Panda, fr3 for an FR3; default with `--robot-ip`) or the
 backend (`fake`). A robot is owned by `sens_controller/controller_node` itself (its
 `hardware` parameter: the 1 kHz loop in one process, no middleware in it); with `--split`,
 by `sens_bridge/franka_bridge_node`, the controller talking to it over topics (the older
-design, kept to compare). The older spelling `--robot sim|real|fake` still means `--plant`
-for the Panda. Then `sens_planner/planner_node`. Each runs as `<prefix>/lib/<package>/<executable>
---ros-args --params-file FILE` (where `ros2 run` finds them; prefixes from
-AMENT_PREFIX_PATH, then this Python's), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced.
+design, kept to compare). The controller driving a robot runs under SCHED_FIFO `--priority`
+(default 50, as ros2_control's) where permitted, a warning where not; the planner and
+compiles run niced (sens_core.environment.batch). The older spelling `--robot
+sim|real|fake` still means `--plant` for the Panda. Then `sens_planner/planner_node`. Each
+runs as `<prefix>/lib/<package>/<executable> --ros-args --params-file FILE` (where
+`ros2 run` finds them; prefixes from AMENT_PREFIX_PATH, then this Python's), with
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced.
 
 Before any node starts, the arm's compiled code is built (`sens-compile --robot ARM`, in a
 child process; seconds when cached, a few minutes on a new machine) unless `--no-compile`:
@@ -50,6 +53,7 @@ NODES = {
     "planner": ("sens_planner", "planner_node", "sens_planner"),
 }
 ROBOT_NODE = {"sim": "sim", "real": "bridge", "fake": "bridge"}  # plant: role
+ROBOT_PRIORITY = 50  # SCHED_FIFO of the controller that drives a robot (--priority)
 PLAN_SERVICE = "/sens_planner/plan"
 EXECUTE_ACTION = "/sens_controller/execute"
 JOINT_STATES = "/joint_states"
@@ -181,6 +185,8 @@ def node_parameters(role: str, args) -> dict:
             values["robot_ip"] = args.robot_ip
         if args.enable_torque_control:
             values["enable_torque_control"] = True
+    if role == "controller" and args.plant != "sim" and getattr(args, "priority", 0):
+        values["thread_priority"] = args.priority
     return values
 
 
@@ -315,6 +321,13 @@ def parse_args(argv=None):
         "default: the controller owns the robot)",
     )
     parser.add_argument(
+        "--priority",
+        type=int,
+        default=ROBOT_PRIORITY,
+        help=f"SCHED_FIFO priority of the controller driving a robot, where permitted "
+        f"(default {ROBOT_PRIORITY}, as ros2_control's; 0: normal scheduling)",
+    )
+    parser.add_argument(
         "--no-compile", action="store_true", help="skip building the arm's code before the start"
     )
     wait = argument(WAIT_S)
@@ -336,6 +349,8 @@ def parse_args(argv=None):
         args.mode = "realtime"
         if args.plant == "real" and not args.robot_ip:
             parser.error("--plant real needs --robot-ip")
+    if not 0 <= args.priority <= 99:
+        parser.error(f"--priority must be 0..99, got {args.priority}")
     args.params = (args.params or default_params(prefixes())).resolve()
     if not args.params.is_file():
         parser.error(f"parameter file {args.params} not found")

@@ -41,7 +41,10 @@ class HardwareLoop:
     """Read, control, write, then report, once per robot state, on a thread of its own.
 
     `control(reading)` returns the full torque for the state (or None: no command), and
-    `report(reading, tau)` publishes after the torque is written. A robot error or the
+    `report(reading, tau)` publishes after the torque is written. The loop's timing (its
+    log line at the end) has the periods between robot states and the answer times, from a
+    state's read to its torque's write: the first is the robot's (or a simulator's) and
+    ours, the second ours alone. A robot error or the
     watchdog ends the loop: the robot is stopped, and `on_fault(reason)` is called once.
     """
 
@@ -81,6 +84,7 @@ class HardwareLoop:
 
     def _cycle(self) -> None:
         reading = self.bridge.read()  # an FR3's waits for its next 1 ms cycle
+        read = time.monotonic()
         reason = None
         if reading.stamp_ns == self._last_stamp:
             time.sleep(POLL_S)
@@ -95,6 +99,7 @@ class HardwareLoop:
                 sent = tau is not None and self.bridge.command(tau, now) is None
                 if self.bridge.status == ACTIVE:
                     self.stats.stepped(now, fresh=sent)
+                    self.stats.answered(time.monotonic() - read)
                 self.report(reading, tau if sent else None)
         reason = reason or self.bridge.check(time.monotonic())
         if reason is not None:

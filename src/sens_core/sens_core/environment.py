@@ -16,6 +16,13 @@ here get `child_env()`, and the Makefile exports the same.
   machine, so the limit stays. numpy has loaded OpenBLAS by the time `main()` runs, so
   `configure()` limits the loaded BLAS libraries with threadpoolctl, and sets
   `OPENBLAS_NUM_THREADS=1` (unless set) for the processes this one spawns.
+* Batch work yields to real-time loops: planning (the planner node and its workers,
+  `sens-plan`) and compiling (`sens-compile`) run at nice BATCH_NICE (`batch()`), so on a
+  PC that also holds an arm at 1 kHz they take the cores the loop leaves. Alone on the
+  machine they run as fast as before. Measured against franky-sim on 2 cores, the arm held
+  30 s while `sens-plan` planned an OPT beside it: the loop's p99 period 6.4 ms at nice 0,
+  3.8 ms at nice 10 (docs/real-robot.md has the rest).
+* `set_realtime_priority` puts a process's threads under SCHED_FIFO, where permitted.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import os
 
 LOOPBACK = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 DEFAULTS = {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+BATCH_NICE = 10
 
 
 def configure() -> None:
@@ -44,3 +52,23 @@ def dds_on_loopback() -> None:
 def child_env(environ=os.environ) -> dict:
     """The environment of a process started from here: `environ` with the rules above."""
     return {**DEFAULTS, **environ, **LOOPBACK}
+
+
+def batch() -> None:
+    """This process (and those it starts) at nice BATCH_NICE at least: batch work."""
+    current = os.nice(0)
+    if current < BATCH_NICE:
+        os.nice(BATCH_NICE - current)
+
+
+def set_realtime_priority(priority: int, what: str = "priority") -> str | None:
+    """SCHED_FIFO at `priority` for every thread of this process (threads started later
+    inherit it), like ros2_control's real-time threads; why not, or None when done."""
+    if not 1 <= priority <= 99:
+        return f"{what} must be 1..99, got {priority}"
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:
+        return f"no real-time scheduling ({err}); running with normal priority"
+    return None

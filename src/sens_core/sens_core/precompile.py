@@ -16,7 +16,7 @@ import time
 from .closed_loop import ClosedLoop
 from .compiled import cache_dir
 from .dynamics import Dynamics
-from .environment import configure
+from .environment import batch, configure
 from .robot import Robot, robot_names
 
 
@@ -27,6 +27,7 @@ def compile_arm(name: str, threads: int = 2) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     configure()
+    batch()  # gcc yields to a 1 kHz loop on the same PC
     parser = argparse.ArgumentParser(prog="sens-compile", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--robot",

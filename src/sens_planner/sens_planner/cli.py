@@ -14,7 +14,7 @@ import numpy as np
 
 from sens_core import limits
 from sens_core.control_law import Gains
-from sens_core.environment import configure
+from sens_core.environment import batch, configure
 from sens_core.payload import InvalidPayload, UncertainPayload
 from sens_core.robot import DEFAULT_ROBOT, robot_names
 from sens_core.trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
@@ -250,6 +250,7 @@ def _stderr(*parts):
 
 def main(argv: list[str] | None = None) -> int:
     configure()  # the process's environment first (sens_core.environment)
+    batch()  # planning yields to a 1 kHz loop on the same PC (its workers inherit it)
     try:
         args = build_parser().parse_args(argv)
         result = run(args)

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import gc
 import itertools
-import os
 import signal
 import time
 import traceback
@@ -28,6 +27,8 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from sens_core.environment import set_realtime_priority
+
 # Before a deadline, events are waited for until this much is left (spin_once returns up to
 # ~0.3 ms after its timeout on this VM), then the clock is polled.
 POLL_BEFORE_DEADLINE_S = 3.5e-4
@@ -38,19 +39,6 @@ PRIORITY_HELP = (
     "> 0: run every thread of the node under SCHED_FIFO at this priority (1-99; needs the "
     "rtprio limit or CAP_SYS_NICE), for real-time loops; 0: normal scheduling"
 )
-
-
-def set_realtime_priority(priority: int) -> str | None:
-    """SCHED_FIFO at `priority` for every thread of this process (threads started later
-    inherit it), like ros2_control's real-time threads; why not, or None when done."""
-    if not 1 <= priority <= 99:
-        return f"{PRIORITY_PARAMETER} must be 1..99, got {priority}"
-    try:
-        for tid in os.listdir("/proc/self/task"):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as err:
-        return f"no real-time scheduling ({err}); running with normal priority"
-    return None
 
 
 def spin_node(make_node: Callable[[], Node], args=None) -> int:
@@ -74,7 +62,7 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
         gc.freeze()
         if node.has_parameter(PRIORITY_PARAMETER):
             priority = node.get_parameter(PRIORITY_PARAMETER).value
-            problem = set_realtime_priority(priority) if priority else None
+            problem = set_realtime_priority(priority, PRIORITY_PARAMETER) if priority else None
             if problem:
                 node.get_logger().warning(problem)
         getattr(node, "activate", lambda: None)()
