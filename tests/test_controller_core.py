@@ -262,3 +262,26 @@ def test_a_non_finite_torque_is_never_returned(dynamics):
     tau, ref, _ = core.update(STEP_NS, q, v)
     assert run.status == ABORTED and "non-finite torque" in run.outcome.message
     assert np.all(np.isfinite(tau)) and ref is None
+
+
+def test_the_hold_keeps_the_arm_where_it_began_against_a_wrong_payload(dynamics, sim):
+    """After a run the arm is held where the hold began: against a payload 50 % heavier than
+    p_c it sags by about a spring's deflection and stays there; with damping alone
+    (stiffness 0) it falls away."""
+    heavy = NOMINAL * np.r_[1.5, [1.0] * 9]
+    sag = {}
+    for stiffness in (50.0, 0.0):
+        core = TorqueController(ControllerConfig(hold_stiffness=stiffness), dynamics)
+        sim.set_payload(heavy)
+        sim.reset(READY_JOINTS)
+        stamp = _drive(core, sim, 3)
+        run = core.start(_trajectory(dynamics, duration=1.0, offset=(0.03, 0.03, -0.03)))
+        stamp = _drive(core, sim, 1001, stamp)
+        assert run.status == SUCCEEDED, run.outcome
+        q_end, largest = sim.q.copy(), 0.0
+        for _ in range(20):  # 2 s of hold
+            stamp = _drive(core, sim, 100, stamp)
+            largest = max(largest, np.abs(sim.q - q_end).max())
+        sag[stiffness] = largest
+    # 1 kg more at ~0.6 m: ~6 N·m on the shoulder, 50 N·m/rad: ~0.12 rad (the wrist less).
+    assert sag[50.0] < 0.2 and sag[0.0] > 3 * sag[50.0], sag

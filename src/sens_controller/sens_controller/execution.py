@@ -4,9 +4,12 @@ One command per joint state. While a trajectory runs, the reference time is the 
 minus the stamp of the first state after the trajectory started, and the torque is the one
 control law (6)-(7), `ControlLaw(dynamics).function`, at the nominal payload p_c; z integrates
 with the law's z_next at `control_period` (the planner's discretisation). After t_f +
-extra_time the run succeeds and the law keeps holding the final reference until the next
-run. Without a trajectory (idle, after a cancel or a fault) the arm is held by gravity
-compensation and damping, u = g(q, p_c) - hold_damping·q̇. Torques are clamped to ±tau_max.
+extra_time the run succeeds. Without a running trajectory (idle, after a run, a cancel or a
+fault) the arm is held where the hold began: gravity compensation, a joint spring and
+damping, u = g(q, p_c) + hold_stiffness·(q_h - q) - hold_damping·q̇, q_h the joints of the
+hold's first state. (The law's null space has damping only: holding the final reference
+with it, the arm drifted 0.03 rad in 15 s on franky-sim, and a plan made from the joints
+of its start was refused by then.) Torques are clamped to ±tau_max.
 With `hold_when_idle` off, only a running trajectory is answered: a lockstep simulator then
 stands still between runs, so a run starts exactly at the state the simulator was reset to
 (deterministic experiments; on a real robot, keep it on).
@@ -48,6 +51,7 @@ class ControllerConfig:
     control_period: float = CONTROL_PERIOD_S  # s
     stale_timeout: float = 0.005  # s of stamp gap
     hold_damping: float = 5.0  # N·m·s/rad
+    hold_stiffness: float = 50.0  # N·m/rad, towards the joints where the hold began
     extra_time: float = 0.0  # s tracked after t_f before the run reports
     start_tolerance: float = 0.02  # rad, |q_start - q| per joint
     hold_when_idle: bool = True  # answer states with the damping hold while no run is running
@@ -60,7 +64,7 @@ class ControllerConfig:
         for name in ("control_period", "stale_timeout"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0 s")
-        for name in ("hold_damping", "extra_time", "start_tolerance"):
+        for name in ("hold_damping", "hold_stiffness", "extra_time", "start_tolerance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")
         for name in ("start_position_tolerance", "start_orientation_tolerance"):
@@ -123,7 +127,8 @@ class TorqueController:
         robot = self.dynamics.robot
         self.tau_max, self.v_max = robot.tau_max, robot.v_max
         self.q_min, self.q_max = robot.q_min, robot.q_max
-        self.run: Run | None = None  # running, or holding its final reference
+        self.run: Run | None = None  # running, or ended (the arm held since)
+        self._hold_q: np.ndarray | None = None  # joints the hold holds (None: the next ones)
         self.configure(self.config)
         self.last_stamp_ns: int | None = None
         self.answered_ns: int | None = None  # stamp of the last state given a command
@@ -144,7 +149,7 @@ class TorqueController:
     def reset(self) -> None:
         """Forget the run and the last state: the next state starts an independent history."""
         self.run, self.last_stamp_ns, self.answered_ns = None, None, None
-        self.last_q = self.last_v = None
+        self.last_q = self.last_v = self._hold_q = None
 
     # ---- runs ------------------------------------------------------------------------------
     def check(self, traj: Trajectory) -> str | None:
@@ -252,7 +257,7 @@ class TorqueController:
             self.run = None
 
     def abort(self, reason: str) -> None:
-        """End the running trajectory (if any) with `reason`; the arm goes to the damping hold."""
+        """End the running trajectory (if any) with `reason`; the arm goes to the hold."""
         if self.run is not None:
             self.run.finish(ABORTED, Outcome(False, f"aborted at t = {self.run.t:.3f} s: {reason}"))
         self.run = None
@@ -294,7 +299,7 @@ class TorqueController:
         elif tracking and (stamp_ns - previous) * 1e-9 > self.config.stale_timeout:
             gap = (stamp_ns - previous) * 1e-9
             self.abort(f"stale joint state: {gap * 1e3:.1f} ms since the previous one")
-        if self.run is None or (self.run.status != RUNNING and not self.config.hold_when_idle):
+        if self.run is None or self.run.status != RUNNING:
             return self._idle(q, v)
         return self._track(self.run, stamp_ns, q, v)
 
@@ -303,9 +308,14 @@ class TorqueController:
         return (self._hold(q, v), None, None) if self.config.hold_when_idle else None
 
     def _hold(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """u = g(q, p_c) - hold_damping·q̇, clamped."""
-        g = np.asarray(self.dynamics.gravity(q, self.config.payload_nominal)).ravel()
-        return np.clip(g - self.config.hold_damping * v, -self.tau_max, self.tau_max)
+        """u = g(q, p_c) + hold_stiffness·(q_h - q) - hold_damping·q̇, clamped; q_h = the
+        joints of the hold's first state."""
+        if self._hold_q is None:
+            self._hold_q = q.copy()
+        cfg = self.config
+        g = np.asarray(self.dynamics.gravity(q, cfg.payload_nominal)).ravel()
+        u = g + cfg.hold_stiffness * (self._hold_q - q) - cfg.hold_damping * v
+        return np.clip(u, -self.tau_max, self.tau_max)
 
     def _reference(self, run: Run, t: float) -> np.ndarray:
         if t > run.traj.duration:
@@ -323,6 +333,7 @@ class TorqueController:
                 self.abort(f"the arm moved before the start: {reason}")
                 return self._idle(q, v)
             run.t0_ns = stamp_ns
+            self._hold_q = None  # the next hold holds where this run leaves the arm
             self.step.set(4, run.R_ref)
         t = (stamp_ns - run.t0_ns) / 1e9
         ref = self._reference(run, t)

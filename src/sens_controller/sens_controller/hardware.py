@@ -22,7 +22,9 @@ cycles. The loop sets the interval to SWITCH_INTERVAL_S. Measured with a thread 
 
 from __future__ import annotations
 
+import faulthandler
 import json
+import os
 import sys
 import threading
 import time
@@ -35,6 +37,7 @@ SWITCH_INTERVAL_S = 2e-4
 # A backend whose read returns the latest state at once (panda_py, fake) is polled this often.
 POLL_S = 2e-4
 STOP_WAIT_S = 2.0  # for the loop thread to end its cycle at shutdown
+STALL_SHARE = 0.8  # of command_timeout: a cycle this long dumps the threads' stacks
 
 
 class HardwareLoop:
@@ -63,6 +66,11 @@ class HardwareLoop:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="hardware_loop")
         self._last_stamp: int | None = None
+        # With SENSPLAN_STALL_TRACE=1, a cycle that stalls past most of the watchdog writes
+        # every thread's stack to the log (from faulthandler's own C thread: it needs no
+        # GIL), so what blocked the loop is seen. Off by default: 50 µs a cycle.
+        trace = os.environ.get("SENSPLAN_STALL_TRACE") == "1"
+        self._stall_s = STALL_SHARE * bridge.config.command_timeout if trace else 0.0
 
     def start(self) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -76,13 +84,18 @@ class HardwareLoop:
         self._stop_robot()
 
     def _run(self) -> None:
-        while not self._stop.is_set() and self.fault is None:
-            try:
-                self._cycle()
-            except Exception as err:  # noqa: BLE001 - the robot's errors (reflexes, link)
-                self._fail(f"robot: {err!r}")
+        try:
+            while not self._stop.is_set() and self.fault is None:
+                try:
+                    self._cycle()
+                except Exception as err:  # noqa: BLE001 - the robot's errors (reflexes, link)
+                    self._fail(f"robot: {err!r}")
+        finally:
+            faulthandler.cancel_dump_traceback_later()
 
     def _cycle(self) -> None:
+        if self._stall_s:
+            faulthandler.dump_traceback_later(self._stall_s, file=sys.stderr)
         reading = self.bridge.read()  # an FR3's waits for its next 1 ms cycle
         read = time.monotonic()
         reason = None
@@ -101,6 +114,8 @@ class HardwareLoop:
                     self.stats.stepped(now, fresh=sent)
                     self.stats.answered(time.monotonic() - read)
                 self.report(reading, tau if sent else None)
+        if self._stall_s:
+            faulthandler.cancel_dump_traceback_later()
         reason = reason or self.bridge.check(time.monotonic())
         if reason is not None:
             self._fail(reason)
