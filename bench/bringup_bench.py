@@ -5,10 +5,9 @@
 
 Each bring-up, in a ROS domain of its own on loopback, with the shipped parameters (the
 watchdog 50 ms, the controller's largest gap between states 5 ms): `sens-fr3-sim` (the
-nominal box; SCHED_FIFO 49, the stand-in for the robot's own real-time hardware) on a free
-127.0.0.N, `sens-bringup --robot fr3 --robot-ip ...
---enable-torque-control` (`--split` for the older design: the robot behind
-franka_bridge_node, the controller over topics), then
+nominal box, started as a user starts it: normal scheduling) on a free 127.0.0.N,
+`sens-bringup --robot fr3 --robot-ip ... --enable-torque-control` (`--split` for the
+older design: the robot behind franka_bridge_node, the controller over topics), then
 
 1. the arm held for `--hold` s, while `sens-plan --robot fr3 --method opt` plans beside the
    stack in a process of its own (two workers: both cores);
@@ -49,7 +48,6 @@ from sens_core.processes import stop
 RESULTS = Path(__file__).resolve().parent / "results" / "bringup.json"
 BIN = Path(sys.prefix) / "bin"
 LOGS = Path(tempfile.gettempdir()) / "sensplan-bringup-bench"  # every bring-up's output
-SIM_PRIORITY = 49  # franky-sim is the robot's own hardware here: real time, below the loop
 STOPPED_BY_ITSELF = ("no valid torque command", "stale joint state", "robot stopped", "robot:")
 
 
@@ -63,7 +61,7 @@ def _wait_for(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> N
 
 def bringup_once(design: str, hold_s: float, env: dict, tmp: Path) -> dict:
     """One bring-up of `design`; what happened."""
-    sim, host = start_franky_sim(tmp, ["--priority", str(SIM_PRIORITY)])
+    sim, host = start_franky_sim(tmp)
     log = tmp / "bringup.log"
     cmd = [str(BIN / "sens-bringup"), "--robot", "fr3", "--robot-ip", host]
     cmd += ["--enable-torque-control", *(["--split"] if design == "split" else [])]

@@ -125,6 +125,10 @@ class TorqueController:
         x_rest, ref_rest = np.zeros(loop.nx), np.zeros((1, REF_DIM))
         loop.simulate(x_rest, ref_rest, np.eye(3), NOMINAL, Gains.paper().vector(), NOMINAL)
         robot = self.dynamics.robot
+        # The model's functions the hold and the start check call, built now: built lazily,
+        # the first hold built g(q) on the loop's thread (20 ms, the GIL held).
+        self.dynamics.gravity(robot.ready_joints, NOMINAL)
+        self.dynamics.ee_pose(robot.ready_joints)
         self.tau_max, self.v_max = robot.tau_max, robot.v_max
         self.q_min, self.q_max = robot.q_min, robot.q_max
         self.run: Run | None = None  # running, or ended (the arm held since)

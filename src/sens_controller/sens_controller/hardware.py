@@ -37,7 +37,6 @@ SWITCH_INTERVAL_S = 2e-4
 # A backend whose read returns the latest state at once (panda_py, fake) is polled this often.
 POLL_S = 2e-4
 STOP_WAIT_S = 2.0  # for the loop thread to end its cycle at shutdown
-STALL_SHARE = 0.8  # of command_timeout: a cycle this long dumps the threads' stacks
 
 
 class HardwareLoop:
@@ -66,11 +65,10 @@ class HardwareLoop:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="hardware_loop")
         self._last_stamp: int | None = None
-        # With SENSPLAN_STALL_TRACE=1, a cycle that stalls past most of the watchdog writes
-        # every thread's stack to the log (from faulthandler's own C thread: it needs no
-        # GIL), so what blocked the loop is seen. Off by default: 50 µs a cycle.
-        trace = os.environ.get("SENSPLAN_STALL_TRACE") == "1"
-        self._stall_s = STALL_SHARE * bridge.config.command_timeout if trace else 0.0
+        # With SENSPLAN_STALL_TRACE=S (seconds), a cycle longer than S writes every thread's
+        # stack to the log (from faulthandler's own C thread: it needs no GIL), so what
+        # blocked the loop is seen. Off by default: it costs 50 µs a cycle.
+        self._stall_s = float(os.environ.get("SENSPLAN_STALL_TRACE", "0") or 0)
 
     def start(self) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
