@@ -32,7 +32,6 @@ import json
 import os
 import random
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -40,7 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from fr3_bench import TARGET, back_to, current_joints, execute, plan
+from fr3_bench import TARGET, _wait_for, back_to, current_joints, execute, plan
 
 from sens_bridge.fr3_sim import start_franky_sim
 from sens_core.processes import stop
@@ -49,14 +48,6 @@ RESULTS = Path(__file__).resolve().parent / "results" / "bringup.json"
 BIN = Path(sys.prefix) / "bin"
 LOGS = Path(tempfile.gettempdir()) / "sensplan-bringup-bench"  # every bring-up's output
 STOPPED_BY_ITSELF = ("no valid torque command", "stale joint state", "robot stopped", "robot:")
-
-
-def _wait_for(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while text not in log.read_text():
-        if proc.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"no {text!r} within {timeout:g} s")
-        time.sleep(0.1)
 
 
 def bringup_once(design: str, hold_s: float, env: dict, tmp: Path) -> dict:
@@ -105,13 +96,7 @@ def bringup_once(design: str, hold_s: float, env: dict, tmp: Path) -> dict:
     except Exception as err:  # noqa: BLE001 - a failed bring-up is a result
         row["error"] = repr(err)[-500:]
     finally:
-        if stack.poll() is None:
-            stack.send_signal(signal.SIGINT)
-        try:
-            stack.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            stack.kill()
-            stack.wait()
+        stop(stack, 60.0)
         stop(sim, 30.0)
     text = log.read_text()
     row["wall_s"] = time.monotonic() - started

@@ -5,12 +5,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import casadi as cs
 import numpy as np
 import pytest
+from process_tree import compiling_tree, still_running
 
 from sens_core import compiled
 from sens_core.closed_loop import COMPILED, ClosedLoop
@@ -99,28 +99,6 @@ compiled._library(cs.Function("slow_probe", [x], [cs.sumsqr(y)]), False, ("-O2",
 """
 
 
-def _processes() -> dict[int, tuple[int, str, list[str]]]:
-    """pid: (parent pid, state, argv) of every live process (zombies left out)."""
-    found = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except (FileNotFoundError, ProcessLookupError, PermissionError):
-            continue
-        state, ppid = stat[stat.rindex(")") + 2 :].split()[:2]
-        if state != "Z":
-            found[int(entry.name)] = (int(ppid), state, [a.decode() for a in argv if a])
-    return found
-
-
-def _descendants(pid: int, table) -> set[int]:
-    below = {p for p, (ppid, _, _) in table.items() if ppid == pid}
-    return below.union(*(_descendants(p, table) for p in below))
-
-
 KILLS = [signal.SIGKILL, signal.SIGTERM, signal.SIGINT]
 
 
@@ -132,23 +110,13 @@ def test_a_process_killed_mid_compile_leaves_no_compiler_and_no_files(tmp_path, 
     env = {**os.environ, "SENSPLAN_CACHE": str(cache)}
     builder = subprocess.Popen([sys.executable, "-c", _BUILD_SLOW], env=env)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            table = _processes()
-            tree = _descendants(builder.pid, table)
-            if any(Path(table[p][2][0]).name == "cc1" for p in tree if table[p][2]):
-                break
-            assert builder.poll() is None and time.monotonic() < deadline, "no cc1 started"
-            time.sleep(0.05)
+        tree, table = compiling_tree(builder.pid, 60.0)
         guard = next(p for p in tree if table[p][2][2:3] == [compiled._GUARD])
         leftovers = table[guard][2][4 : table[guard][2].index("--")]
         assert len(leftovers) == 2  # the partial library, the source's folder
         builder.send_signal(how)
         builder.wait(timeout=30)
-        deadline = time.monotonic() + 10
-        while tree & set(_processes()) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not tree & set(_processes()), [table[p][2][:1] for p in tree & set(_processes())]
+        assert not still_running(tree)
         assert not [p for p in leftovers if Path(p).exists()]
         assert not [f for f in cache.iterdir() if not f.name.endswith(".lock")]
     finally:
