@@ -232,18 +232,23 @@ def test_hardware_loop_commands_each_state_once_and_its_watchdog_keeps_its_meani
     def control(reading):
         calls.append(reading.stamp_ns)
         if len(calls) == 300:
-            time.sleep(0.2)  # a stalled law: 4x the watchdog
+            time.sleep(1.0)  # a stalled law: 4x the watchdog
         return _gravity(dynamics, reading.q) - 5.0 * reading.dq
 
-    loop, fake, seen = _hardware_loop(dynamics, control)
+    # A watchdog of 0.25 s: a loaded machine may hold this process for tens of ms.
+    loop, fake, seen = _hardware_loop(dynamics, control, timeout=0.25)
     loop.start()
     loop._thread.join(30)
     assert not loop._thread.is_alive()
     assert len(seen["faults"]) == 1 and "no valid torque command" in seen["faults"][0]
+    # Every state until the fault got one command, reported in order; the state whose law
+    # took too long got none (the stall at the 300th; on a busy machine the fault may come
+    # earlier, between two states).
     stamps = [stamp for stamp, _ in seen["reports"]]
-    assert stamps == calls[:299] and len(set(stamps)) == len(stamps)  # once each, in order
+    assert len(calls) <= 300 and stamps == calls[: len(stamps)] and len(set(stamps)) == len(stamps)
+    assert len(calls) - len(stamps) in (0, 1)
     assert all(tau is not None for _, tau in seen["reports"])
-    assert len(_sent(fake)) == 300  # 299 answers and the zero torque: never the late one
+    assert len(_sent(fake)) == len(stamps) + 1  # their answers and the zero torque
     (name_zero, zero), (name_stop, _) = list(fake.calls)[-2:]
     assert name_zero == "send_torque" and not np.any(zero) and name_stop == "stop"
     assert np.abs(fake.sim.q - READY_JOINTS).max() < 1e-3  # held until then

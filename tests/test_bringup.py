@@ -25,6 +25,7 @@ import yaml
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
 
+from process_tree import compiling_tree, still_running  # noqa: E402
 from rcl_interfaces.srv import GetParameters, ListParameters  # noqa: E402
 from ros_harness import Client, claim_domains, node_env  # noqa: E402
 
@@ -131,6 +132,36 @@ def test_a_dead_child_stops_the_rest(log_dir):
     assert code == 1, run.output()
     assert f"sens_planner ended with exit code {-signal.SIGKILL}: stopping all" in run.output()
     assert all(not alive(pid) for pid in pids.values())
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("killed", ["sens-bringup", "planner_node"])
+def test_killing_bringup_or_a_node_mid_compile_leaves_no_process_and_no_file(tmp_path, killed):
+    """On an empty compile cache: bringup's own compile (sens-compile before any node) or,
+    with --no-compile, the planner node's, killed with SIGKILL once gcc's cc1 runs below it:
+    no process of the stack stays (the compilers die with their parent), and the cache holds
+    no partial file."""
+    cache = tmp_path / "cache"
+    env = {**node_env(_DOMAINS[1]), "SENSPLAN_CACHE": str(cache)}
+    args = [] if killed == "sens-bringup" else ["--no-compile"]
+    with open(tmp_path / "bringup.log", "w") as out:
+        proc = subprocess.Popen(
+            [str(BRINGUP), *args], env=env, stdout=out, stderr=subprocess.STDOUT
+        )
+    try:
+        target = proc.pid
+        if killed != "sens-bringup":  # the node's process, once it compiles
+            tree, table = compiling_tree(proc.pid, 90.0)
+            target = next(p for p in tree if any(killed in a for a in table[p][2][:2]))
+        tree, _ = compiling_tree(target, 90.0)
+        everything, _ = compiling_tree(proc.pid, 5.0)
+        os.kill(target, signal.SIGKILL)
+        proc.wait(timeout=60)  # a node killed: bringup stops the rest and exits 1
+        assert not still_running(tree | everything, 20.0)
+        assert not [f.name for f in cache.iterdir() if f.name.endswith(".tmp")]
+    finally:
+        proc.kill()
+        proc.wait()
 
 
 # ---- ROS-free parts --------------------------------------------------------------------------

@@ -94,6 +94,7 @@ class HardwareLoop:
     def _cycle(self) -> None:
         if self._stall_s:
             faulthandler.dump_traceback_later(self._stall_s, file=sys.stderr)
+        asked = time.monotonic()
         reading = self.bridge.read()  # an FR3's waits for its next 1 ms cycle
         read = time.monotonic()
         reason = None
@@ -106,7 +107,10 @@ class HardwareLoop:
             # The watchdog before the write: a law that took longer than command_timeout
             # sends nothing late, the robot stops.
             reason = self.bridge.check(now)
-            if reason is None:
+            if reason is not None:  # where the cycle's time went
+                reason += f" (the robot's read took {(read - asked) * 1e3:.1f} ms, the law "
+                reason += f"{(now - read) * 1e3:.1f} ms)"
+            else:
                 sent = tau is not None and self.bridge.command(tau, now) is None
                 if self.bridge.status == ACTIVE:
                     self.stats.stepped(now, fresh=sent)
