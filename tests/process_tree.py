@@ -28,13 +28,15 @@ def descendants(pid: int, table) -> set[int]:
     return below.union(*(descendants(p, table) for p in below))
 
 
-def compiling_tree(pid: int, timeout: float) -> tuple[set[int], dict]:
-    """Once a `cc1` runs below `pid` (polled): (the pids below it, the process table)."""
+def compiling_tree(pid: int, timeout: float, output: str = "") -> tuple[set[int], dict]:
+    """Once a `cc1` runs below `pid` (polled), building into a path that contains `output`
+    (a cache folder: not gcc's own queries): (the pids below it, the process table)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         table = live_processes()
         tree = descendants(pid, table)
-        if any(Path(table[p][2][0]).name == "cc1" for p in tree if table[p][2]):
+        argvs = [table[p][2] for p in tree if table[p][2]]
+        if any(Path(a[0]).name == "cc1" and output in " ".join(a) for a in argvs):
             return tree, table
         time.sleep(0.05)
     raise AssertionError(f"no cc1 below {pid} within {timeout} s")

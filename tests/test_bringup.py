@@ -151,10 +151,10 @@ def test_killing_bringup_or_a_node_mid_compile_leaves_no_process_and_no_file(tmp
     try:
         target = proc.pid
         if killed != "sens-bringup":  # the node's process, once it compiles
-            tree, table = compiling_tree(proc.pid, 90.0)
+            tree, table = compiling_tree(proc.pid, 90.0, str(cache))
             target = next(p for p in tree if any(killed in a for a in table[p][2][:2]))
-        tree, _ = compiling_tree(target, 90.0)
-        everything, _ = compiling_tree(proc.pid, 5.0)
+        tree, _ = compiling_tree(target, 90.0, str(cache))
+        everything, _ = compiling_tree(proc.pid, 5.0, str(cache))
         os.kill(target, signal.SIGKILL)
         proc.wait(timeout=60)  # a node killed: bringup stops the rest and exits 1
         assert not still_running(tree | everything, 20.0)

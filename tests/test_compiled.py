@@ -110,7 +110,7 @@ def test_a_process_killed_mid_compile_leaves_no_compiler_and_no_files(tmp_path, 
     env = {**os.environ, "SENSPLAN_CACHE": str(cache)}
     builder = subprocess.Popen([sys.executable, "-c", _BUILD_SLOW], env=env)
     try:
-        tree, table = compiling_tree(builder.pid, 60.0)
+        tree, table = compiling_tree(builder.pid, 60.0, str(cache))
         guard = next(p for p in tree if table[p][2][2:3] == [compiled._GUARD])
         leftovers = table[guard][2][4 : table[guard][2].index("--")]
         assert len(leftovers) == 2  # the partial library, the source's folder
