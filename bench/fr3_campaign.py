@@ -6,8 +6,8 @@ paper's real-world rows: franky-sim is an independent FR3 simulator behind the l
 protocol, with friction and a model that is not ours.
 
 It is `sens-campaign --robot fr3 --franky-sim --cases init,opt` (sens_experiments/
-fr3_campaign.py: one simulator per run with the run's payload in its hand, the controller
-and bridge nodes, the live topics recorded), timed; the campaign's summary goes to
+fr3_campaign.py: one simulator per run with the run's payload in its hand, a controller
+node owning it, the live topics recorded), timed; the campaign's summary goes to
 `bench/results/fr3_campaign.json` and its report is printed.
 """
 
