@@ -108,7 +108,13 @@ def test_a_process_killed_mid_compile_leaves_no_compiler_and_no_files(tmp_path, 
     and ld end too, and neither the partial library nor the generated source stays."""
     cache = tmp_path / "cache"
     env = {**os.environ, "SENSPLAN_CACHE": str(cache)}
-    builder = subprocess.Popen([sys.executable, "-c", _BUILD_SLOW], env=env)
+    # Ctrl-C as a terminal's: the xdist worker that runs this test ignores SIGINT, and its
+    # children would inherit that.
+    builder = subprocess.Popen(
+        [sys.executable, "-c", _BUILD_SLOW],
+        env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         tree, table = compiling_tree(builder.pid, 60.0, str(cache))
         guard = next(p for p in tree if table[p][2][2:3] == [compiled._GUARD])
