@@ -17,7 +17,11 @@ time). Any other thread of the process that wants the GIL then waits the interpr
 switch interval for it, and once it has it, keeps it as long: 5 ms by default, five missed
 cycles. The loop sets the interval to SWITCH_INTERVAL_S. Measured with a thread waking every
 0.5 ms: at 5 ms it got 154 wakes/s and the loop's longest period was 5.4 ms; at 0.2 ms it got
-915/s and the longest period was 1.8 ms (p99 1.3 ms either way).
+915/s and the longest period was 1.8 ms (p99 1.3 ms either way). For the same reason every
+thread of the process runs at the loop's priority (`thread_priority`, all threads): a goal
+check at normal priority was preempted while it held the GIL, and the loop waited 26 ms.
+libfranka raises the loop's own thread to real-time priority itself where it may (a hosted
+controller started without thread_priority showed as `rt` in top here).
 """
 
 from __future__ import annotations
@@ -46,8 +50,8 @@ class HardwareLoop:
     `report(reading, tau)` publishes after the torque is written. The loop's timing (its
     log line at the end) has the periods between robot states and the answer times, from a
     state's read to its torque's write: the first is the robot's (or a simulator's) and
-    ours, the second ours alone. A robot error or the
-    watchdog ends the loop: the robot is stopped, and `on_fault(reason)` is called once.
+    ours, the second ours alone. A robot error or the watchdog ends the loop: the robot is
+    stopped, and `on_fault(reason)` is called once.
     """
 
     def __init__(
