@@ -94,7 +94,7 @@ def bringup_once(design: str, hold_s: float, env: dict, tmp: Path) -> dict:
             back_to(ready, current_joints(env), tmp / "back.traj.json")
             execute(env, tmp / "back.traj.json")
     except Exception as err:  # noqa: BLE001 - a failed bring-up is a result
-        row["error"] = repr(err)[-500:]
+        row["error"] = repr(err).replace(sys.prefix, "<venv>").replace(str(tmp), "<tmp>")[-500:]
     finally:
         stop(stack, 60.0)
         stop(sim, 30.0)
