@@ -18,8 +18,8 @@ switch interval for it, and once it has it, keeps it as long: 5 ms by default, f
 cycles. The loop sets the interval to SWITCH_INTERVAL_S. Measured with a thread waking every
 0.5 ms: at 5 ms it got 154 wakes/s and the loop's longest period was 5.4 ms; at 0.2 ms it got
 915/s and the longest period was 1.8 ms (p99 1.3 ms either way). For the same reason every
-thread of the process runs at the loop's priority (`thread_priority`, all threads): a goal
-check at normal priority was preempted while it held the GIL, and the loop waited 26 ms.
+Python thread of the process runs at the loop's priority (`thread_priority`): a goal check
+at normal priority was preempted while it held the GIL, and the loop waited 26 ms.
 libfranka raises the loop's own thread to real-time priority itself where it may (a hosted
 controller started without thread_priority showed as `rt` in top here).
 """

@@ -28,6 +28,7 @@ here get `child_env()`, and the Makefile exports the same.
 from __future__ import annotations
 
 import os
+import threading
 
 LOOPBACK = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 DEFAULTS = {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
@@ -62,13 +63,18 @@ def batch() -> None:
 
 
 def set_realtime_priority(priority: int, what: str = "priority") -> str | None:
-    """SCHED_FIFO at `priority` for every thread of this process (threads started later
-    inherit it), like ros2_control's real-time threads; why not, or None when done."""
+    """SCHED_FIFO at `priority` for every Python thread of this process (threads they start
+    later inherit it), like ros2_control's real-time threads; why not, or None when done.
+
+    Python's threads only: they share the GIL, so they must share the priority. The
+    middleware's own threads (DDS discovery, transports) stay at normal priority: under
+    SCHED_FIFO, a burst of discovery (processes joining the domain) took the cores from a
+    simulator standing in for the robot, which then sent no state for 100 ms."""
     if not 1 <= priority <= 99:
         return f"{what} must be 1..99, got {priority}"
     try:
-        for tid in os.listdir("/proc/self/task"):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+        for thread in threading.enumerate():
+            os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError) as err:
         return f"no real-time scheduling ({err}); running with normal priority"
     return None
