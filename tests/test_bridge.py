@@ -409,6 +409,33 @@ def test_node_refuses_without_enable_torque_control(tmp_path):
 
 
 @pytest.mark.timeout(90)
+@pytest.mark.parametrize(
+    "overrides, said",
+    [
+        (["hardware:=fake"], "enable_torque_control is false"),
+        (["hardware:=bogus", "enable_torque_control:=true"], "backend must be one of"),
+        (["hardware:=fake", "enable_torque_control:=true", "hold_when_idle:=false"],
+         "hold_when_idle must stay true"),
+    ],
+)  # fmt: skip
+def test_node_owning_a_robot_refuses_bad_parameters_before_connecting(overrides, said):
+    cmd = [sys.executable, "-m", "sens_controller.controller_node", "--ros-args"]
+    cmd += ["--params-file", str(PARAMS), *(a for o in overrides for a in ("-p", o))]
+    out = subprocess.run(cmd, env=node_env(_DOMAINS[0]), capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert said in out.stdout + out.stderr and "Traceback" not in out.stdout + out.stderr
+
+
+def test_the_stall_trace_setting_is_checked():
+    from sens_controller.hardware import stall_trace_s
+
+    assert stall_trace_s("") == 0.0 and stall_trace_s("0.005") == 0.005
+    for bad in ("fast", "nan", "-1", "inf"):
+        with pytest.raises(ValueError, match="SENSPLAN_STALL_TRACE"):
+            stall_trace_s(bad)
+
+
+@pytest.mark.timeout(90)
 def test_node_with_controller_holds_then_watchdog_stops(dynamics, log_dir):
     # A generous watchdog: this machine may be busy; the default (0.05 s) is unit-tested above.
     bridge_args = ["--params-file", str(PARAMS), "-p", "backend:=fake"]

@@ -193,6 +193,10 @@ def test_config_is_checked():
         ControllerConfig(stale_timeout=0.0)
     with pytest.raises(ValueError, match="mass"):
         ControllerConfig(payload_nominal=np.r_[-2.0, NOMINAL[1:]])
+    for name in ("hold_stiffness", "hold_damping"):
+        for bad in (math.nan, math.inf, -1.0):
+            with pytest.raises(ValueError, match=name):
+                ControllerConfig(**{name: bad})
 
 
 # ---- a trajectory is checked against the arm before it moves it (issue #10) -------------------

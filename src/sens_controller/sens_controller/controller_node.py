@@ -399,7 +399,7 @@ def main(args=None) -> int:
 
     try:
         return spin_node(ControllerNode, args)
-    except (TorqueControlRefused, BackendUnavailable) as err:
+    except (TorqueControlRefused, BackendUnavailable, ValueError) as err:  # bad parameters
         rclpy.logging.get_logger("sens_controller").error(f"not started: {err}")
         return 2
 

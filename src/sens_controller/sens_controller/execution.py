@@ -27,6 +27,7 @@ answered (idle, hold_when_idle off) is answered once a run has started. Stamps t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import casadi as cs
@@ -67,6 +68,9 @@ class ControllerConfig:
         for name in ("hold_damping", "hold_stiffness", "extra_time", "start_tolerance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")
+        for name in ("hold_damping", "hold_stiffness"):  # inf·0 in the hold is a NaN torque
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite")
         for name in ("start_position_tolerance", "start_orientation_tolerance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import faulthandler
 import json
+import math
 import os
 import sys
 import threading
@@ -41,6 +42,17 @@ SWITCH_INTERVAL_S = 2e-4
 # A backend whose read returns the latest state at once (panda_py, fake) is polled this often.
 POLL_S = 2e-4
 STOP_WAIT_S = 2.0  # for the loop thread to end its cycle at shutdown
+
+
+def stall_trace_s(text: str) -> float:
+    """SENSPLAN_STALL_TRACE in seconds (empty: 0, off); ValueError naming it otherwise."""
+    try:
+        value = float(text or 0)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"SENSPLAN_STALL_TRACE must be a duration >= 0 s, got {text!r}")
+    return value
 
 
 class HardwareLoop:
@@ -72,7 +84,7 @@ class HardwareLoop:
         # With SENSPLAN_STALL_TRACE=S (seconds), a cycle longer than S writes every thread's
         # stack to the log (from faulthandler's own C thread: it needs no GIL), so what
         # blocked the loop is seen. Off by default: it costs 50 µs a cycle.
-        self._stall_s = float(os.environ.get("SENSPLAN_STALL_TRACE", "0") or 0)
+        self._stall_s = stall_trace_s(os.environ.get("SENSPLAN_STALL_TRACE", ""))
 
     def start(self) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
