@@ -28,6 +28,7 @@ underneath; used by the tests). Which arm a backend drives is the robot entry's
 from __future__ import annotations
 
 import collections
+import json
 import time
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
@@ -205,6 +206,19 @@ class TorqueBridge:
             finally:
                 self.backend.stop()
         self.status = STOPPED
+
+
+def stop_and_report(bridge: TorqueBridge, stats, info, error) -> None:
+    """Zero torque, then stop (a robot that cannot be reached any more goes to `error`); then
+    the loop's timing since the last report (`stats`, a LoopStats) to `info` as the line
+    `torque control loop: {json}`, which the benches and tests read."""
+    try:
+        bridge.stop()
+    except Exception as err:  # noqa: BLE001 - the connection is gone: nothing to stop
+        error(f"stopping the robot: {err!r}")
+    if stats.steps:
+        info(f"torque control loop: {json.dumps(stats.summary())}")
+        stats.reset()
 
 
 # ---- backends --------------------------------------------------------------------------------

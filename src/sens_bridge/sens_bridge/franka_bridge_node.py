@@ -16,7 +16,6 @@ backend is unavailable or does not drive the configured robot.
 
 from __future__ import annotations
 
-import json
 import signal
 import sys
 import threading
@@ -47,6 +46,7 @@ from .franka_bridge import (
     TorqueBridge,
     TorqueControlRefused,
     make_backend,
+    stop_and_report,
 )
 
 POLL_PERIOD_S = CONTROL_PERIOD_S  # the robot's cycle
@@ -149,14 +149,8 @@ class FrankaBridgeNode(Node):
 
     def stop_robot(self) -> None:
         """Zero torque, then stop; a robot that cannot be reached any more is logged."""
-        try:
-            self.bridge.stop()
-        except Exception as err:  # noqa: BLE001 - the connection is gone: nothing to stop
-            self.get_logger().error(f"stopping the robot: {err}")
-        if self.stats.steps:
-            loop = self.stats.summary()
-            self.get_logger().info(f"torque control loop: {json.dumps(loop)}")
-            self.stats.reset()
+        logger = self.get_logger()
+        stop_and_report(self.bridge, self.stats, logger.info, logger.error)
 
 
 def main(args=None) -> int:

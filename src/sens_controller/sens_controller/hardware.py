@@ -27,7 +27,6 @@ controller started without thread_priority showed as `rt` in top here).
 from __future__ import annotations
 
 import faulthandler
-import json
 import math
 import os
 import sys
@@ -36,7 +35,7 @@ import time
 from collections.abc import Callable
 
 from panda_sim.stepping import LoopStats
-from sens_bridge.franka_bridge import ACTIVE, Reading, TorqueBridge
+from sens_bridge.franka_bridge import ACTIVE, Reading, TorqueBridge, stop_and_report
 
 SWITCH_INTERVAL_S = 2e-4
 # A backend whose read returns the latest state at once (panda_py, fake) is polled this often.
@@ -145,10 +144,4 @@ class HardwareLoop:
             self.on_fault(reason)
 
     def _stop_robot(self) -> None:
-        try:
-            self.bridge.stop()
-        except Exception as err:  # noqa: BLE001 - the connection is gone: nothing to stop
-            self.log(f"stopping the robot: {err!r}")
-        if self.stats.steps:
-            self.log(f"torque control loop: {json.dumps(self.stats.summary())}")
-            self.stats.reset()
+        stop_and_report(self.bridge, self.stats, self.log, self.log)
