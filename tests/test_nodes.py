@@ -215,12 +215,18 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
             reference.set_payload(NOMINAL)  # as sim_node does at start-up
             reference.reset(READY_JOINTS)
             for k in range(1, 41):
-                n = len(client.states)
+                n, waiting = len(client.states), stamp0 + (k - 1) * STEP_NS
                 tau = rng.uniform(-0.5, 0.5, 7) + reference.bias_forces()
-                client.cmd_pub.publish(effort_command(tau, stamp0 + (k - 1) * STEP_NS))
-                client.spin_until(lambda n=n: len(client.states) > n, 2.0, f"state {k}")
+                client.cmd_pub.publish(effort_command(tau, waiting))
+                stepped = lambda n=n, w=waiting: any(s[0] != w for s in client.states[n:])  # noqa: E731
+                client.spin_until(stepped, 2.0, f"state {k}")
+                # A re-offer of the waiting state may still be on its way (it is sent after
+                # ~100 ms without a command): it repeats that state; the next one is the step.
+                arrived = client.states[n:]
+                step = next(i for i, s in enumerate(arrived) if s[0] != waiting)
+                assert all(s[0] == waiting for s in arrived[:step])
                 reference.step(tau)
-                stamp, q, v, effort = client.states[n]
+                stamp, q, v, effort = arrived[step]
                 assert stamp == stamp0 + k * STEP_NS
                 assert np.array_equal(effort, tau)
                 assert np.array_equal(q, reference.q) and np.array_equal(v, reference.v)

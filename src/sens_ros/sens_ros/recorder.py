@@ -21,6 +21,7 @@ from rclpy.type_support import check_is_valid_msg_type
 from .qos import HISTORY_QOS
 from .recording import LIVE_OFFER, BagError, BagWriter, type_name
 
+OFFER_WAIT_S = 1.0  # for a message's publisher to show in the graph
 PERIOD_S = 0.01  # between takes: 40 messages of a 1 kHz run, well inside the queue depth
 
 
@@ -76,6 +77,7 @@ class TopicRecorder(Node):
         self.kept = {self.resolve_topic_name(t): [] for t in keep}
         self.kept_sent = {topic: [] for topic in self.kept}
         self._subscriptions_taken = []  # (handle, message class, topic, type name)
+        self._offers: dict[str, list] = {}  # topic -> QoS its publishers last offered
         with self.handle:
             for topic, msg_type in topics:
                 name = self.resolve_topic_name(topic)
@@ -141,6 +143,21 @@ class TopicRecorder(Node):
                     self.get_logger().error(f"recorder stopped: {err!r}")
                 return
 
+    def _offers_on(self, topic: str) -> list:
+        return [e.qos_profile for e in self.get_publishers_info_by_topic(topic)]
+
+    def _offers_for(self, topic: str) -> list:
+        """The QoS the topic's publishers offer now, else when first seen. A message can
+        come before its publisher shows in this node's graph (discovery runs apart from
+        the data): wait for it, bounded."""
+        deadline = time.monotonic() + OFFER_WAIT_S
+        while not (offers := self._offers_on(topic) or self._offers.get(topic)):
+            if time.monotonic() > deadline:
+                return [LIVE_OFFER]
+            time.sleep(0.005)
+        self._offers[topic] = offers
+        return offers
+
     def _on_message(self, topic: str, type_: str, data: bytes, sent_ns: int) -> None:
         if topic == self.clock_topic:
             self.clock_ns = header_stamp_ns(data)
@@ -153,8 +170,7 @@ class TopicRecorder(Node):
             return
         try:
             if self.counts[topic] == 0:
-                offers = [e.qos_profile for e in self.get_publishers_info_by_topic(topic)]
-                self.bag.add_topic(topic, type_, offers or [LIVE_OFFER])
+                self.bag.add_topic(topic, type_, self._offers_for(topic))
             now_ns = (
                 self.get_clock().now().nanoseconds if self.clock_topic is None else self.clock_ns
             )
