@@ -1,7 +1,7 @@
 """The lockstep campaign through the nodes: runs per second, this code against an older one.
 
 Run by `make bench` (or `.venv/bin/python bench/lockstep_campaign_bench.py [--runs N]
-[--old REV]`). For each of REV (default: the code before the recorder took its messages on
+[--old REV...]`). For each REV (default: the code before the recorder took its messages on
 its own thread) and the working tree, `sens-campaign --ros --preset traj1 --cases init`
 records N runs (every message, as `make demo` does) and the time from its "running ... runs"
 line to its last progress line gives the runs per second. The older code runs from a
@@ -56,21 +56,24 @@ def campaign_rate(runs: int, src: Path, out: Path) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=30)
-    parser.add_argument("--old", default=OLD, help=f"the older code's revision (default {OLD})")
+    parser.add_argument(
+        "--old", nargs="+", default=[OLD], metavar="REV", help=f"older revisions (default {OLD})"
+    )
     args = parser.parse_args()
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        old_tree = Path(tmp) / "old"
-        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(old_tree),
-                        args.old], check=True, capture_output=True)  # fmt: skip
+        trees = {rev: Path(tmp) / rev for rev in args.old}
+        for rev, tree in trees.items():
+            subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(tree),
+                            rev], check=True, capture_output=True)  # fmt: skip
         try:
-            for name, src in (("old", old_tree / "src"), ("new", REPO / "src")):
-                print(f"{name} ({args.old if name == 'old' else 'working tree'}): "
-                      f"{args.runs} runs ...", flush=True)  # fmt: skip
-                results[name] = campaign_rate(args.runs, src, Path(tmp) / name)
+            for name, src in [*((r, t / "src") for r, t in trees.items()), ("new", REPO / "src")]:
+                print(f"{name}: {args.runs} runs ...", flush=True)
+                results[name] = campaign_rate(args.runs, src, Path(tmp) / f"out-{name}")
         finally:
-            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force",
-                            str(old_tree)], check=False)  # fmt: skip
+            for tree in trees.values():
+                subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force",
+                                str(tree)], check=False)  # fmt: skip
     print("| code | runs/s | s for the runs | failed | mean final error [mm] |")
     print("|---|---|---|---|---|")
     for name, r in results.items():
@@ -78,14 +81,14 @@ def main() -> int:
             f"| {name} | {r['runs_per_s']:.3f} | {r['seconds']:.1f} | {r['failed']} | "
             f"{r['position_error_mean_mm']:.3f} |"
         )
-    print(f"new / old: {results['new']['runs_per_s'] / results['old']['runs_per_s']:.2f}x")
+    for rev in args.old:
+        print(f"new / {rev}: {results['new']['runs_per_s'] / results[rev]['runs_per_s']:.2f}x")
     record = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "runs": args.runs,
-        "old_revision": args.old,
         "target_runs_per_s": 0.75,
-        **results,
+        "codes": results,  # revision (or "new": the working tree): its campaign
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "lockstep_campaign.json").write_text(json.dumps(record, indent=1) + "\n")

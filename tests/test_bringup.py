@@ -85,11 +85,19 @@ def log_dir(tmp_path):
 
 
 @pytest.mark.timeout(150)
-def test_lockstep_bringup_serves_and_stops_on_sigint(log_dir):
-    run = Bringup(_DOMAINS[0], log_dir / "bringup.log", "--mode", "lockstep")
+@pytest.mark.parametrize(
+    "design, processes",
+    [
+        ("hosted", ["sens_controller", "sens_planner"]),  # the sim's node in the controller's
+        ("split", ["panda_sim", "sens_controller", "sens_planner"]),
+    ],
+)
+def test_lockstep_bringup_serves_and_stops_on_sigint(log_dir, design, processes):
+    split = ["--split"] if design == "split" else []
+    run = Bringup(_DOMAINS[0], log_dir / "bringup.log", "--mode", "lockstep", *split)
     try:
         pids = run.wait_ready()
-        assert set(pids) == {"panda_sim", "sens_controller", "sens_planner"}
+        assert list(pids) == processes
         assert "nodes: /panda_sim /sens_controller /sens_planner" in run.output()
         client = Client(_DOMAINS[0], record_commands=False)
         try:
@@ -99,7 +107,7 @@ def test_lockstep_bringup_serves_and_stops_on_sigint(log_dir):
             client.spin_until(lambda: len(client.states) > 0, 10.0, "joint states")
             # The shipped parameter file reached the nodes, and declares nothing they lack.
             sections = yaml.safe_load(PARAMS.read_text())
-            for node in pids:
+            for node in ("panda_sim", "sens_controller", "sens_planner"):
                 listed = client.call(
                     ListParameters, f"/{node}/list_parameters", ListParameters.Request()
                 )
@@ -116,7 +124,7 @@ def test_lockstep_bringup_serves_and_stops_on_sigint(log_dir):
     finally:
         run.close()
     assert code == 0, run.output()
-    assert "stopped: panda_sim 0, sens_controller 0, sens_planner 0" in run.output()
+    assert "stopped: " + ", ".join(f"{name} 0" for name in processes) in run.output()
     assert all(not alive(pid) for pid in pids.values())
 
 
@@ -263,8 +271,15 @@ def test_command_lines_of_an_fr3():
     assert ["-p", "hardware:=fr3"] == children[0].argv[6:8]
     for child in children:
         assert child.argv[4:6] == ["-p", "robot:=fr3"], child.name
+    # The lockstep sim: its node in the controller's process; with --split its own process.
     sim = bringup.stack(bringup.parse_args(["--robot", "fr3"]), bringup.prefixes())
-    assert sim[0].name == "panda_sim" and sim[0].argv[4:6] == ["-p", "robot:=fr3"]
+    assert [c.name for c in sim] == ["sens_controller", "sens_planner"]
+    hosted = ["robot:=fr3", "hardware:=sim", "mode:=lockstep"]  # no priority: not a robot
+    assert sim[0].argv[4:] == [arg for o in hosted for arg in ("-p", o)]
+    for argv in (["--split"], ["--mode", "realtime"]):
+        own = bringup.stack(bringup.parse_args(["--robot", "fr3", *argv]), bringup.prefixes())
+        assert [c.name for c in own] == ["panda_sim", "sens_controller", "sens_planner"]
+        assert own[0].argv[4:6] == ["-p", "robot:=fr3"] and own[1].argv[4:] == ["-p", "robot:=fr3"]
 
 
 # ---- the launch file -------------------------------------------------------------------------
@@ -277,7 +292,9 @@ def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
     node_calls = [c for c in calls if getattr(c.func, "id", None) == "Node"]
     assert len(node_calls) == 1  # one declaration, for every role
     names = {n.id for n in ast.walk(node_calls[0]) if isinstance(n, ast.Name)}
-    assert {"package", "executable", "name", "params", "role"} <= names
+    assert {"package", "executable", "params", "role"} <= names
+    # No name= (launch's __node:= would rename the hosted sim's node too).
+    assert "name" not in {k.arg for k in node_calls[0].keywords}
     used = {getattr(c.func, "id", None) for c in calls}
     assert {"node_parameters", "stack_roles"} <= used
     sections = set(yaml.safe_load(PARAMS.read_text()))
@@ -294,6 +311,8 @@ def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
         split=True,
     )
     assert bringup.stack_roles("real") == ("controller", "planner")
+    assert bringup.stack_roles("sim") == ("controller", "planner")
+    assert bringup.stack_roles("sim", mode="realtime") == ("sim", "controller", "planner")
     assert bringup.stack_roles("real", split=True) == ("bridge", "controller", "planner")
     assert bringup.node_parameters("bridge", args) == {
         "robot": "fr3",

@@ -9,6 +9,7 @@ from panda_sim.mujoco_model import PandaSim
 from panda_sim.stepping import (
     STEP_NS,
     Lockstep,
+    LockstepPlant,
     LoopStats,
     Realtime,
     SimRun,
@@ -60,15 +61,39 @@ def test_lockstep_one_step_per_command(run):
     assert lock.command(tau, 0)
     assert not lock.command(tau, 0)  # the same answer again (to a re-offer): no second step
     state = lock.offered(now_s=0.2)
-    assert state.stamp_ns == STEP_NS and np.array_equal(state.effort, tau)
-    assert not np.array_equal(state.q, READY_JOINTS) or np.any(state.v)
+    assert state.stamp_ns == STEP_NS and np.array_equal(state.tau_measured, tau)
+    assert not np.array_equal(state.q, READY_JOINTS) or np.any(state.dq)
     big = np.full(7, 1e3)
     lock.command(big, STEP_NS)
-    assert np.array_equal(lock.offered(0.3).effort, run.sim.robot.tau_max)  # saturated
+    assert np.array_equal(lock.offered(0.3).tau_measured, run.sim.robot.tau_max)  # saturated
     in_flight = 2 * STEP_NS  # a command for the last state before a reset
     run.reset()
-    assert run.state().stamp_ns == 0 and np.array_equal(run.state().effort, np.zeros(7))
+    assert run.state().stamp_ns == 0 and np.array_equal(run.state().tau_measured, np.zeros(7))
     assert not lock.command(big, in_flight) and run.steps == 0  # the known caveat, closed
+
+
+def test_hosted_lockstep_steps_the_state_each_command_answers(run, robot):
+    """The sim as a controller's hardware: one step per command for the state read last, the
+    same states as the in-process sim; a reset between read and command steps nothing."""
+    run.sim.set_payload(NOMINAL)
+    run.reset()
+    plant, reference = LockstepPlant(run), PandaSim(robot)
+    reference.set_payload(NOMINAL)
+    reference.reset(READY_JOINTS)
+    rng = np.random.default_rng(0)
+    for k in range(5):
+        state = plant.read()
+        assert state.stamp_ns == k * STEP_NS and np.array_equal(state.q, reference.q)
+        tau = rng.uniform(-1, 1, 7) + reference.bias_forces()
+        assert plant.command(tau, 0.0) is None
+        reference.step(tau)
+        assert plant.command(tau, 0.0) is not None and run.steps == k + 1  # answered: no step
+    assert run.steps == 5 and np.array_equal(plant.read().dq, reference.v)
+    assert "NaN" in plant.command([math.nan] * 7, 0.0) and run.steps == 5
+    plant.reset()  # from a service, between the loop's read and its command
+    assert "not for the sim's current state" in plant.command(np.zeros(7), 0.0)
+    assert run.steps == 0
+    assert plant.read().stamp_ns == 0 and plant.command(np.zeros(7), 0.0) is None
 
 
 def test_realtime_follows_the_wall_clock(run):

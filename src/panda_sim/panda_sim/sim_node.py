@@ -8,6 +8,11 @@ until the first one: the arm falls). Services `~/set_payload` (sens_msgs/SetPayl
 `~/reset` (std_srvs/Trigger). Once a second `/diagnostics` (diagnostic_msgs/DiagnosticArray)
 carries the loop's wall-clock timing since the last reset (`stepping.LoopStats`: rate,
 period p50/p99/max, late and held steps, re-offers). The stepping logic is `stepping.py`.
+
+Hosted by controller_node (`hardware:=sim`, sens-bringup's default for a lockstep sim), the
+node lives in the controller's process with the same name, parameters and services, and the
+controller's loop steps the sim itself (`stepping.LockstepPlant`): the controller publishes
+`joint_states`, and there is no `/clock` and no `/diagnostics` from the sim.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from .mujoco_model import PandaSim
 from .stepping import (
     DEFAULT_CAMPAIGN_SIZE,
     Lockstep,
+    LockstepPlant,
     LoopStats,
     Realtime,
     SimRun,
@@ -50,7 +56,11 @@ MODES = {"lockstep": Lockstep, "realtime": Realtime}
 
 
 class SimNode(Node):
-    def __init__(self):
+    """The sim as its own process (`main`), or `hosted` by the process that runs the law
+    (controller_node `hardware:=sim`): then its loop reads and steps `plant` itself, and this
+    node only serves the sim's parameters and services, under the plant's lock."""
+
+    def __init__(self, hosted: bool = False):
         super().__init__("panda_sim")
         p = self._declare
         arm = Robot(p("robot", DEFAULT_ROBOT, "the arm (fixed at start)", read_only=True))
@@ -64,11 +74,23 @@ class SimNode(Node):
         p(PRIORITY_PARAMETER, 0, PRIORITY_HELP)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
+        if hosted and mode != "lockstep":
+            raise ValueError(f"a hosted sim steps in lockstep (mode {mode!r}: its own node)")
 
         self.sim = PandaSim(arm)
         applied = select_payload(payload, sample, seed, self.n_samples)
         self.sim.set_payload(applied)
         self.run = SimRun(self.sim, joints)
+        self.plant = LockstepPlant(self.run)
+        self.hosted, self.mode = hosted, mode
+        self.get_logger().info(
+            f"{mode} sim{' (hosted)' if hosted else ''}, payload "
+            f"{np.array2string(applied, precision=5)}"
+        )
+        self.create_service(SetPayload, "~/set_payload", self.on_set_payload)
+        self.create_service(Trigger, "~/reset", self.on_reset)
+        if hosted:
+            return
         self.names = list(self.sim.robot.joint_names)
         self._state_msg = JointState(name=self.names)
         self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
@@ -78,14 +100,11 @@ class SimNode(Node):
         # Deeper than one: a burst from another publisher cannot push the controller's
         # command out before it is read (and a lost one is answered again on the re-offer).
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, COMMAND_QOS)
-        self.create_service(SetPayload, "~/set_payload", self.on_set_payload)
-        self.create_service(Trigger, "~/reset", self.on_reset)
-        self.mode, self.stepper, self.stats = mode, MODES[mode](self.run), LoopStats()
+        self.stepper, self.stats = MODES[mode](self.run), LoopStats()
         if mode == "lockstep":
             self.create_timer(REOFFER_CHECK_S, self.reoffer)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
-        self.get_logger().info(f"{mode} sim, payload {np.array2string(applied, precision=5)}")
         self.offer()
 
     def _declare(self, name, default, description, read_only=False):
@@ -95,7 +114,7 @@ class SimNode(Node):
 
     # ---- publishing ------------------------------------------------------------------------
     def publish(self, state) -> None:
-        msg = joint_state(self._state_msg, state.stamp_ns, state.q, state.v, state.effort)
+        msg = joint_state(self._state_msg, state.stamp_ns, state.q, state.dq, state.tau_measured)
         self.state_pub.publish(msg)
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=msg.header.stamp))
@@ -160,7 +179,8 @@ class SimNode(Node):
         payload = select_payload(
             request.values, request.sample, request.seed, request.n_samples or self.n_samples
         )
-        self.sim.set_payload(payload)
+        with self.plant.lock:
+            self.sim.set_payload(payload)
         if request.reset:
             self._reset(joints)
         response.success, response.applied = True, payload.tolist()
@@ -174,7 +194,9 @@ class SimNode(Node):
         return answer(self, "reset", response, work)
 
     def _reset(self, joints) -> None:
-        self.run.reset(joints)
+        self.plant.reset(joints)
+        if self.hosted:  # the host's loop reads the new state
+            return
         self.stepper.restart()
         self.stats.reset()
         self.offer()

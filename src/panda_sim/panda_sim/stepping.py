@@ -14,7 +14,8 @@ Time is an integer count of steps (`stamp_ns = steps * 1 ms`), so stamps are exa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,14 +56,14 @@ def parse_command(data, n: int) -> tuple[np.ndarray | None, str | None]:
     return tau, None
 
 
-@dataclass(frozen=True)
-class State:
-    """What the sim publishes: stamp (ns of sim time), q (rad), v (rad/s), last torque (N·m)."""
+class Reading(NamedTuple):
+    """One robot state: q (rad), dq (rad/s), joint torques (N·m: measured on a robot, the
+    last applied in the sim), stamp (ns of the plant's time)."""
 
-    stamp_ns: int
     q: np.ndarray
-    v: np.ndarray
-    effort: np.ndarray
+    dq: np.ndarray
+    tau_measured: np.ndarray
+    stamp_ns: int
 
 
 class SimRun:
@@ -85,8 +86,8 @@ class SimRun:
         self.effort = tau
         self.steps += 1
 
-    def state(self) -> State:
-        return State(self.steps * STEP_NS, self.sim.q, self.sim.v, self.effort.copy())
+    def state(self) -> Reading:
+        return Reading(self.sim.q, self.sim.v, self.effort.copy(), self.steps * STEP_NS)
 
 
 class Lockstep:
@@ -98,7 +99,7 @@ class Lockstep:
         self._offered_at: float | None = None  # wall time the current state was last offered
         self.ignored = 0  # commands not for the current state
 
-    def offered(self, now_s: float) -> State:
+    def offered(self, now_s: float) -> Reading:
         """The current state, to publish now (call after every step, reset and re-offer)."""
         self._offered_at = now_s
         return self.run.state()
@@ -121,6 +122,55 @@ class Lockstep:
         return self._offered_at is None or now_s - self._offered_at >= self.republish_s
 
 
+class LockstepPlant:
+    """The lockstep sim as the hardware of the process that runs the law (controller_node
+    `hardware:=sim`, as mujoco_ros2_control hosts MuJoCo in the controller manager): read
+    the state, command it, one step; no wall clock and no middleware between the two.
+
+    The interface is that of `sens_bridge.franka_bridge.TorqueBridge` for `HardwareLoop`.
+    Services (payload, reset) change the sim from another thread under `lock`; a command
+    steps only the state it was computed for, so one read before a reset never steps the
+    reset sim (the Lockstep rule: a command answers one state).
+    """
+
+    realtime = False  # steps as fast as it is commanded
+    controlling = True  # every step is under the law (its timing counts)
+
+    def __init__(self, run: SimRun):
+        self.run, self.lock = run, threading.Lock()
+        self._generation = 0  # resets so far
+        self._read: tuple[int, int] | None = None  # (generation, stamp) of the last read
+
+    def read(self) -> Reading:
+        with self.lock:
+            state = self.run.state()
+            self._read = (self._generation, state.stamp_ns)
+        return state
+
+    def command(self, data, now_s: float) -> str | None:
+        """One step with the torque for the state read last; the reason when none is taken."""
+        tau, reason = parse_command(data, self.run.sim.robot.nq)
+        if tau is None:
+            return reason
+        with self.lock:
+            if self._read != (self._generation, self.run.steps * STEP_NS):
+                return "command ignored: not for the sim's current state (answered, or reset)"
+            self.run.step(tau)
+        return None
+
+    def reset(self, joints=None) -> None:
+        """SimRun.reset under the lock; a command for a state before it steps nothing."""
+        with self.lock:
+            self.run.reset(joints)
+            self._generation += 1
+
+    def check(self, now_s: float) -> None:
+        """No watchdog: the sim waits for its command."""
+
+    def stop(self) -> None:
+        """Nothing to stop: without commands the sim stands still."""
+
+
 class Realtime:
     """Steps due at wall time t: the sim follows the wall clock at 1 kHz, bounded catch-up."""
 
@@ -132,7 +182,7 @@ class Realtime:
         self._origin_s: float | None = None
         self._origin_steps = 0
 
-    def offered(self, now_s: float) -> State:
+    def offered(self, now_s: float) -> Reading:
         return self.run.state()
 
     def command(self, tau: np.ndarray, stamp_ns: int | None = None) -> bool:

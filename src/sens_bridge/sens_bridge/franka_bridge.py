@@ -31,12 +31,12 @@ import collections
 import json
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
 
-from panda_sim.stepping import parse_command
+from panda_sim.stepping import Reading, parse_command
 from sens_core.dynamics import Dynamics
 from sens_core.payload import COM, MASS, NOMINAL, check_physical, inertia_matrix
 from sens_core.robot import CONTROL_PERIOD_NS, CONTROL_PERIOD_S, Robot
@@ -47,15 +47,6 @@ REFUSAL = (
     "refuses to command the robot. Set enable_torque_control:=true once the workspace is "
     "clear and the user stop is at hand."
 )
-
-
-class Reading(NamedTuple):
-    """One robot state: q (rad), dq (rad/s), measured joint torques (N·m), stamp (ns)."""
-
-    q: np.ndarray
-    dq: np.ndarray
-    tau_measured: np.ndarray
-    stamp_ns: int
 
 
 class BackendUnavailable(RuntimeError):
@@ -131,6 +122,8 @@ class BridgeConfig:
 class TorqueBridge:
     """Full torques in, gravity-excluded torques out; the watchdog. One thread."""
 
+    realtime = True  # the robot keeps its own 1 kHz clock: HardwareLoop tunes for latency
+
     def __init__(
         self, backend: RobotBackend, config: BridgeConfig, dynamics: Dynamics | None = None
     ):
@@ -143,6 +136,11 @@ class TorqueBridge:
         self.q: np.ndarray | None = None  # joints of the latest reading
         self._last_command_s: float | None = None
         self.load = franka_load(config.payload, self.dynamics.robot)
+
+    @property
+    def controlling(self) -> bool:
+        """Under torque control (the loop's timing counts from the first command)."""
+        return self.status == ACTIVE
 
     def start(self) -> FrankaLoad:
         """Connect and announce the load; TorqueControlRefused unless torque control is enabled."""

@@ -4,14 +4,17 @@
         [mode:=lockstep|realtime] [robot_ip:=IP] [enable_torque_control:=true]
         [params_file:=FILE]
 
-Starts sim_node (plant:=sim), or for plant:=real (the arm's backend: panda_py for a Panda,
-fr3 for an FR3) and plant:=fake (its simulated backend) the controller owning the robot
-(split:=true: franka_bridge_node owns it, the controller talks to it over topics), then
-controller_node and planner_node, all with the same parameter file (default: this package's
-config/sensplan.yaml) and robot:= the arm. As with sens-bringup, `robot:=sim|real|fake` is the
-older spelling of plant:= for the Panda, `robot_ip` and
-`enable_torque_control` override the file only when given, and `mode` applies to the sim (a
-robot runs in real time). Unlike sens-bringup, the launch file does not build the arm's
+Starts, as sens-bringup does, the controller owning the plant (the lockstep sim with its
+panda_sim node in the controller's process; for plant:=real the arm's backend: panda_py for
+a Panda, fr3 for an FR3; plant:=fake its simulated backend), or with split:=true (and for a
+realtime sim) the plant's own node (sim_node, franka_bridge_node) and the controller talking
+to it over topics; then planner_node, all with the same parameter file (default: this
+package's config/sensplan.yaml) and robot:= the arm. As with sens-bringup, `robot:=sim|real|
+fake` is the older spelling of plant:= for the Panda, `robot_ip` and `enable_torque_control`
+override the file only when given, and `mode` applies to the sim (a robot runs in real
+time). No `name=`: it would rename every node of a process (`__node:=`), and the hosted sim
+keeps its own; the code's names are the file's sections, and the overrides go to `/**`.
+Unlike sens-bringup, the launch file does not build the arm's
 compiled code first: run `sens-compile --robot ARM` once. In realtime sim mode call
 /panda_sim/reset once the controller runs
 (the arm falls until then); sens-bringup does that itself.
@@ -56,12 +59,11 @@ def nodes(context):
         Node(
             package=package,
             executable=executable,
-            name=name,
             parameters=[params, node_parameters(role, args)],
             output="screen",
         )
-        for role in stack_roles(plant, args.split)
-        for package, executable, name in [NODES[role]]
+        for role in stack_roles(plant, args.split, args.mode)
+        for package, executable, _ in [NODES[role]]
     ]
 
 

@@ -5,15 +5,17 @@
                  [--split] [--priority N] [--no-compile] [--ready-timeout S]
 
 `--robot` is the arm (robot.py's entries; every node gets `robot:=`), `--plant` what moves it:
-the MuJoCo sim (`panda_sim/sim_node`, default without `--robot-ip`), the real arm (the arm's
-backend: panda_py for a Panda, fr3 for an FR3; default with `--robot-ip`) or the simulated
-backend (`fake`). A robot is owned by `sens_controller/controller_node` itself (its
-`hardware` parameter: the 1 kHz loop in one process, no middleware in it); with `--split`,
-by `sens_bridge/franka_bridge_node`, the controller talking to it over topics (the older
-design, kept to compare). The controller driving a robot runs under SCHED_FIFO `--priority`
-(default 50, as ros2_control's) where permitted, a warning where not; the planner and
-compiles run niced (sens_core.environment.batch). The older spelling `--robot
-sim|real|fake` still means `--plant` for the Panda. Then `sens_planner/planner_node`. Each
+the MuJoCo sim (default without `--robot-ip`), the real arm (the arm's backend: panda_py for
+a Panda, fr3 for an FR3; default with `--robot-ip`) or the simulated backend (`fake`). The
+plant is owned by `sens_controller/controller_node` itself (its `hardware` parameter: the
+1 kHz loop in one process, no middleware in it; the lockstep sim's `panda_sim` node lives in
+that process too); with `--split`, by a node of its own (`sens_bridge/franka_bridge_node`,
+`panda_sim/sim_node`), the controller talking to it over topics (the older design, kept to
+compare). A real-time sim always runs as its own node. The controller driving a robot runs
+under SCHED_FIFO `--priority` (default 50, as ros2_control's) where permitted, a warning
+where not; the planner and compiles run niced (sens_core.environment.batch). The older
+spelling `--robot sim|real|fake` still means `--plant` for the Panda. Then
+`sens_planner/planner_node`. Each
 runs as `<prefix>/lib/<package>/<executable> --ros-args --params-file FILE` (where
 `ros2 run` finds them; prefixes from AMENT_PREFIX_PATH, then this Python's), with
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced.
@@ -177,8 +179,10 @@ def node_parameters(role: str, args) -> dict:
     values: dict = {"robot": args.robot}
     if role == "sim":
         values["mode"] = args.mode
-    hosts = role == "bridge" or (role == "controller" and args.plant != "sim" and not args.split)
-    if hosts:
+    hosted = role == "controller" and hosts_plant(args.plant, args.split, args.mode)
+    if hosted and args.plant == "sim":  # its panda_sim node in the controller's process
+        values.update(hardware="sim", mode="lockstep")
+    elif hosted or role == "bridge":
         backend = bridge_backend(args.plant, args.robot)
         values["backend" if role == "bridge" else "hardware"] = backend
         if args.robot_ip:
@@ -200,11 +204,17 @@ def node_overrides(role: str, args) -> list[str]:
     ]
 
 
-def stack_roles(plant: str, split: bool = False) -> tuple[str, ...]:
-    """The roles of the stack for `plant`, the node that owns the robot first: the sim, or
-    the controller itself for a robot (its `hardware`), or with `split` the bridge node that
-    relays the robot's states and commands over topics (the older design)."""
-    if plant != "sim" and not split:
+def hosts_plant(plant: str, split: bool = False, mode: str = "lockstep") -> bool:
+    """Whether the controller owns the plant in its process (its `hardware`): a robot, or
+    the lockstep sim; not with `split`, nor a real-time sim (its own wall-clock node)."""
+    return not split and (plant != "sim" or mode == "lockstep")
+
+
+def stack_roles(plant: str, split: bool = False, mode: str = "lockstep") -> tuple[str, ...]:
+    """The roles of the stack for `plant`, the node that owns the robot first: the
+    controller itself (`hosts_plant`), or the sim node, or with `split` for a robot the
+    bridge node that relays its states and commands over topics (the older design)."""
+    if hosts_plant(plant, split, mode):
         return "controller", "planner"
     return ROBOT_NODE[plant], "controller", "planner"
 
@@ -212,7 +222,7 @@ def stack_roles(plant: str, split: bool = False) -> tuple[str, ...]:
 def stack(args, search: list[Path], roles=None) -> list[Child]:
     """The children to start, robot node first (or those of `roles`, in that order)."""
     children = []
-    for role in stack_roles(args.plant, args.split) if roles is None else roles:
+    for role in stack_roles(args.plant, args.split, args.mode) if roles is None else roles:
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
         argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
@@ -317,8 +327,9 @@ def parse_args(argv=None):
     parser.add_argument(
         "--split",
         action="store_true",
-        help="a robot behind franka_bridge_node, the controller over topics (the older design; "
-        "default: the controller owns the robot)",
+        help="the plant in a node of its own (a robot behind franka_bridge_node, the lockstep "
+        "sim as sim_node), the controller over topics (the older design; default: the "
+        "controller owns the plant)",
     )
     parser.add_argument(
         "--priority",
@@ -341,8 +352,8 @@ def parse_args(argv=None):
     args.plant = args.plant or ("real" if args.robot_ip else "sim")
     if args.plant == "sim":
         args.mode = args.mode or "lockstep"
-        if args.robot_ip or args.enable_torque_control or args.split:
-            parser.error("--robot-ip, --enable-torque-control, --split are for --plant real / fake")
+        if args.robot_ip or args.enable_torque_control:
+            parser.error("--robot-ip and --enable-torque-control are for --plant real / fake")
     else:
         if args.mode == "lockstep":
             parser.error(f"--plant {args.plant} runs in real time: --mode lockstep needs the sim")

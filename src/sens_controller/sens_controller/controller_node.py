@@ -9,10 +9,11 @@ While a trajectory is tracked it also publishes, per state, `~/reference`
 [t, r_e(3), v_e(3)]), t = reference time (s since the first state of the run), base frame,
 m, rad, m/s. The work is done by `execution.TorqueController`.
 
-With the parameter `hardware` (a backend: `fr3`, `panda_py`, `fake`) the node owns the robot
-instead (`hardware.HardwareLoop`, the ros2_control way): its own thread reads the robot,
-runs the law and writes the torque, with no middleware in the loop; it then publishes
-`joint_states` (robot time) and the command on `effort_commands` for everyone else. The load
+With the parameter `hardware` (a backend: `fr3`, `panda_py`, `fake`; or `sim`, the lockstep
+MuJoCo sim with its `panda_sim` node hosted in this process) the node owns the plant instead
+(`hardware.HardwareLoop`, the ros2_control way): its own thread reads the robot, runs the
+law and writes the torque, with no middleware in the loop; it then publishes `joint_states`
+(robot time) and the command on `effort_commands` for everyone else. The load
 announced to the robot (setLoad) is `payload_nominal` at start. A robot error or the
 watchdog (`command_timeout`) stops the robot and ends the node with exit code 1; exit 2 when
 torque control is not enabled or the backend cannot be used.
@@ -58,6 +59,7 @@ from .execution import ControllerConfig, TorqueController
 
 FEEDBACK_PERIOD_S = 0.05  # ~20 Hz
 NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running goal
+SIM = "sim"  # `hardware`: the lockstep MuJoCo sim hosted in this process (panda_sim)
 
 PARAMETERS = {  # name: (default, description)
     "robot": (DEFAULT_ROBOT, f"the arm, fixed at start: one of {list(robot_names())}"),
@@ -77,7 +79,7 @@ PARAMETERS = {  # name: (default, description)
     "start_position_tolerance": (0.01, "largest |r_d(0) - r_e| of a goal's curve at its start, m"),
     "start_orientation_tolerance": (0.05, "largest |phi_d(0) - phi_e| at the start, rad"),
     "max_tracking_error": (0.05, "|r_d - r_e| that aborts a running goal (and refuses a plan), m"),
-    "hardware": ("", 'the robot in this process: "fr3", "panda_py" or "fake"; "": topics'),
+    "hardware": ("", 'the plant in this process: "fr3", "panda_py", "fake", "sim"; "": topics'),
     "robot_ip": ("", "address of the robot's control unit (hardware fr3, panda_py)"),
     "enable_torque_control": (False, "hardware: must be true to command torques"),
     "command_timeout": (DEFAULT_COMMAND_TIMEOUT_S, "hardware: s without a command: robot stopped"),
@@ -134,7 +136,7 @@ class ControllerNode(Node):
         self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", HISTORY_QOS)
         self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", HISTORY_QOS)
         self._ref_msg, self._ee_msg = Float64MultiArray(), Float64MultiArray()
-        self.robot_loop = None
+        self.robot_loop, self.hosted_nodes = None, []
         if self.hardware:
             self.robot_loop = self._host_robot(values)
         else:
@@ -154,16 +156,35 @@ class ControllerNode(Node):
         self.create_timer(FEEDBACK_PERIOD_S, self.on_tick)
 
     def _allowed(self, config: ControllerConfig) -> ControllerConfig:
-        if self.hardware and not config.hold_when_idle:
+        if self.hardware not in ("", SIM) and not config.hold_when_idle:
             raise ValueError("hold_when_idle must stay true with hardware: the arm would fall")
         return config
 
     def _host_robot(self, values: dict):
-        """The robot's backend in this process, connected and its load set (not yet torque
-        controlled: that starts with the loop's first command)."""
-        from sens_bridge.franka_bridge import BridgeConfig, TorqueBridge, make_backend
-
+        """The robot's loop in this process: the lockstep sim (its node beside this one), or
+        a robot's backend, connected and its load set (not yet torque controlled: that
+        starts with the loop's first command)."""
         from .hardware import HardwareLoop
+
+        plant = self._host_sim() if self.hardware == SIM else self._connect(values)
+        self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
+        self._state_msg = JointState(name=self.names)
+        self._out = None  # the law's answer to the latest state, for `_report`
+        return HardwareLoop(
+            plant, self._control, self._report, self._on_fault, self.get_logger().info
+        )
+
+    def _host_sim(self):
+        from panda_sim.sim_node import SimNode
+
+        sim = SimNode(hosted=True)
+        self.hosted_nodes = [sim]
+        if sim.sim.robot.name != self.core.dynamics.robot.name:
+            raise ValueError(f"the sim's arm {sim.sim.robot.name} is not the controller's")
+        return sim.plant
+
+    def _connect(self, values: dict):
+        from sens_bridge.franka_bridge import BridgeConfig, TorqueBridge, make_backend
 
         robot = self.core.dynamics.robot
         backend = make_backend(self.hardware, values["robot_ip"], robot)
@@ -179,12 +200,7 @@ class ControllerNode(Node):
             f"{np.array2string(load.com_flange_m, precision=4)} m (flange) set; torque "
             f"control starts with the first command, watchdog {bridge_config.command_timeout} s"
         )
-        self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
-        self._state_msg = JointState(name=self.names)
-        self._out = None  # the law's answer to the latest state, for `_report`
-        return HardwareLoop(
-            bridge, self._control, self._report, self._on_fault, self.get_logger().info
-        )
+        return bridge
 
     def activate(self) -> None:
         """Start the robot's loop (spinning.spin_node: once the node is built and frozen)."""

@@ -34,8 +34,8 @@ import threading
 import time
 from collections.abc import Callable
 
-from panda_sim.stepping import LoopStats
-from sens_bridge.franka_bridge import ACTIVE, Reading, TorqueBridge, stop_and_report
+from panda_sim.stepping import LoopStats, Reading
+from sens_bridge.franka_bridge import TorqueBridge, stop_and_report
 
 SWITCH_INTERVAL_S = 2e-4
 # A backend whose read returns the latest state at once (panda_py, fake) is polled this often.
@@ -80,13 +80,15 @@ class HardwareLoop:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="hardware_loop")
         self._last_stamp: int | None = None
+        self._answered = False  # the last state read got its torque
         # With SENSPLAN_STALL_TRACE=S (seconds), a cycle longer than S writes every thread's
         # stack to the log (from faulthandler's own C thread: it needs no GIL), so what
         # blocked the loop is seen. Off by default: it costs 50 µs a cycle.
         self._stall_s = stall_trace_s(os.environ.get("SENSPLAN_STALL_TRACE", ""))
 
     def start(self) -> None:
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        if self.bridge.realtime:
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._thread.start()
 
     def stop(self) -> None:
@@ -113,9 +115,12 @@ class HardwareLoop:
         reading = self.bridge.read()  # an FR3's waits for its next 1 ms cycle
         read = time.monotonic()
         reason = None
-        if reading.stamp_ns == self._last_stamp:
+        new = reading.stamp_ns != self._last_stamp
+        if not new and self._answered:
             time.sleep(POLL_S)
         else:
+            # A new state, or one the law has not answered yet: a lockstep sim waits on it
+            # (idle between runs) until a goal starts, as a sim node re-offers its state.
             self._last_stamp = reading.stamp_ns
             tau = self.control(reading)
             now = time.monotonic()
@@ -126,11 +131,14 @@ class HardwareLoop:
                 reason += f" (the robot's read took {(read - asked) * 1e3:.1f} ms, the law "
                 reason += f"{(now - read) * 1e3:.1f} ms)"
             else:
-                sent = tau is not None and self.bridge.command(tau, now) is None
-                if self.bridge.status == ACTIVE:
-                    self.stats.stepped(now, fresh=sent)
-                    self.stats.answered(time.monotonic() - read)
-                self.report(reading, tau if sent else None)
+                self._answered = tau is not None and self.bridge.command(tau, now) is None
+                if new or self._answered:  # the state once as read, again when answered
+                    if self.bridge.controlling:
+                        self.stats.stepped(now, fresh=self._answered)
+                        self.stats.answered(time.monotonic() - read)
+                    self.report(reading, tau if self._answered else None)
+                else:
+                    time.sleep(POLL_S)
         if self._stall_s:
             faulthandler.cancel_dump_traceback_later()
         reason = reason or self.bridge.check(time.monotonic())

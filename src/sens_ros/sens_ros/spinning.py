@@ -48,7 +48,8 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
     A node that declares `thread_priority` > 0 runs under SCHED_FIFO (a warning if denied).
     A node's `activate()`, when it has one, runs once it is built, frozen and prioritised
     (threads it starts inherit the priority); a node whose `exit_code` becomes non-zero ends
-    the spinning (its own thread ended its work).
+    the spinning (its own thread ended its work). Nodes it hosts in its process (its
+    `hosted_nodes`, e.g. a sim whose plant its loop steps) spin on the same executor.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
@@ -67,14 +68,17 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
                 node.get_logger().warning(problem)
         getattr(node, "activate", lambda: None)()
         executor = EventsExecutor()
-        executor.add_node(node)
+        for each in (node, *getattr(node, "hosted_nodes", ())):
+            executor.add_node(each)
         _spin(executor, node, stop)
         _finish(executor, node)
     except ExternalShutdownException:
         pass
     finally:
         if node is not None:
-            node.destroy_node()
+            node.destroy_node()  # first: it stops what uses the nodes it hosts
+            for hosted in getattr(node, "hosted_nodes", ()):
+                hosted.destroy_node()
         rclpy.try_shutdown()
     return getattr(node, "exit_code", 0)
 
