@@ -19,8 +19,8 @@ watchdog (`command_timeout`) stops the robot and ends the node with exit code 1;
 torque control is not enabled or the backend cannot be used.
 
 Executor: rclpy's EventsExecutor on one thread (`sens_ros.spinning`), with the goal
-execution a coroutine that wakes at 20 Hz (feedback, cancel, outcome), so the action server
-never blocks the joint-state callback and no lock is needed. Measured on 2 cores, a
+execution a coroutine that wakes at 100 Hz (cancel, outcome; feedback at 20 Hz), so the
+action server never blocks the joint-state callback and no lock is needed. Measured on 2 cores, a
 MultiThreadedExecutor with separate callback groups ran the lockstep loop at ~340 Hz, the
 SingleThreadedExecutor at ~840 Hz (GIL and wait-set overhead).
 """
@@ -28,6 +28,7 @@ SingleThreadedExecutor at ~840 Hz (GIL and wait-set overhead).
 from __future__ import annotations
 
 import array
+import itertools
 import sys
 import threading
 import time
@@ -57,8 +58,10 @@ from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
 from .execution import ControllerConfig, TorqueController
 
-FEEDBACK_PERIOD_S = 0.05  # ~20 Hz
+TICK_S = 0.01  # running goals wake at 100 Hz: a run's end is answered within 10 ms
+FEEDBACK_EVERY = 5  # ticks between feedback messages: 20 Hz
 NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running goal
+SPIN_PAUSE_S = 0.002  # hardware: between the executor's passes (goal ticks every 10 ms)
 SIM = "sim"  # `hardware`: the lockstep MuJoCo sim hosted in this process (panda_sim)
 
 PARAMETERS = {  # name: (default, description)
@@ -139,6 +142,7 @@ class ControllerNode(Node):
         self.robot_loop, self.hosted_nodes = None, []
         if self.hardware:
             self.robot_loop = self._host_robot(values)
+            self.spin_pause_s = SPIN_PAUSE_S  # the executor serves goals only (spinning.py)
         else:
             self.create_subscription(JointState, "joint_states", self.on_joint_state, LATEST_QOS)
         self.action = ActionServer(
@@ -149,11 +153,11 @@ class ControllerNode(Node):
             goal_callback=self.on_goal,
             cancel_callback=lambda _: CancelResponse.ACCEPT,
         )
-        self.tick = Future()  # completed (and renewed) at 20 Hz: wakes running goals
+        self.tick = Future()  # completed (and renewed) every TICK_S: wakes running goals
         self._checker = ThreadPoolExecutor(1, thread_name_prefix="goal_check")
         self._checked: dict[int, Trajectory] = {}  # id(goal request) -> its checked trajectory
         self._executing = 0  # goals whose execute coroutine runs
-        self.create_timer(FEEDBACK_PERIOD_S, self.on_tick)
+        self.create_timer(TICK_S, self.on_tick)
 
     def _allowed(self, config: ControllerConfig) -> ControllerConfig:
         if self.hardware not in ("", SIM) and not config.hold_when_idle:
@@ -373,7 +377,7 @@ class ControllerNode(Node):
                 "trajectory was planned for the other integral_action setting"
             )
         feedback = ExecuteTrajectory.Feedback()
-        while True:
+        for ticks in itertools.count(1):
             await self.tick
             if run.outcome is not None:
                 break
@@ -385,9 +389,10 @@ class ControllerNode(Node):
                 with self.lock:
                     self.core.abort(f"no joint state for {NO_STATE_TIMEOUT_S} s")
                 break
-            feedback.progress, feedback.time_from_start = run.progress, run.t
-            feedback.tracking_error = run.tracking_error
-            goal_handle.publish_feedback(feedback)
+            if ticks % FEEDBACK_EVERY == 0:
+                feedback.progress, feedback.time_from_start = run.progress, run.t
+                feedback.tracking_error = run.tracking_error
+                goal_handle.publish_feedback(feedback)
         outcome = run.outcome
         result.success, result.message = outcome.success, outcome.message
         dr, dv = outcome.position_error, outcome.velocity_error

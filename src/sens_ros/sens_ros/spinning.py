@@ -100,6 +100,12 @@ def _finish(executor, node: Node) -> None:
 
 def _spin(executor, node: Node, stop: list) -> None:
     next_deadline = getattr(node, "next_deadline", lambda: None)
+    # A node whose 1 kHz loop is a thread of its own sets `spin_pause_s`: its executor only
+    # serves goals, services and timers, and sleeps that long between passes. Without it a
+    # running goal's coroutine makes every spin_once return at once (rclpy's Future.__await__
+    # yields until done, and the executor resumes the task on every pass): a busy thread
+    # taking the GIL from the loop (py-spy: a third of the hosted controller's samples).
+    pause = getattr(node, "spin_pause_s", 0.0)
     spun = True  # events were taken since the last deadline (at least once per deadline,
     # so a node that falls behind still gets its commands, services and shutdown)
     # rclpy.ok() (a lock and a call into C++) took 5 % of the controller's time at one pass
@@ -110,6 +116,8 @@ def _spin(executor, node: Node, stop: list) -> None:
         due = next_deadline()
         if due is None:
             executor.spin_once(timeout_sec=0.05)
+            if pause:
+                time.sleep(pause)
             continue
         wait = due - time.monotonic()
         if wait <= 0 and spun:
