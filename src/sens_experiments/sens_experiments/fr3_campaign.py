@@ -42,6 +42,7 @@ def _controller(host: str, integral: bool, extra_time: float) -> bringup.Child:
     args = Namespace(
         robot=ROBOT,
         plant="real",
+        mode="realtime",
         robot_ip=host,
         enable_torque_control=True,
         split=False,
