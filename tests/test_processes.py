@@ -1,4 +1,5 @@
-"""Worker processes end with their parent: a SIGKILLed planner or campaign leaves none."""
+"""Workers and child processes end with their parent: a SIGKILLed planner or campaign
+leaves none."""
 
 import signal
 import subprocess
@@ -36,12 +37,26 @@ with open_pool(2, None) as pool:
     input()
 """
 
+# A child process (a simulator, a node) started with end_with_parent, its parent SIGKILLed:
+# a campaign that crashed between starting franky-sim and keeping its handle leaked one.
+CHILD_PROCESS = """
+import os, subprocess, sys
+from sens_core.processes import end_with_parent
+parent = os.getpid()
+child = subprocess.Popen(
+    [sys.executable, "-c", "import time; time.sleep(120)"],
+    preexec_fn=lambda: end_with_parent(parent),
+)
+print(child.pid, flush=True)
+input()
+"""
+
 
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize(
     "code",
-    [PLANNER_WORKERS, CAMPAIGN_WORKERS, EARLY_DEATH],
-    ids=["planner", "campaign", "parent dies while they start"],
+    [PLANNER_WORKERS, CAMPAIGN_WORKERS, EARLY_DEATH, CHILD_PROCESS],
+    ids=["planner", "campaign", "parent dies while they start", "a child process"],
 )
 def test_workers_exit_when_their_parent_is_killed(code):
     parent = subprocess.Popen(

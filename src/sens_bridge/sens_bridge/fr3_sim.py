@@ -21,6 +21,7 @@ franky-sim is missing or the address is taken. `start_franky_sim` starts one for
 from __future__ import annotations
 
 import argparse
+import os
 import random
 import signal
 import subprocess
@@ -37,6 +38,7 @@ from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
 from sens_core.environment import child_env, configure, set_realtime_priority
 from sens_core.limits import N_SAMPLES, SEED, Range, argument
 from sens_core.payload import NOMINAL
+from sens_core.processes import end_with_parent
 from sens_core.robot import Robot
 
 HAND_BODY = "robot0_hand"  # franky-sim's name for its first robot's hand (= fr3_hand)
@@ -74,11 +76,18 @@ def payload_body(payload: np.ndarray, robot: Robot) -> ET.Element:
 def start_franky_sim(log_dir: Path, extra=(), tries: int = 10) -> tuple[subprocess.Popen, str]:
     """`sens-fr3-sim [extra]` on a free 127.0.0.N (N >= 20; its ports are fixed, so a taken
     address ends it: another is tried); (process, address) once it serves."""
+    parent = os.getpid()
     for n in random.SystemRandom().sample(range(20, 250), tries):
         host, log_path = f"127.0.0.{n}", log_dir / f"fr3_sim_{n}.log"
         cmd = [sys.executable, "-m", "sens_bridge.fr3_sim", "--hostname", host, *extra]
         with open(log_path, "w") as log:
-            proc = subprocess.Popen(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(
+                cmd,
+                env=child_env(),
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                preexec_fn=lambda: end_with_parent(parent),  # it ends with a crashed campaign
+            )
         deadline = time.monotonic() + 30.0
         while proc.poll() is None and time.monotonic() < deadline:
             if "FR3 at" in log_path.read_text():

@@ -35,7 +35,6 @@ on its own or failed to stop cleanly, or the stack was not ready in time; 2 on b
 from __future__ import annotations
 
 import argparse
-import ctypes
 import os
 import signal
 import subprocess
@@ -46,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sens_core.environment import child_env, configure
+from sens_core.processes import end_with_parent
 
 # role: (package, executable, node name = section of the parameter file)
 NODES = {
@@ -75,14 +75,11 @@ class Child:
         return None if self.process is None else self.process.pid
 
 
-def _child_setup(parent_pid: int, libc) -> None:
+def _child_setup(parent_pid: int) -> None:
     """In the child before exec: own process group (a terminal's Ctrl-C reaches the
     supervisor only, which forwards it once), and SIGTERM if the supervisor dies."""
     os.setpgid(0, 0)
-    if libc is not None:
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    if os.getppid() != parent_pid:  # the supervisor died before prctl
-        os._exit(1)
+    end_with_parent(parent_pid)
 
 
 class Supervisor:
@@ -92,17 +89,13 @@ class Supervisor:
         self.children = children
         self.env = env
         self.stop_timeout = stop_timeout
-        try:
-            self._libc = ctypes.CDLL(None, use_errno=True) if sys.platform == "linux" else None
-        except OSError:
-            self._libc = None
 
     def start(self) -> None:
         parent = os.getpid()
         try:
             for child in self.children:
                 child.process = subprocess.Popen(
-                    child.argv, env=self.env, preexec_fn=lambda: _child_setup(parent, self._libc)
+                    child.argv, env=self.env, preexec_fn=lambda: _child_setup(parent)
                 )
         except BaseException:
             self.stop()

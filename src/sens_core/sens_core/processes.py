@@ -1,4 +1,4 @@
-"""Worker processes that end with their parent.
+"""Worker and child processes that end with their parent.
 
 A spawned pool worker blocks on its task queue; when the parent is killed (SIGKILL, OOM),
 nothing wakes it and it lives on, holding ~250 MB of models. Each worker of the planner and
@@ -7,10 +7,12 @@ of a campaign watches its parent instead and exits as soon as the parent is gone
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import signal
 import subprocess
+import sys
 import threading
 
 
@@ -30,6 +32,21 @@ def exit_with_parent() -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="exit_with_parent", daemon=True).start()
+
+
+# Looked up here, not in the forked child: a dlopen/dlsym after fork() can deadlock on a lock
+# another thread of the parent held.
+_PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
+
+
+def end_with_parent(parent_pid: int | None = None) -> None:
+    """In a child before exec (Popen's preexec_fn): SIGTERM to it when its parent dies
+    (Linux PR_SET_PDEATHSIG), so a simulator or node outlives no crashed supervisor. With
+    `parent_pid`, a parent already gone by then ends the child at once."""
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)
 
 
 def stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:

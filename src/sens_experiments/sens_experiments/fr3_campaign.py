@@ -93,8 +93,9 @@ class Fr3Client(CampaignClient):
         # Fixed point: argparse takes "-1e-07" for an option, "-0.0000001" for a number.
         values = [f"{v:.20f}" for v in np.asarray(payload, float)]
         sim, host = start_franky_sim(self.log_dir, ["--payload", *values])
+        self.plant = [sim, None]  # stopped by close() whatever fails from here on
         controller = bringup.Supervisor([_controller(host, *self._case)], child_env())
-        self.plant = [sim, controller]
+        self.plant[1] = controller
         controller.start()
         self.commands, deadline = 0, time.monotonic() + self.ready_timeout
         while self.commands < READY_COMMANDS or not self.action.server_is_ready():
@@ -124,6 +125,7 @@ class Fr3Client(CampaignClient):
 
         if self.plant:
             sim, controller = self.plant
-            controller.stop()
+            if controller is not None:
+                controller.stop()
             stop(sim, 10.0)
             self.plant = []
