@@ -53,7 +53,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from sens_bridge.fr3_sim import start_franky_sim  # noqa: E402
-from sens_bridge.franka_bridge import BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
+from sens_bridge.franka_bridge import STOPPED, BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
 from sens_core.dynamics import Dynamics  # noqa: E402
 from sens_core.robot import Robot  # noqa: E402
 from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
@@ -390,6 +390,30 @@ def test_fr3_backend_sends_one_command_per_cycle(monkeypatch):
     assert writes[2][1] == [0.0] * 7 and not writes[2][2]
     assert writes[3][1] == [0.0] * 7 and writes[3][2]
     assert backend.late == 1 and backend.cycles == 3
+
+
+def test_fr3_backend_stops_without_waiting_after_a_loop_error(monkeypatch):
+    """libfranka's loop raised (a reflex, the link): it has ended, and stopping must not read
+    again. A read then waits for a cycle that never comes, GIL held: the node hung."""
+    log = _stand_in_pylibfranka(monkeypatch)
+    backend = FR3Backend("127.0.0.20")
+    bridge = TorqueBridge(backend, BridgeConfig(enable_torque_control=True), Dynamics(Robot("fr3")))
+    bridge.start()
+    bridge.read()
+    bridge.command(np.ones(7), 0.0)
+    bridge.read()
+    bridge.command(np.ones(7), 0.001)
+
+    def broken():
+        log.append(("readOnce",))
+        raise RuntimeError("libfranka: communication_constraints_violation")
+
+    backend._control.readOnce = broken
+    with pytest.raises(RuntimeError, match="communication"):
+        bridge.read()
+    before = len(log)
+    bridge.stop()
+    assert log[before:] == [] and bridge.status == STOPPED
 
 
 # ---- the robot travels with the trajectory -------------------------------------------------------

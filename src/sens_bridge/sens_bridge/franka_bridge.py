@@ -420,6 +420,7 @@ class FR3Backend:
         self._robot = self._control = None
         self._tau = np.zeros(7)
         self._cycle_open = False  # a state was read under torque control, its command not sent
+        self._broken = False  # the control loop raised: libfranka has ended it
         self.cycles = self.late = 0
 
     def connect(self) -> None:
@@ -447,7 +448,7 @@ class FR3Backend:
 
     def start_torque_control(self) -> None:
         self._control = self._robot.start_torque_control()
-        self._cycle_open = False  # libfranka's loop reads first
+        self._cycle_open = self._broken = False  # libfranka's loop reads first
 
     def send_torque(self, tau) -> None:
         self._tau = np.asarray(tau, dtype=float)
@@ -457,7 +458,11 @@ class FR3Backend:
     def _write(self, tau, finished: bool = False) -> None:
         command = self._franka.Torques(tau.tolist())
         command.motion_finished = finished
-        self._control.writeOnce(command)
+        try:
+            self._control.writeOnce(command)
+        except Exception:
+            self._broken = True
+            raise
         self._cycle_open = False
 
     def read_state(self) -> Reading:
@@ -467,19 +472,26 @@ class FR3Backend:
             if self._cycle_open:  # no command came for the last state: hold the last one
                 self.late += 1
                 self._write(self._tau)
-            state, _ = self._control.readOnce()
+            try:
+                state, _ = self._control.readOnce()
+            except Exception:
+                self._broken = True  # libfranka ended the loop (and stopped the robot)
+                raise
             self._cycle_open = True
             self.cycles += 1
         stamp_ns = round(state.time.to_sec() * 1e3) * 1_000_000  # robot time, 1 ms resolution
         return Reading(np.array(state.q), np.array(state.dq), np.array(state.tau_J), stamp_ns)
 
     def stop(self) -> None:
-        """Zero torque with motion_finished: libfranka ends the loop, the robot holds itself."""
+        """Zero torque with motion_finished: libfranka ends the loop, the robot holds itself.
+        After an error of the loop there is nothing to end: a read then waits for a cycle
+        that never comes (it hung a bring-up, GIL held, until SIGKILL)."""
         if self._control is not None:
             try:
-                if not self._cycle_open:
-                    self._control.readOnce()
-                self._write(np.zeros(7), finished=True)
+                if not self._broken:
+                    if not self._cycle_open:
+                        self._control.readOnce()
+                    self._write(np.zeros(7), finished=True)
             finally:
                 self._control = None
 

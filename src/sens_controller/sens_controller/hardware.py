@@ -148,6 +148,7 @@ class HardwareLoop:
     def _fail(self, reason: str) -> None:
         if self.fault is None:
             self.fault = reason
+            self.log(f"stopping the robot: {reason}")  # said first: a stop can hang
             self._stop_robot()
             self.on_fault(reason)
 
