@@ -30,7 +30,7 @@ from rcl_interfaces.srv import GetParameters, ListParameters  # noqa: E402
 from ros_harness import Client, claim_domains, node_env  # noqa: E402
 
 from sens_bringup import bringup  # noqa: E402
-from sens_core.environment import child_env  # noqa: E402
+from sens_core.environment import BATCH_NICE, child_env  # noqa: E402
 from sens_core.processes import alive  # noqa: E402
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
 
@@ -261,6 +261,10 @@ def test_command_lines_of_the_real_robot():
     assert split[1].argv[4:] == ["-p", "robot:=panda", *("-p", "thread_priority:=50")]
     normal = bringup.stack(bringup.parse_args([*argv, "--priority", "0"]), bringup.prefixes())
     assert "thread_priority:=50" not in normal[0].argv
+    # Beside a robot the planner is batch work (nice 10); beside the sim it is not.
+    assert [c.nice for c in children] == [0, BATCH_NICE]
+    sim = bringup.stack(bringup.parse_args([]), bringup.prefixes())
+    assert [c.nice for c in sim] == [0, 0]
 
 
 def test_command_lines_of_an_fr3():

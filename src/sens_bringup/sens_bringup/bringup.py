@@ -13,7 +13,8 @@ that process too); with `--split`, by a node of its own (`sens_bridge/franka_bri
 `panda_sim/sim_node`), the controller talking to it over topics (the older design, kept to
 compare). A real-time sim always runs as its own node. The controller driving a robot runs
 under SCHED_FIFO `--priority` (default 50, as ros2_control's) where permitted, a warning
-where not; the planner and compiles run niced (sens_core.environment.batch). The older
+where not; beside a robot the planner runs at nice 10, compiles always do
+(sens_core.environment.batch). The older
 spelling `--robot sim|real|fake` still means `--plant` for the Panda. Then
 `sens_planner/planner_node`. Each
 runs as `<prefix>/lib/<package>/<executable> --ros-args --params-file FILE` (where
@@ -44,7 +45,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sens_core.environment import child_env, configure
+from sens_core.environment import BATCH_NICE, child_env, configure
 from sens_core.processes import end_with_parent
 
 # role: (package, executable, node name = section of the parameter file)
@@ -68,6 +69,7 @@ PARAMS_IN_SOURCE = Path(__file__).resolve().parents[1] / "config" / "sensplan.ya
 class Child:
     name: str
     argv: list[str]
+    nice: int = 0  # added to the child's niceness before exec
     process: subprocess.Popen | None = field(default=None, repr=False)
 
     @property
@@ -75,11 +77,13 @@ class Child:
         return None if self.process is None else self.process.pid
 
 
-def _child_setup(parent_pid: int) -> None:
+def _child_setup(parent_pid: int, nice: int) -> None:
     """In the child before exec: own process group (a terminal's Ctrl-C reaches the
-    supervisor only, which forwards it once), and SIGTERM if the supervisor dies."""
+    supervisor only, which forwards it once), SIGTERM if the supervisor dies, its nice."""
     os.setpgid(0, 0)
     end_with_parent(parent_pid)
+    if nice:
+        os.nice(nice)
 
 
 class Supervisor:
@@ -95,7 +99,9 @@ class Supervisor:
         try:
             for child in self.children:
                 child.process = subprocess.Popen(
-                    child.argv, env=self.env, preexec_fn=lambda: _child_setup(parent)
+                    child.argv,
+                    env=self.env,
+                    preexec_fn=lambda nice=child.nice: _child_setup(parent, nice),
                 )
         except BaseException:
             self.stop()
@@ -219,7 +225,9 @@ def stack(args, search: list[Path], roles=None) -> list[Child]:
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
         argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
-        children.append(Child(name, argv + node_overrides(role, args)))
+        # Beside a robot's 1 kHz loop the planner is batch work (environment.batch).
+        nice = BATCH_NICE if role == "planner" and args.plant != "sim" else 0
+        children.append(Child(name, argv + node_overrides(role, args), nice))
     return children
 
 

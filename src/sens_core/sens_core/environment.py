@@ -16,9 +16,11 @@ here get `child_env()`, and the Makefile exports the same.
   machine, so the limit stays. numpy has loaded OpenBLAS by the time `main()` runs, so
   `configure()` limits the loaded BLAS libraries with threadpoolctl, and sets
   `OPENBLAS_NUM_THREADS=1` (unless set) for the processes this one spawns.
-* Batch work yields to real-time loops: planning (the planner node and its workers,
-  `sens-plan`) and compiling (`sens-compile`) run at nice BATCH_NICE (`batch()`), so on a
-  PC that also holds an arm at 1 kHz they take the cores the loop leaves. Alone on the
+* Batch work yields to real-time loops: planning (`sens-plan`, and the planner node when
+  sens-bringup starts it beside a robot) and compiling (`sens-compile`) run at nice
+  BATCH_NICE (`batch()`), so on a PC that also holds an arm at 1 kHz they take the cores the
+  loop leaves. Not the planner node otherwise: beside two CPU hogs at nice 0 a niced node
+  took over 30 s to offer its service (its tests waited 20-30 s). Alone on the
   machine they run as fast as before. Measured against franky-sim on 2 cores, the arm held
   30 s while `sens-plan` planned an OPT beside it: the loop's p99 period 6.4 ms at nice 0,
   3.8 ms at nice 10 (docs/real-robot.md has the rest).

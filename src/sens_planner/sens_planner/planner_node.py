@@ -22,7 +22,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from sens_core.control_law import NULL_SPACE_DAMPING, Gains
-from sens_core.environment import batch, configure
+from sens_core.environment import configure
 from sens_core.limits import TIME_BUDGET_S
 from sens_core.payload import UncertainPayload
 from sens_core.robot import DEFAULT_ROBOT, shared_robot
@@ -180,7 +180,6 @@ def main(args=None):
     """Spin until SIGINT/SIGTERM; then a running solve stops at its next iteration and is
     still answered (at most SHUTDOWN_ANSWER_S) before the node goes."""
     configure()  # the process's environment first (sens_core.environment)
-    batch()  # planning yields to a 1 kHz loop on the same PC (its workers inherit it)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
