@@ -156,7 +156,9 @@ def test_fr3_in_the_controller_runs_refuses_a_panda_trajectory_and_ends_with_its
             assert result["success"] and result["status"] == "succeeded"
             # franky-sim's joint friction (~1 N·m) holds the arm off the target: mm, not µm
             assert 1e-5 < result["position_error_norm"] < 0.01
-            client.spin_for(1.0)  # the states published while sens-execute ran
+            # The states published while sens-execute ran (1.5 s of robot time: > 1000), as
+            # fast as this process takes them: a loaded machine only delays them.
+            client.spin_until(lambda: len(client.states) > 1000, 30.0, "the run's states")
             stamps = np.array([s[0] for s in client.states])
             # Robot time in 1 ms steps; a cycle the loop missed on this shared machine is a
             # 2 ms step (the run's own stale_timeout, 20 ms, bounds the gaps it accepts).
@@ -218,7 +220,8 @@ def test_fr3_behind_the_bridge_runs_and_the_bridge_stops_it_when_its_controller_
                 here = _current_joints(client)
                 handle = client.send(trajectory_to_msg(_min_snap(fr3, (0, 0, 0.03), 5.0, here)))
                 assert handle.accepted
-                client.spin_until(lambda: len(client.states) > 300, 30.0, "the run to go on")
+                n = len(client.states)  # 300 states of the run itself (not of the hold before)
+                client.spin_until(lambda: len(client.states) > n + 300, 30.0, "the run to go on")
                 ctl.kill()
                 killed = time.monotonic()
                 bridge.wait(timeout=10)
