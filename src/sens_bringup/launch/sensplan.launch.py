@@ -28,8 +28,7 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from sens_bringup.bringup import NODES, node_parameters, stack_roles
-from sens_core.environment import BATCH_NICE
+from sens_bringup.bringup import NODES, node_nice, node_parameters, stack_roles
 from sens_core.robot import DEFAULT_ROBOT, robot_names
 
 PLANTS = ["sim", "real", "fake"]
@@ -61,8 +60,7 @@ def nodes(context):
             package=package,
             executable=executable,
             parameters=[params, node_parameters(role, args)],
-            # beside a robot's 1 kHz loop the planner is batch work, as sens-bringup runs it
-            prefix=f"nice -n {BATCH_NICE}" if role == "planner" and plant != "sim" else None,
+            prefix=f"nice -n {nice}" if (nice := node_nice(role, plant)) else None,
             output="screen",
         )
         for role in stack_roles(plant, args.split, args.mode)

@@ -193,6 +193,12 @@ def node_parameters(role: str, args) -> dict:
     return values
 
 
+def node_nice(role: str, plant: str) -> int:
+    """The niceness a node starts with: beside a robot's 1 kHz loop the planner is batch
+    work (environment.batch); everything else, and the planner beside the sim, 0."""
+    return BATCH_NICE if role == "planner" and plant != "sim" else 0
+
+
 def node_overrides(role: str, args) -> list[str]:
     """node_parameters as `-p name:=value` arguments."""
     text = {True: "true", False: "false"}
@@ -225,9 +231,7 @@ def stack(args, search: list[Path], roles=None) -> list[Child]:
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
         argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
-        # Beside a robot's 1 kHz loop the planner is batch work (environment.batch).
-        nice = BATCH_NICE if role == "planner" and args.plant != "sim" else 0
-        children.append(Child(name, argv + node_overrides(role, args), nice))
+        children.append(Child(name, argv + node_overrides(role, args), node_nice(role, args.plant)))
     return children
 
 
