@@ -29,7 +29,10 @@ TIERS = {
             "test_bridge.py::test_node_*",
         ],
     ),
-    "fr3": ("the FR3 over libfranka against franky-sim, in real time", ["test_fr3.py::*"]),
+    "fr3": (
+        "1 kHz of wall time, run alone: the FR3 against franky-sim, a robot in the controller",
+        ["test_fr3.py::*", "test_bridge.py::test_realtime_*"],
+    ),
     "ray": ("starts a local Ray instance", ["test_executors.py::*"]),
     "colcon": ("builds the workspace with colcon", ["test_colcon.py::*"]),
     "slow": (

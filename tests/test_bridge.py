@@ -469,3 +469,71 @@ def test_node_with_controller_holds_then_watchdog_stops(dynamics, log_dir):
     assert np.abs(effort[-1] - g).max() < 1e-2  # the joints carry the arm's weight
     assert code == 1
     assert "no valid torque command" in (log_dir / "franka_bridge_node.log").read_text()
+
+
+# A reader whose participant announces this lease: Fast DDS's writers keep its unacknowledged
+# samples until the lease ends, then drop them all at once (qos.py REALTIME_HISTORY_QOS).
+SHORT_LEASE_XML = """<?xml version="1.0" encoding="UTF-8"?>
+<profiles xmlns="http://www.eprosima.com">
+  <participant profile_name="short_lease" is_default_profile="true">
+    <rtps><builtin><discovery_config>
+      <leaseDuration><sec>6</sec></leaseDuration>
+      <leaseAnnouncement><sec>1</sec></leaseAnnouncement>
+    </discovery_config></builtin></rtps>
+  </participant>
+</profiles>
+"""
+READER = """
+import rclpy, sys, time
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from sens_ros.qos import HISTORY_QOS
+rclpy.init()
+node = rclpy.create_node("reader_to_be_killed")
+got = []
+node.create_subscription(JointState, "joint_states", got.append, HISTORY_QOS)
+node.create_subscription(Float64MultiArray, "effort_commands", got.append, HISTORY_QOS)
+while len(got) < 200:
+    rclpy.spin_once(node, timeout_sec=1.0)
+print("reading", flush=True)
+time.sleep(600)
+"""
+
+
+@pytest.mark.timeout(90)
+def test_realtime_a_reader_killed_mid_stream_does_not_stop_the_arm(log_dir):
+    """The robot in the controller's process (the fake, at 1 kHz of wall time, the shipped
+    50 ms watchdog) holds the arm while a recorder-like reader of its topics is SIGKILLed.
+    When that reader's lease ends, the writers drop what it never acknowledged, inside the
+    loop's publish: with a 10,000-sample history that blocked the loop for hundreds of ms and
+    the watchdog stopped the arm. It must keep holding."""
+    domain = _DOMAINS[0]
+    args = ["--params-file", str(PARAMS), "-p", "hardware:=fake"]
+    args += ["-p", "enable_torque_control:=true"]
+    profile = log_dir / "short_lease.xml"
+    profile.write_text(SHORT_LEASE_XML)
+    with processes(domain, log_dir, ("sens_controller.controller_node", args)) as (ctl,):
+        client = Client(domain)
+        try:
+            client.spin_until(lambda: len(client.commands) > 5, DISCOVERY_S, "the hold")
+            env = node_env(domain) | {"FASTDDS_DEFAULT_PROFILES_FILE": str(profile)}
+            reader = subprocess.Popen(
+                [sys.executable, "-c", READER], env=env, stdout=subprocess.PIPE, text=True
+            )
+            try:
+                assert reader.stdout.readline().strip() == "reading"
+            finally:
+                reader.kill()
+                reader.wait()
+            # The lease (6 s) ends, and the writers drop the dead reader: the arm is held on.
+            n0 = len(client.states)
+            held = lambda: ctl.poll() is not None or len(client.states) - n0 >= 9000  # noqa: E731
+            client.spin_until(held, 60.0, "9 s held")
+            assert ctl.poll() is None, "the controller stopped"
+            ctl.send_signal(signal.SIGINT)
+            ctl.wait(timeout=10)
+        finally:
+            client.close()
+    log = (log_dir / "controller_node.log").read_text()
+    assert "no valid torque command" not in log and "stopping the robot" not in log
+    assert ctl.returncode == 0

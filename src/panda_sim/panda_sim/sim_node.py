@@ -34,7 +34,7 @@ from sens_core.payload import NOMINAL
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_msgs.srv import SetPayload
 from sens_ros.messages import effort_command_stamp, joint_state
-from sens_ros.qos import HISTORY_QOS, LATEST_QOS
+from sens_ros.qos import HISTORY_QOS, LATEST_QOS, REALTIME_HISTORY_QOS
 from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, answer, spin_node
 
 from .mujoco_model import PandaSim
@@ -93,7 +93,8 @@ class SimNode(Node):
             return
         self.names = list(self.sim.robot.joint_names)
         self._state_msg = JointState(name=self.names)
-        self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
+        qos = REALTIME_HISTORY_QOS if mode == "realtime" else HISTORY_QOS  # qos.py: why
+        self.state_pub = self.create_publisher(JointState, "joint_states", qos)
         self.clock_pub = (
             self.create_publisher(Clock, "/clock", LATEST_QOS) if publish_clock else None
         )

@@ -36,7 +36,7 @@ from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_ros.messages import effort_command_stamp, joint_state
-from sens_ros.qos import HISTORY_QOS, LATEST_QOS
+from sens_ros.qos import LATEST_QOS, REALTIME_HISTORY_QOS
 
 from .franka_bridge import (
     ACTIVE,
@@ -92,7 +92,7 @@ class FrankaBridgeNode(Node):
         self.answered = False  # the latest state's command came
         self.cycle_s, self._new_state_s = POLL_PERIOD_S, None  # robot cycle, averaged (wall)
         self.stats = LoopStats()  # of the states published under torque control
-        self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
+        self.state_pub = self.create_publisher(JointState, "joint_states", REALTIME_HISTORY_QOS)
         self._state_msg = JointState(name=self.names)
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, LATEST_QOS)
 

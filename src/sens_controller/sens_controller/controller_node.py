@@ -53,7 +53,7 @@ from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
 from sens_ros.messages import effort_command, joint_state, trajectory_from_msg
-from sens_ros.qos import HISTORY_QOS, LATEST_QOS
+from sens_ros.qos import HISTORY_QOS, LATEST_QOS, REALTIME_HISTORY_QOS
 from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
 from .execution import ControllerConfig, TorqueController
@@ -135,9 +135,11 @@ class ControllerNode(Node):
         self.last_state_wall = time.monotonic()
         self.exit_code = 0
         self.fault: str | None = None  # why the robot stopped (hardware): nothing runs again
-        self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", HISTORY_QOS)
-        self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", HISTORY_QOS)
-        self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", HISTORY_QOS)
+        # A robot's loop runs on wall time: a shorter history bounds what a dead reader costs it.
+        qos = HISTORY_QOS if self.hardware in ("", SIM) else REALTIME_HISTORY_QOS
+        self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", qos)
+        self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", qos)
+        self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", qos)
         self._ref_msg, self._ee_msg = Float64MultiArray(), Float64MultiArray()
         self.robot_loop, self.hosted_nodes = None, []
         if self.hardware:
@@ -171,7 +173,7 @@ class ControllerNode(Node):
         from .hardware import HardwareLoop
 
         plant = self._host_sim() if self.hardware == SIM else self._connect(values)
-        self.state_pub = self.create_publisher(JointState, "joint_states", HISTORY_QOS)
+        self.state_pub = self.create_publisher(JointState, "joint_states", self.cmd_pub.qos_profile)
         self._state_msg = JointState(name=self.names)
         self._out = None  # the law's answer to the latest state, for `_report`
         return HardwareLoop(
