@@ -45,6 +45,7 @@ TIERS = {
             "test_planner.py::test_local_opt_lowers_its_objective_within_the_limits[worst-case]",
             "test_planner.py::test_cli_*", "test_scene.py::test_bags_without_the_scene_*",
             "test_imports.py::test_importing_every_module_*",
+            "test_identification.py::test_sens_identify_*",
         ],
     ),
 }  # fmt: skip

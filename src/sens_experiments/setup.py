@@ -20,6 +20,7 @@ setup(
             "sens-campaign = sens_experiments.campaign:main",
             "sens-tubes = sens_experiments.tubes:main",
             "sens-render = sens_experiments.render:main",
+            "sens-identify = sens_experiments.identify:main",
         ],
     },
 )

@@ -65,6 +65,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from sens_core.robot import DEFAULT_ROBOT, description_with_meshes, shared_robot
 
+from .messages import effort_command, effort_command_stamp
 from .scene import PLAN_MARKERS_TOPIC, TF_PERIOD_NS, TfTree
 
 CHUNK_SIZE = 128 * 1024  # bytes, about 0.3 s of a 1 kHz run: what a crash can lose
@@ -493,8 +494,9 @@ def write_run(
             state.effort = effort[min(k, len(effort) - 1)].tolist()
             state.header.stamp.sec, state.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
             bag.write("/joint_states", state, stamp)
+            if k < len(tau):  # stamped with its state, as the controller sends it
+                bag.write("/effort_commands", effort_command(tau[k], stamp), stamp)
             for topic, rows in (
-                ("/effort_commands", tau),
                 ("/sens_controller/reference", reference),
                 ("/sens_controller/ee_state", ee_state),
             ):
@@ -585,9 +587,18 @@ def _joint_state_columns(msgs) -> dict:
     return columns
 
 
+def _array_columns(msgs) -> dict:
+    """The values, and the stamp a command carries of the state it answers (-1: none)."""
+    stamps = [effort_command_stamp(m) for m in msgs]
+    return {
+        "data": _stack([m.data for m in msgs]),
+        "stamp_ns": np.array([-1 if s is None else s for s in stamps], np.int64),
+    }
+
+
 COLUMNS = {  # schema name -> decoded messages -> arrays (other types: the decoded messages)
     "sensor_msgs/msg/JointState": _joint_state_columns,
-    "std_msgs/msg/Float64MultiArray": lambda msgs: {"data": _stack([m.data for m in msgs])},
+    "std_msgs/msg/Float64MultiArray": _array_columns,
 }
 
 
@@ -599,8 +610,9 @@ def read_run(path, topics=None, every: int = 1) -> dict:
 
     topics[name]: "type", "log_time_ns", "publish_time_ns" (n,), and for JointState
     "stamp_ns", "names", "position", "velocity", "effort" (n, nq); for Float64MultiArray
-    "data" (n, k); other types "messages" (decoded). Decoded with mcap-ros2-support from the
-    schema texts; a file cut short reads up to its last whole chunk (complete False).
+    "data" (n, k) and "stamp_ns" (n,: a command's state, -1 for none); other types
+    "messages" (decoded). Decoded with mcap-ros2-support from the schema texts; a file cut
+    short reads up to its last whole chunk (complete False).
     """
     bag = load_bag(path)
     by_channel: dict[int, list[Message]] = {}

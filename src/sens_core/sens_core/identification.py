@@ -1,0 +1,274 @@
+"""The payload from recorded runs: its 10 inertial parameters by least squares, physically
+consistent, with a covariance that allows for correlated residuals.
+
+The plant applies the full torque u the controller sent (gravity included) to the arm and
+its payload, so for every robot state
+
+    u - τ_arm(q, q̇, q̈) = J_p(q)ᵀ Y_p(q, q̇, q̈) π
+
+τ_arm: the bare arm's inverse dynamics (Pinocchio's RNEA of the robot description);
+Y_p: the body regressor of the payload frame (`frameBodyRegressor`, LOCAL), J_p: its
+Jacobian (LOCAL); π: the payload's dynamic parameters about the payload frame's origin in
+Pinocchio's order [m, m·c, Ixx, Ixy, Iyy, Ixz, Iyz, Izz]. q̈ is the difference of the next
+velocity and this one over the step: the simulator's semi-implicit Euler step makes that
+the acceleration u produced. Each state that has its command and a next state 1 ms on gives
+nq rows.
+
+The estimate is weighted least squares (each joint's rows by the spread of its residual).
+When that π is not a physical body, the fit is redone over the log-Cholesky parameters of
+the pseudo-inertia (Rucker & Wensing 2022; `pinocchio.LogCholeskyParameters`), where every
+value is one. The covariance is the least-squares sandwich with each joint's residual
+variance scaled by the residual's correlation time (`correlation_factor`): the residual of a
+plant with friction or delays the model lacks is correlated over many samples, and the
+textbook σ²(YᵀY)⁻¹ would claim far more than the data says.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import least_squares
+
+from .payload import N_PARAMS, NOMINAL, PARAM_NAMES, physical_violation, to_inertia
+from .robot import CONTROL_PERIOD_NS, Robot
+
+MIN_ROWS_PER_PARAM = 50  # fewer states than 50 per parameter: too short to say anything
+CLIPPED_SHARE = 0.05  # more of the commands than this at a torque limit: the data is clipped
+POOR_RELATIVE_STD = 0.5  # a direction known worse than half its own scale is "poorly excited"
+
+
+class IdentificationError(ValueError):
+    """Data that cannot identify a payload (too little, unmatched, not finite)."""
+
+
+def dynamic_parameters(p) -> np.ndarray:
+    """π (Pinocchio's order, about the payload frame origin) of payload p (payload layout)."""
+    return to_inertia(p).toDynamicParameters()
+
+
+def payload_from_dynamic(pi) -> np.ndarray:
+    """The payload layout [m, c, I about the CoM] of dynamic parameters π."""
+    inertia = pin.Inertia.FromDynamicParameters(np.asarray(pi, dtype=float))
+    i = inertia.inertia
+    c = inertia.lever
+    return np.array(
+        [inertia.mass, *c, i[0, 0], i[0, 1], i[0, 2], i[1, 1], i[1, 2], i[2, 2]], dtype=float
+    )
+
+
+def _payload_jacobian(pi: np.ndarray) -> np.ndarray:
+    """∂p/∂π at π (central differences of a smooth map: mass > 0)."""
+    jac = np.empty((N_PARAMS, N_PARAMS))
+    for k in range(N_PARAMS):
+        h = 1e-7 * max(1.0, abs(pi[k]))
+        up, down = pi.copy(), pi.copy()
+        up[k] += h
+        down[k] -= h
+        jac[:, k] = (payload_from_dynamic(up) - payload_from_dynamic(down)) / (2 * h)
+    return jac
+
+
+@dataclass(frozen=True)
+class RunData:
+    """One run's states and the commands that answered them (robot time, 1 ms apart)."""
+
+    stamp_ns: np.ndarray  # (n,)
+    q: np.ndarray  # (n, nq)
+    v: np.ndarray  # (n, nq)
+    u: np.ndarray  # (n, nq): the full torque sent for each state (NaN: none)
+
+
+def _payload_frame(robot: Robot, model: pin.Model, placement: pin.SE3 | None) -> int:
+    """The payload frame's id in `model` (a frame added at `placement` in the EE frame)."""
+    if placement is None:
+        return robot.ee_frame_id
+    ee = model.frames[robot.ee_frame_id]
+    name = "sensplan_payload"
+    if model.existFrame(name):
+        return model.getFrameId(name)
+    return model.addFrame(
+        pin.Frame(name, ee.parentJoint, ee.placement * placement, pin.FrameType.OP_FRAME)
+    )
+
+
+def rows(robot: Robot, run: RunData, placement: pin.SE3 | None = None):
+    """The run's regression rows: Y (k·nq, 10), y = u - τ_arm (k·nq,), and the states used."""
+    stamps = np.asarray(run.stamp_ns, dtype=np.int64)
+    step = np.diff(stamps)
+    dt = CONTROL_PERIOD_NS * 1e-9
+    use = np.flatnonzero((step == CONTROL_PERIOD_NS) & np.all(np.isfinite(run.u[:-1]), axis=1))
+    model = robot.model.copy()
+    data = model.createData()
+    frame = _payload_frame(robot, model, placement)
+    nq = robot.nq
+    Y = np.empty((len(use) * nq, N_PARAMS))
+    y = np.empty(len(use) * nq)
+    for row, k in enumerate(use):
+        q, v = run.q[k], run.v[k]
+        a = (run.v[k + 1] - v) / dt
+        tau_arm = pin.rnea(model, data, q, v, a)
+        Yp = pin.frameBodyRegressor(model, data, frame)
+        J = pin.computeFrameJacobian(model, data, q, frame, pin.LOCAL)
+        Y[row * nq : (row + 1) * nq] = J.T @ Yp
+        y[row * nq : (row + 1) * nq] = run.u[k] - tau_arm
+    return Y, y, use
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """An identified payload: the values, their spread, and what the data could not say."""
+
+    payload: np.ndarray  # (10,), payload layout
+    std: np.ndarray  # (10,)
+    covariance: np.ndarray  # (10, 10), payload layout
+    dynamic: np.ndarray  # π (10,), Pinocchio's order about the payload frame origin
+    residual_rms: np.ndarray  # (nq,) N·m, per joint
+    states: int  # robot states used
+    consistent_by_constraint: bool  # least squares gave a non-physical body: the fit is on
+    # the log-Cholesky parameters
+    poorly_excited: list[str] = field(default_factory=list)  # directions, named
+    warnings: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {
+            "payload": self.payload.tolist(),
+            "std": self.std.tolist(),
+            "names": list(PARAM_NAMES),
+            "residual_rms": self.residual_rms.tolist(),
+            "states": self.states,
+            "consistent_by_constraint": self.consistent_by_constraint,
+            "poorly_excited": list(self.poorly_excited),
+            "warnings": list(self.warnings),
+        }
+
+
+def correlation_factor(r: np.ndarray) -> float:
+    """1 + 2 Σ ρ_l of a residual series over its initial positive lags (Geyer's initial
+    positive sequence): how many samples count as one. 1 for white noise."""
+    r = r - r.mean()
+    n = len(r)
+    spectrum = np.fft.rfft(r, 2 * n)
+    acov = np.fft.irfft(spectrum * np.conj(spectrum))[: n // 2] / n
+    if acov[0] <= 0:
+        return 1.0
+    rho = acov / acov[0]
+    m = len(rho) // 2
+    pairs = rho[0 : 2 * m : 2] + rho[1 : 2 * m : 2]  # Γ_k = ρ_2k + ρ_2k+1 > 0, then noise
+    stop = np.flatnonzero(pairs <= 0)
+    return float(max(1.0, -1 + 2 * pairs[: stop[0] if len(stop) else m].sum()))
+
+
+def _covariance(X: np.ndarray, residual: np.ndarray, nq: int) -> np.ndarray:
+    """Cov π: the least-squares sandwich with each joint's residual variance scaled by its
+    correlation factor (the regressor varies slowly against the residual's correlation)."""
+    bread = np.linalg.pinv(X.T @ X)
+    r = residual.reshape(-1, nq)
+    meat = np.zeros((X.shape[1], X.shape[1]))
+    for j in range(nq):
+        Xj = X[j::nq]
+        meat += correlation_factor(r[:, j]) * np.mean(r[:, j] ** 2) * (Xj.T @ Xj)
+    dof = len(residual) / max(len(residual) - X.shape[1], 1)
+    return dof * bread @ meat @ bread
+
+
+def _directions(info: np.ndarray, scale: np.ndarray) -> list[str]:
+    """Directions of the scaled parameters whose std exceeds POOR_RELATIVE_STD, named by their
+    largest components ("0.71 rcx + 0.70 m")."""
+    S = np.diag(scale)
+    values, vectors = np.linalg.eigh(S @ info @ S)
+    poor = []
+    for value, vector in zip(values, vectors.T, strict=True):
+        std = 1 / np.sqrt(value) if value > 0 else np.inf
+        if std <= POOR_RELATIVE_STD:
+            continue
+        order = np.argsort(-np.abs(vector))[:3]
+        terms = [f"{vector[i]:+.2f} {PARAM_NAMES[i]}" for i in order if abs(vector[i]) > 0.2]
+        poor.append(" ".join(terms) + f" (std {std:.2g} of its scale)")
+    return poor
+
+
+def identify(
+    robot: Robot,
+    runs: list[RunData],
+    scale: np.ndarray,
+    placement: pin.SE3 | None = None,
+) -> Estimate:
+    """The payload the runs were made with. `scale` (10,): each parameter's natural size
+    (the uncertainty's half-widths), to name what the data leaves poorly known."""
+    nq = robot.nq
+    parts = [rows(robot, run, placement) for run in runs]
+    Y = np.vstack([p[0] for p in parts])
+    y = np.concatenate([p[1] for p in parts])
+    states = sum(len(p[2]) for p in parts)
+    if states < MIN_ROWS_PER_PARAM * N_PARAMS:
+        raise IdentificationError(
+            f"{states} usable states (a command and the next state 1 ms on): too short to "
+            f"identify 10 parameters; record at least {MIN_ROWS_PER_PARAM * N_PARAMS}"
+        )
+    if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(y))):
+        raise IdentificationError("the runs hold non-finite joint states or commands")
+    warnings = []
+    u = np.vstack([run.u[p[2]] for run, p in zip(runs, parts, strict=True)])
+    clipped = np.mean(np.any(np.abs(u) >= robot.tau_max * (1 - 1e-6), axis=1))
+    if clipped > CLIPPED_SHARE:
+        warnings.append(f"{100 * clipped:.0f} % of the commands are at a torque limit")
+
+    # Weighted least squares: each joint's rows by the spread of its ordinary residual.
+    pi_ols = np.linalg.lstsq(Y, y, rcond=None)[0]
+    sigma = np.sqrt(np.mean((y - Y @ pi_ols).reshape(-1, nq) ** 2, axis=0))
+    sigma = np.maximum(sigma, 1e-12 + 1e-9 * np.sqrt(np.mean(y**2)))  # exact data: equal
+    w = np.tile(sigma.mean() / sigma, states)  # relative: the scale is the covariance's
+    X, z = Y * w[:, None], y * w
+    pi = np.linalg.lstsq(X, z, rcond=None)[0]
+    constrained = physical_violation(payload_from_dynamic(pi)) is not None if pi[0] > 0 else True
+    if constrained:
+        pi = _consistent_fit(X, z, pi)
+    residual = z - X @ pi
+
+    cov_pi = _covariance(X, residual, nq)
+    payload = payload_from_dynamic(pi)
+    J = _payload_jacobian(pi)
+    cov = J @ cov_pi @ J.T
+    info_p = np.linalg.pinv(cov)
+    rms = np.sqrt(np.mean((y - Y @ pi).reshape(-1, nq) ** 2, axis=0))
+    return Estimate(
+        payload=payload,
+        std=np.sqrt(np.clip(np.diag(cov), 0, None)),
+        covariance=cov,
+        dynamic=pi,
+        residual_rms=rms,
+        states=states,
+        consistent_by_constraint=constrained,
+        poorly_excited=_directions(info_p, np.asarray(scale, dtype=float)),
+        warnings=warnings,
+    )
+
+
+def _consistent_fit(X: np.ndarray, z: np.ndarray, pi_ols: np.ndarray) -> np.ndarray:
+    """The least-squares π among physical bodies, over log-Cholesky parameters η (Levenberg-
+    Marquardt), from two starts: the physical body nearest to the unconstrained estimate, and
+    the nominal payload. The better end wins (the problem is not convex in η)."""
+
+    def pi_of(eta):
+        return pin.LogCholeskyParameters(eta).toDynamicParameters()
+
+    def jac_of(eta):
+        return pin.LogCholeskyParameters(eta).calculateJacobian()
+
+    ends = []
+    for start in (pi_ols, dynamic_parameters(NOMINAL)):
+        size = np.abs(dynamic_parameters(NOMINAL)) + 1e-6  # π's entries differ by 1e4
+        near = least_squares(
+            lambda e, s=start, k=size: (pi_of(e) - s) / k,
+            np.zeros(N_PARAMS),
+            jac=lambda e, k=size: jac_of(e) / k[:, None],
+            method="lm",
+        )
+        ends.append(
+            least_squares(
+                lambda e: X @ pi_of(e) - z, near.x, jac=lambda e: X @ jac_of(e), method="lm"
+            )
+        )
+    return pi_of(min(ends, key=lambda fit: fit.cost).x)

@@ -1,0 +1,135 @@
+"""sens-identify: the payload a robot carried, from recorded runs (sens_core.identification).
+
+    sens-identify BAG... [--robot ARM] [--json] [--out FILE]
+
+Each bag is one run of one payload, on any plant (whatever recorded /joint_states and the
+/effort_commands that answered them: the MuJoCo sim, franky-sim, a real arm). Prints the
+estimate and its standard deviations, the directions the data left poorly known, and what
+makes the data weak (too short, clipped); `--json` prints one object instead (`payload` and
+`std` in the payload layout). `--out` writes a payload file (YAML): the nominal, its standard
+deviations and covariance, the robot, and the bags it came from. Nothing is written when the
+data is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from sens_core.environment import configure
+from sens_core.identification import IdentificationError, RunData, identify
+from sens_core.payload import NOMINAL, PARAM_NAMES, default_delta
+from sens_core.robot import DEFAULT_ROBOT, Robot
+from sens_ros.recording import BagError, read_run
+
+STATES, COMMANDS = "/joint_states", "/effort_commands"
+# A bag's `payload` metadata is the truth of a simulated draw: bags of one identification
+# must agree on it (to this, relative).
+SAME_PAYLOAD_REL = 1e-9
+
+
+def load_run(path: Path) -> tuple[RunData, dict]:
+    """The states of a bag, each with the command that answered it (NaN where none did)."""
+    run = read_run(path, topics=[STATES, COMMANDS])
+    topics = run["topics"]
+    if STATES not in topics:
+        raise BagError(f"{path}: no {STATES}")
+    if COMMANDS not in topics or not len(topics[COMMANDS]["stamp_ns"]):
+        raise BagError(f"{path}: no {COMMANDS}: the torques the robot got are needed")
+    states, commands = topics[STATES], topics[COMMANDS]
+    q, v = (np.asarray(states[k], dtype=float) for k in ("position", "velocity"))
+    if q.ndim != 2 or v.shape != q.shape:
+        raise BagError(f"{path}: joint states of different sizes")
+    u = np.full_like(q, np.nan)
+    row = {int(s): i for i, s in enumerate(states["stamp_ns"])}
+    data = commands["data"]
+    if not isinstance(data, np.ndarray) or data.shape[1:] != q.shape[1:]:
+        raise BagError(f"{path}: commands of another size than the joint states")
+    for stamp, tau in zip(commands["stamp_ns"], data, strict=True):
+        if int(stamp) in row:
+            u[row[int(stamp)]] = tau
+    if np.all(np.isnan(u)):
+        raise BagError(
+            f"{path}: no command carries the stamp of a recorded state (a recording from "
+            "before commands were stamped cannot be matched to its states)"
+        )
+    for name, values in (("joint states", np.hstack([q, v])), ("commands", data)):
+        if not np.all(np.isfinite(values)):
+            raise BagError(f"{path}: non-finite values in its {name}")
+    return RunData(np.asarray(states["stamp_ns"]), q, v, u), run["metadata"]
+
+
+def _one_robot(paths, metadata: list[dict], robot: str | None) -> str:
+    arms = {m.get("robot", DEFAULT_ROBOT) for m in metadata}
+    if len(arms) > 1:
+        raise ValueError(f"the bags are of different robots: {sorted(arms)}")
+    recorded = arms.pop()
+    if robot is not None and robot != recorded:
+        raise ValueError(f"--robot {robot}, but the bags were recorded on {recorded}")
+    payloads = [np.array(m["payload"].split(), float) for m in metadata if "payload" in m]
+    for path, p in zip(paths, payloads, strict=False):
+        if not np.allclose(p, payloads[0], rtol=SAME_PAYLOAD_REL, atol=0):
+            raise ValueError(f"{path} was recorded with another payload than {paths[0]}")
+    return recorded
+
+
+def _report(estimate, robot: str, files) -> str:
+    lines = [f"payload of {len(files)} run(s) on {robot}, {estimate.states} states:"]
+    for name, value, std in zip(PARAM_NAMES, estimate.payload, estimate.std, strict=True):
+        lines.append(f"  {name:4s} {value:+.6g} ± {std:.2g}")
+    rms = " ".join(f"{r:.3g}" for r in estimate.residual_rms)
+    lines.append(f"residual per joint (N·m, rms): {rms}")
+    if estimate.consistent_by_constraint:
+        lines.append("least squares gave a non-physical body: fitted among physical ones")
+    for direction in estimate.poorly_excited:
+        lines.append(f"poorly excited: {direction}")
+    for warning in estimate.warnings:
+        lines.append(f"warning: {warning}")
+    return "\n".join(lines)
+
+
+def payload_file(estimate, robot: str, files) -> dict:
+    """What --out writes: the payload file (YAML)."""
+    return {
+        "robot": robot,
+        "payload": {n: float(v) for n, v in zip(PARAM_NAMES, estimate.payload, strict=True)},
+        "std": {n: float(v) for n, v in zip(PARAM_NAMES, estimate.std, strict=True)},
+        "covariance": estimate.covariance.tolist(),
+        "identified_from": [str(f) for f in files],
+    }
+
+
+def main(argv=None) -> int:
+    configure()
+    parser = argparse.ArgumentParser(prog="sens-identify", description=__doc__.splitlines()[0])
+    parser.add_argument("bags", nargs="+", type=Path, help="MCAP files, or folders of them")
+    parser.add_argument("--robot", help="the arm the bags must be of (default: theirs)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--out", type=Path, help="write the payload file (YAML) here")
+    args = parser.parse_args(argv)
+    files = sorted(f for b in args.bags for f in (b.glob("*.mcap") if b.is_dir() else [b]))
+    try:
+        if not files:
+            raise ValueError("no .mcap files given")
+        loaded = [load_run(f) for f in files]
+        robot = _one_robot(files, [m for _, m in loaded], args.robot)
+        estimate = identify(Robot(robot), [r for r, _ in loaded], default_delta(NOMINAL))
+    except (BagError, IdentificationError, ValueError, KeyError, OSError) as err:
+        print(f"sens-identify: error: {err}", file=sys.stderr)
+        return 2
+    if args.out:
+        args.out.write_text(yaml.safe_dump(payload_file(estimate, robot, files), sort_keys=False))
+    if args.json:
+        print(json.dumps({"robot": robot, **estimate.as_dict()}))
+    else:
+        print(_report(estimate, robot, files))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,185 @@
+"""Payload identification (sens_core.identification, sens-identify).
+
+The regressor against Pinocchio's inverse dynamics of the arm with the payload attached;
+recovery of the campaign's true payload from its recorded MuJoCo runs (the plant has the
+model's dynamics: exact); a physically consistent result from data no physical body made;
+a covariance that covers the truth under noise correlated in time; and every refusal.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import yaml
+
+from sens_core.identification import (
+    IdentificationError,
+    RunData,
+    correlation_factor,
+    dynamic_parameters,
+    identify,
+    payload_from_dynamic,
+    rows,
+)
+from sens_core.payload import NOMINAL, UncertainPayload, default_delta, physical_violation
+from sens_core.robot import Robot
+from sens_experiments.campaign import build_parser, run_campaign
+from sens_experiments.identify import main as identify_main
+from sens_ros.recording import run_metadata, write_run
+
+SCALE = default_delta(NOMINAL)
+
+
+def _random_run(robot: Robot, rng, n: int) -> RunData:
+    """States 1 ms apart with smooth, exciting joint motion (sums of sines); u is NaN."""
+    t = np.arange(n) * 1e-3
+    freq = rng.uniform(0.5, 2.0, (1, robot.nq))
+    amp = rng.uniform(0.2, 0.5, (1, robot.nq))
+    q = robot.ready_joints + amp * np.sin(2 * np.pi * freq * t[:, None])
+    v = amp * 2 * np.pi * freq * np.cos(2 * np.pi * freq * t[:, None])
+    return RunData(np.round(t * 1e9).astype(np.int64), q, v, np.full_like(q, np.nan))
+
+
+def _with_torques(robot: Robot, run: RunData, p, noise=None) -> RunData:
+    """The run with u of the arm carrying payload p (Pinocchio's RNEA of the model with it)."""
+    model = robot.model_with_payload(p)
+    data = model.createData()
+    u = np.full_like(run.q, np.nan)
+    for k in range(len(run.q) - 1):
+        a = (run.v[k + 1] - run.v[k]) / 1e-3
+        u[k] = pin.rnea(model, data, run.q[k], run.v[k], a)
+    if noise is not None:
+        u[:-1] += noise
+    return RunData(run.stamp_ns, run.q, run.v, u)
+
+
+def test_the_rows_are_the_inverse_dynamics_of_the_arm_with_the_payload(rng):
+    """u - τ_arm = Y π(p) to rounding, for payloads across the ellipsoid (independent
+    reference: Pinocchio's RNEA of the model with the payload added to its last link)."""
+    robot = Robot()
+    run = _random_run(robot, rng, 60)
+    for p in UncertainPayload().sample(5, rng):
+        Y, y, used = rows(robot, _with_torques(robot, run, p))
+        assert len(used) == 59
+        assert np.abs(Y @ dynamic_parameters(p) - y).max() < 1e-9
+        assert np.allclose(payload_from_dynamic(dynamic_parameters(p)), p, rtol=0, atol=1e-12)
+
+
+def test_a_body_no_physical_payload_can_be_is_fitted_among_physical_ones(rng):
+    """Torques of a 'payload' whose inertia breaks the triangle inequality: least squares
+    alone returns it; the estimate is the nearest physical fit instead, and says so."""
+    robot = Robot()
+    bad = NOMINAL.copy()
+    bad[9] = 1e-4  # Izz far below |Ixx - Iyy|: no body has it
+    assert physical_violation(bad) is not None
+    run = _with_torques(robot, _random_run(robot, rng, 1500), bad)
+    estimate = identify(robot, [run], SCALE)
+    assert estimate.consistent_by_constraint
+    assert physical_violation(estimate.payload) is None
+    assert abs(estimate.payload[0] - bad[0]) < 1e-3 * bad[0]  # the mass is still the data's
+
+
+def _moving_average(rng, n: int, window: int, columns: int, std: float) -> np.ndarray:
+    """Noise correlated over `window` samples (a flat moving average of white noise)."""
+    white = rng.normal(0, std, (n + window - 1, columns))
+    kernel = np.ones(window) / np.sqrt(window)
+    return np.stack([np.convolve(white[:, j], kernel, "valid") for j in range(columns)], 1)
+
+
+def test_the_correlation_factor_counts_the_samples_that_make_one(rng):
+    """White noise: 1; a 20-sample moving average: its long-run variance is 20 times its
+    variance, so 20 samples count as one."""
+    assert correlation_factor(rng.normal(size=20_000)) < 1.2
+    assert correlation_factor(_moving_average(rng, 20_000, 20, 1, 1.0)[:, 0]) == pytest.approx(
+        20, rel=0.25
+    )
+
+
+def test_the_covariance_covers_the_truth_under_noise_correlated_in_time(rng):
+    """Torque noise correlated over 20 ms (as friction and delays make it): the truth lies
+    inside the estimate's 95 % ellipsoid in at least 17 of 20 draws."""
+    from scipy.stats import chi2
+
+    robot = Robot()
+    base = _random_run(robot, rng, 1500)
+    inside = 0
+    for p in UncertainPayload().sample(20, rng):
+        noise = _moving_average(rng, len(base.q) - 1, 20, robot.nq, 0.05)
+        estimate = identify(robot, [_with_torques(robot, base, p, noise)], SCALE)
+        error = estimate.payload - p
+        inside += error @ np.linalg.solve(estimate.covariance, error) <= chi2.ppf(0.95, 10)
+    assert inside >= 17, inside
+
+
+@pytest.fixture(scope="module")
+def campaign_bags(tmp_path_factory):
+    """Two recorded INIT runs of the MuJoCo campaign (two payloads of the ellipsoid)."""
+    out = tmp_path_factory.mktemp("identify")
+    argv = ["--cases", "init", "--runs", "2", "--workers", "1", "--out", str(out)]
+    run_campaign(build_parser().parse_args(argv), log=lambda *a: None)
+    return sorted((out / "init").glob("*.mcap"))
+
+
+def test_sens_identify_recovers_the_campaigns_payload_and_writes_the_file(
+    campaign_bags, tmp_path, capsys
+):
+    """On the lockstep MuJoCo plant (the model's own dynamics) one run gives the draw's
+    payload to 1e-6, with a spread 1e4 times below the paper's box; the file holds what
+    --json printed."""
+    from sens_ros.recording import read_run
+
+    bag = campaign_bags[0]
+    truth = np.array(read_run(bag, topics=[])["metadata"]["payload"].split(), float)
+    out = tmp_path / "box.yaml"
+    assert identify_main([str(bag), "--json", "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["robot"] == "panda" and printed["poorly_excited"] == []
+    assert np.allclose(printed["payload"], truth, rtol=1e-6, atol=1e-9)
+    assert max(np.array(printed["std"]) / SCALE) < 1e-4  # against the paper's half-widths
+    written = yaml.safe_load(out.read_text())
+    assert list(written["payload"].values()) == pytest.approx(printed["payload"], rel=1e-12)
+    assert written["robot"] == "panda" and len(written["covariance"]) == 10
+    assert identify_main([str(bag)]) == 0
+    assert "payload of 1 run(s) on panda" in capsys.readouterr().out
+
+
+def _bag(tmp_path, name, n, robot="panda", tau=True, nan=False, payload=NOMINAL):
+    rng = np.random.default_rng(1)
+    arm = Robot(robot)
+    t = np.arange(n) * 1e-3
+    q = arm.ready_joints + 0.01 * rng.normal(size=(n, arm.nq))
+    v = rng.normal(size=(n, arm.nq))
+    if nan:
+        v[n // 2, 3] = np.nan
+    torques = rng.normal(size=(n - 1, arm.nq)) if tau else np.zeros((0, arm.nq))
+    metadata = run_metadata("init", [0.4, 0.3, 0.3], 2.2, payload, robot=robot)
+    return write_run(tmp_path / name, t, q, v, torques, None, None, metadata)
+
+
+@pytest.mark.parametrize(
+    "bags, reason",
+    [
+        ([("a.mcap", {}), ("b.mcap", {"robot": "fr3"})], "different robots"),
+        ([("a.mcap", {}), ("b.mcap", {"payload": 1.1 * NOMINAL})], "another payload"),
+        ([("a.mcap", {"tau": False})], "no /effort_commands"),
+        ([("a.mcap", {"n": 100})], "too short"),
+        ([("a.mcap", {"nan": True})], "non-finite"),
+    ],
+)
+def test_bad_input_is_refused_with_its_reason_and_nothing_written(tmp_path, capsys, bags, reason):
+    paths = [_bag(tmp_path, name, **({"n": 1000} | kw)) for name, kw in bags]
+    out = tmp_path / "box.yaml"
+    assert identify_main([*map(str, paths), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sens-identify: error:") and reason in err, err
+    assert not out.exists()
+
+
+def test_a_run_too_short_to_identify_is_refused(rng):
+    robot = Robot()
+    run = _with_torques(robot, _random_run(robot, rng, 200), NOMINAL)
+    with pytest.raises(IdentificationError, match="too short"):
+        identify(robot, [run], SCALE)
