@@ -1,17 +1,16 @@
 """What a reader that dies costs a 1 kHz publisher, by the writers' history depth.
 
     .venv/bin/python bench/dds_reader_bench.py [--depths 10000 2000 1000] [--seconds 40]
-        [--reader killed stopped short] [--transports shm udp] [--out FILE]
+        [--reader killed stopped short] [--out FILE]
 
 A publisher process sends four topics at 1 kHz (as a robot's controller does: joint states,
-commands, reference, EE state), reliable, with the given history depth, over Fast DDS's
-default transports (`shm`: shared memory and UDP) or UDP only (`udp`:
-FASTDDS_BUILTIN_TRANSPORTS=UDPv4, what a robot's owner gets: sens_core.environment). After
-8 s a reader of all four (the recorder's QoS) starts; 5 s later it is SIGKILLed (`killed`) or
-SIGSTOPped (`stopped`: suspended, as with Ctrl-Z). Fast DDS keeps what the reader never
-acknowledged until its lease ends (20 s), then drops it. `short`: instead, from 5 s on, 20
-processes one after another each subscribe to one topic, take 5 messages and exit (as the
-bring-up bench reads the joints). The publisher measures each cycle's four publishes.
+commands, reference, EE state), reliable, with the given history depth. After 8 s a reader of
+all four (the recorder's QoS) starts; 5 s later it is SIGKILLed (`killed`) or SIGSTOPped
+(`stopped`: suspended, as with Ctrl-Z). Fast DDS keeps what the reader never acknowledged until
+its lease ends (20 s), then drops it. `short`: instead, from 5 s on, 20 processes one after
+another each subscribe to one topic, take 5 messages and exit (as the bring-up bench reads
+the joints; Fast DDS 2.14 can then wait 333 ms opening a shared-memory port,
+eProsima/Fast-DDS#6535). The publisher measures each cycle's four publishes.
 Wall time, this machine: the figures are medians of nothing; compare rows of one run. Writes
 bench/results/dds_reader.json (or --out) and prints a table; nothing is asserted.
 """
@@ -77,15 +76,15 @@ while len(got) < 5:
 SHORT_READERS, SHORT_FROM_S, SHORT_EVERY_S = 20, 5.0, 2.0
 
 
-def one(depth: int, reader: str, transports: str, seconds: float, env: dict) -> dict:
-    udp = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"} if transports == "udp" else {}
+def one(depth: int, reader: str, seconds: float, env: dict) -> dict:
     pub = subprocess.Popen(
         [sys.executable, "-c", PUBLISHER, str(depth), str(seconds)],
-        env=env | udp,
+        env=env,
         stdout=subprocess.PIPE,
         text=True,
     )
-    if reader == "short":
+    sub = None
+    if reader == "short":  # the publisher must outlive them: --seconds 100
         time.sleep(SHORT_FROM_S)
         for _ in range(SHORT_READERS):
             subprocess.run([sys.executable, "-c", SHORT_READER], env=env, timeout=60)
@@ -98,7 +97,7 @@ def one(depth: int, reader: str, transports: str, seconds: float, env: dict) -> 
         sub.send_signal(signal.SIGKILL if reader == "killed" else signal.SIGSTOP)
         ended = READER_AT_S + READER_FOR_S
     out, _ = pub.communicate(timeout=seconds + 120)
-    if reader != "short":
+    if sub is not None:
         sub.kill()
         sub.wait()
     cycles = json.loads(out)
@@ -107,7 +106,6 @@ def one(depth: int, reader: str, transports: str, seconds: float, env: dict) -> 
     return {
         "depth": depth,
         "reader": reader,
-        "transports": transports,
         "worst_ms_before_reader": max(before),
         "worst_ms_after": after[0],
         "next_worst_ms_after": after[1:4],
@@ -124,7 +122,6 @@ def main() -> int:
     parser.add_argument(
         "--reader", nargs="+", default=["killed"], choices=["killed", "stopped", "short"]
     )
-    parser.add_argument("--transports", nargs="+", default=["shm"], choices=["shm", "udp"])
     parser.add_argument("--seconds", type=float, default=40.0, help="per row (the lease: 20 s)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -136,18 +133,16 @@ def main() -> int:
     )
     rows = []
     for reader in args.reader:
-        for transports in args.transports:
-            for depth in args.depths:
-                rows.append(one(depth, reader, transports, args.seconds, env))
-                r = rows[-1]
-                print(
-                    f"{reader:8s} {transports} depth {depth:6d}: worst cycle "
-                    f"{r['worst_ms_after']:7.1f} ms "
-                    f"(before the reader {r['worst_ms_before_reader']:.1f}); cycles > 2 ms "
-                    f"{r['over_2ms']}, > 10 ms {r['over_10ms']}, > 50 ms {r['over_50ms']} "
-                    f"of {r['cycles_after']}",
-                    flush=True,
-                )
+        for depth in args.depths:
+            rows.append(one(depth, reader, args.seconds, env))
+            r = rows[-1]
+            print(
+                f"{reader:8s} depth {depth:6d}: worst cycle {r['worst_ms_after']:7.1f} ms "
+                f"(before the reader {r['worst_ms_before_reader']:.1f}); cycles > 2 ms "
+                f"{r['over_2ms']}, > 10 ms {r['over_10ms']}, > 50 ms {r['over_50ms']} "
+                f"of {r['cycles_after']}",
+                flush=True,
+            )
     args.out.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "rows": rows}, indent=1))
     return 0
 

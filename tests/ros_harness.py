@@ -73,9 +73,8 @@ def node_env(domain: int) -> dict:
 
 
 @contextmanager
-def processes(domain: int, log_dir: Path, *modules: tuple[str, list[str]], env=None):
-    """Start `python -m module args` for each (`env` over the domain's environment); always
-    stop them (SIGINT, then SIGKILL)."""
+def processes(domain: int, log_dir: Path, *modules: tuple[str, list[str]]):
+    """Start `python -m module args` for each; always stop them (SIGINT, then SIGKILL)."""
     procs, logs = [], []
     try:
         for module, args in modules:
@@ -83,9 +82,7 @@ def processes(domain: int, log_dir: Path, *modules: tuple[str, list[str]], env=N
             logs.append(log)
             cmd = [sys.executable, "-m", module, "--ros-args", *args]
             procs.append(
-                subprocess.Popen(
-                    cmd, env=node_env(domain) | (env or {}), stdout=log, stderr=subprocess.STDOUT
-                )
+                subprocess.Popen(cmd, env=node_env(domain), stdout=log, stderr=subprocess.STDOUT)
             )
         yield procs
     finally:

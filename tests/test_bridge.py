@@ -41,7 +41,6 @@ from sens_bridge.franka_bridge import (  # noqa: E402
     franka_load,
     make_backend,
 )
-from sens_core.environment import REALTIME_DDS  # noqa: E402
 from sens_core.payload import NOMINAL, UncertainPayload  # noqa: E402
 from sens_core.robot import READY_JOINTS, Robot  # noqa: E402
 
@@ -513,8 +512,7 @@ def test_realtime_a_reader_killed_mid_stream_does_not_stop_the_arm(log_dir):
     args += ["-p", "enable_torque_control:=true"]
     profile = log_dir / "short_lease.xml"
     profile.write_text(SHORT_LEASE_XML)
-    controller = ("sens_controller.controller_node", args)
-    with processes(domain, log_dir, controller, env=REALTIME_DDS) as (ctl,):
+    with processes(domain, log_dir, ("sens_controller.controller_node", args)) as (ctl,):
         client = Client(domain)
         try:
             client.spin_until(lambda: len(client.commands) > 5, DISCOVERY_S, "the hold")

@@ -30,7 +30,7 @@ from rcl_interfaces.srv import GetParameters, ListParameters  # noqa: E402
 from ros_harness import Client, claim_domains, node_env  # noqa: E402
 
 from sens_bringup import bringup  # noqa: E402
-from sens_core.environment import BATCH_NICE, REALTIME_DDS, child_env  # noqa: E402
+from sens_core.environment import BATCH_NICE, child_env  # noqa: E402
 from sens_core.processes import alive  # noqa: E402
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
 
@@ -195,11 +195,7 @@ def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
                 "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); time.sleep(60)"
             ),
         ),
-        bringup.Child(  # its env over the supervisor's: the exit code it names
-            "failing",
-            _python("import os, sys, time; time.sleep(0.5); sys.exit(int(os.environ['CODE']))"),
-            env={"CODE": "3"},
-        ),
+        bringup.Child("failing", _python("import time, sys; time.sleep(0.5); sys.exit(3)")),
     ]
     # 5 s: on a loaded machine a child took over 1 s to die of its SIGINT
     supervisor = bringup.Supervisor(children, child_env(), stop_timeout=5.0)
@@ -269,17 +265,6 @@ def test_command_lines_of_the_real_robot():
     assert [c.nice for c in children] == [0, BATCH_NICE]
     sim = bringup.stack(bringup.parse_args([]), bringup.prefixes())
     assert [c.nice for c in sim] == [0, 0]
-    # The node that owns a loop of wall time talks DDS over UDP only; no other node does,
-    # nor the lockstep sim's controller (it waits for nobody's clock).
-    assert [c.env for c in children] == [REALTIME_DDS, {}]
-    assert [c.env for c in split] == [REALTIME_DDS, {}, {}]
-    assert [c.env for c in sim] == [{}, {}]
-    own = bringup.stack(bringup.parse_args(["--mode", "realtime"]), bringup.prefixes())
-    assert [c.name for c in own][0] == "panda_sim" and [c.env for c in own] == [
-        REALTIME_DDS,
-        {},
-        {},
-    ]
 
 
 def test_command_lines_of_an_fr3():

@@ -55,7 +55,6 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from sens_bridge.fr3_sim import start_franky_sim  # noqa: E402
 from sens_bridge.franka_bridge import STOPPED, BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
 from sens_core.dynamics import Dynamics  # noqa: E402
-from sens_core.environment import REALTIME_DDS  # noqa: E402
 from sens_core.robot import Robot  # noqa: E402
 from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 from sens_ros.messages import trajectory_to_msg  # noqa: E402
@@ -145,10 +144,7 @@ def test_fr3_in_the_controller_runs_refuses_a_panda_trajectory_and_ends_with_its
     traj.save(log_dir / "fr3.traj.json")
     panda_traj.save(log_dir / "panda.traj.json")
     with processes(
-        domain,
-        log_dir,
-        ("sens_controller.controller_node", _controller_args(host)),
-        env=REALTIME_DDS,  # as sens-bringup starts the robot's owner
+        domain, log_dir, ("sens_controller.controller_node", _controller_args(host))
     ) as (ctl,):
         client = Client(domain, record_commands=False)
         try:
@@ -216,7 +212,6 @@ def test_fr3_behind_the_bridge_runs_and_the_bridge_stops_it_when_its_controller_
             tmp_path,
             ("sens_bridge.franka_bridge_node", _bridge_args(host)),
             ("sens_controller.controller_node", controller),
-            env=REALTIME_DDS,
         ) as (bridge, ctl):
             client = Client(domain, record_commands=False)
             try:
@@ -241,10 +236,7 @@ def test_fr3_behind_the_bridge_runs_and_the_bridge_stops_it_when_its_controller_
         assert loop["steps"] > 300 and loop["period_p50_ms"] < 20 * SLOWDOWN
 
         with processes(
-            domain,
-            tmp_path,
-            ("sens_bridge.franka_bridge_node", _bridge_args(host)),
-            env=REALTIME_DDS,
+            domain, tmp_path, ("sens_bridge.franka_bridge_node", _bridge_args(host))
         ) as (bridge,):
             client = Client(domain, record_commands=False)
             try:

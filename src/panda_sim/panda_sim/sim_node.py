@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from sens_core.environment import configure, realtime_dds_problem
+from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_msgs.srv import SetPayload
@@ -104,8 +104,6 @@ class SimNode(Node):
         self.stepper, self.stats = MODES[mode](self.run), LoopStats()
         if mode == "lockstep":
             self.create_timer(REOFFER_CHECK_S, self.reoffer)
-        elif problem := realtime_dds_problem():
-            self.get_logger().warn(problem)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
         self.offer()

@@ -32,7 +32,7 @@ from std_msgs.msg import Float64MultiArray
 
 from panda_sim.stepping import LoopStats
 from sens_core.dynamics import Dynamics
-from sens_core.environment import configure, realtime_dds_problem
+from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_ros.messages import effort_command_stamp, joint_state
@@ -83,8 +83,6 @@ class FrankaBridgeNode(Node):
         self.fault: str | None = None
         self.names = list(self.bridge.dynamics.robot.joint_names)
         load = self.bridge.start()  # TorqueControlRefused / BackendUnavailable
-        if problem := realtime_dds_problem():
-            self.get_logger().warn(problem)
         self.get_logger().info(
             f"robot {robot.name}, backend {values['backend']}: load {load.mass:.3f} kg at "
             f"{np.array2string(load.com_flange_m, precision=4)} m (flange) set; torque "

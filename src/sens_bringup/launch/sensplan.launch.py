@@ -28,7 +28,7 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from sens_bringup.bringup import NODES, node_env, node_nice, node_parameters, stack_roles
+from sens_bringup.bringup import NODES, node_nice, node_parameters, stack_roles
 from sens_core.robot import DEFAULT_ROBOT, robot_names
 
 PLANTS = ["sim", "real", "fake"]
@@ -61,7 +61,6 @@ def nodes(context):
             executable=executable,
             parameters=[params, node_parameters(role, args)],
             prefix=f"nice -n {nice}" if (nice := node_nice(role, plant)) else None,
-            additional_env=node_env(role, plant, args.split, args.mode) or None,
             output="screen",
         )
         for role in stack_roles(plant, args.split, args.mode)

@@ -45,7 +45,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sens_core.environment import BATCH_NICE, REALTIME_DDS, child_env, configure
+from sens_core.environment import BATCH_NICE, child_env, configure
 from sens_core.processes import end_with_parent
 
 # role: (package, executable, node name = section of the parameter file)
@@ -70,7 +70,6 @@ class Child:
     name: str
     argv: list[str]
     nice: int = 0  # added to the child's niceness before exec
-    env: dict[str, str] = field(default_factory=dict)  # over the supervisor's environment
     process: subprocess.Popen | None = field(default=None, repr=False)
 
     @property
@@ -99,12 +98,9 @@ class Supervisor:
         parent = os.getpid()
         try:
             for child in self.children:
-                env = self.env
-                if child.env:
-                    env = {**(os.environ if env is None else env), **child.env}
                 child.process = subprocess.Popen(
                     child.argv,
-                    env=env,
+                    env=self.env,
                     preexec_fn=lambda nice=child.nice: _child_setup(parent, nice),
                 )
         except BaseException:
@@ -203,14 +199,6 @@ def node_nice(role: str, plant: str) -> int:
     return BATCH_NICE if role == "planner" and plant != "sim" else 0
 
 
-def node_env(role: str, plant: str, split: bool = False, mode: str = "lockstep") -> dict:
-    """What a node's environment adds: the node that owns a 1 kHz loop of wall time (a
-    robot, or a real-time sim) talks DDS over UDP only (environment.REALTIME_DDS)."""
-    owner = stack_roles(plant, split, mode)[0]
-    wall_clock = plant != "sim" or mode == "realtime"
-    return dict(REALTIME_DDS) if role == owner and wall_clock else {}
-
-
 def node_overrides(role: str, args) -> list[str]:
     """node_parameters as `-p name:=value` arguments."""
     text = {True: "true", False: "false"}
@@ -243,8 +231,7 @@ def stack(args, search: list[Path], roles=None) -> list[Child]:
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
         argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
-        nice, env = node_nice(role, args.plant), node_env(role, args.plant, args.split, args.mode)
-        children.append(Child(name, argv + node_overrides(role, args), nice, env))
+        children.append(Child(name, argv + node_overrides(role, args), node_nice(role, args.plant)))
     return children
 
 

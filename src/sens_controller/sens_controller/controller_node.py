@@ -47,7 +47,7 @@ from std_msgs.msg import Float64MultiArray
 from sens_bridge.franka_bridge import DEFAULT_COMMAND_TIMEOUT_S
 from sens_core.control_law import NULL_SPACE_DAMPING, Gains
 from sens_core.dynamics import Dynamics
-from sens_core.environment import configure, realtime_dds_problem
+from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_core.trajectory import Trajectory
@@ -206,8 +206,6 @@ class ControllerNode(Node):
             f"{np.array2string(load.com_flange_m, precision=4)} m (flange) set; torque "
             f"control starts with the first command, watchdog {bridge_config.command_timeout} s"
         )
-        if problem := realtime_dds_problem():
-            self.get_logger().warn(problem)
         return bridge
 
     def activate(self) -> None:

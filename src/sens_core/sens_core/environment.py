@@ -25,14 +25,6 @@ here get `child_env()`, and the Makefile exports the same.
   30 s while `sens-plan` planned an OPT beside it: the loop's p99 period 6.4 ms at nice 0,
   3.8 ms at nice 10 (docs/real-robot.md has the rest).
 * `set_realtime_priority` puts a process's threads under SCHED_FIFO, where permitted.
-* The process that owns a 1 kHz loop of wall time (a robot, a real-time sim) talks DDS over
-  UDP on loopback only (`REALTIME_DDS`, set by sens-bringup and the launch file for that
-  node). Fast DDS 2.14's shared-memory transport can wait healthy_check_timeout_ms / 3 =
-  333 ms when it opens a port to a new reader, holding the send lock of unrelated writers
-  (eProsima/Fast-DDS#6535; fixed in 3.x, not in Jazzy's 2.14). rclpy's publish holds the
-  GIL, so the loop stopped with it and the watchdog stopped the arm: the bring-ups' 333 ms
-  stalls, each when a process subscribed to /joint_states. Reproduced once in 40 readers
-  over shared memory (333.6 ms), never over UDP (`bench/dds_reader_bench.py --reader short`).
 """
 
 from __future__ import annotations
@@ -43,7 +35,6 @@ import threading
 LOOPBACK = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 DEFAULTS = {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 BATCH_NICE = 10
-REALTIME_DDS = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}  # Fast DDS >= 2.12 reads it
 
 
 def configure() -> None:
@@ -64,19 +55,6 @@ def dds_on_loopback() -> None:
 def child_env(environ=os.environ) -> dict:
     """The environment of a process started from here: `environ` with the rules above."""
     return {**DEFAULTS, **environ, **LOOPBACK}
-
-
-def realtime_dds_problem(environ=os.environ) -> str | None:
-    """Why this process's DDS may stall its 1 kHz loop (not `REALTIME_DDS`), or None."""
-    ((name, value),) = REALTIME_DDS.items()
-    if environ.get(name) == value:
-        return None
-    return (
-        f"{name} is not {value}: Fast DDS's shared-memory transport can block this loop's "
-        f"publishes for ~333 ms when a reader's process ends (the watchdog then stops the "
-        f"arm). sens-bringup and the launch file set {name}={value} for this node; set it "
-        f"when starting it by hand (docs/real-robot.md)"
-    )
 
 
 def batch() -> None:
