@@ -18,7 +18,8 @@ older design: the robot behind franka_bridge_node, the controller over topics), 
 A bring-up survives when no node stopped the arm (watchdog, stale state, robot error), both
 runs succeeded and bringup exited 0. The loop's figures are the robot owner's log line
 (`stepping.LoopStats`: periods between robot states under torque control, wall clock);
-`--hog` runs one `yes > /dev/null` beside everything; `--cold-first` gives the first
+`--hog` runs one `yes > /dev/null` beside everything; `--sim-priority N` runs franky-sim
+under SCHED_FIFO N (where permitted); `--cold-first` gives the first
 bring-up an empty compile cache (time to "ready" then includes the arm's compile). Designs
 alternate, so both see the same machine. Writes bench/results/bringup.json (or --out) and
 prints a table; nothing is asserted.
@@ -50,9 +51,9 @@ LOGS = Path(tempfile.gettempdir()) / "sensplan-bringup-bench"  # every bring-up'
 STOPPED_BY_ITSELF = ("no valid torque command", "stale joint state", "robot stopped", "robot:")
 
 
-def bringup_once(design: str, hold_s: float, env: dict, tmp: Path) -> dict:
+def bringup_once(design: str, hold_s: float, env: dict, tmp: Path, sim_priority: int = 0) -> dict:
     """One bring-up of `design`; what happened."""
-    sim, host = start_franky_sim(tmp)
+    sim, host = start_franky_sim(tmp, ["--priority", str(sim_priority)] if sim_priority else [])
     log = tmp / "bringup.log"
     cmd = [str(BIN / "sens-bringup"), "--robot", "fr3", "--robot-ip", host]
     cmd += ["--enable-torque-control", *(["--split"] if design == "split" else [])]
@@ -129,6 +130,13 @@ def main() -> int:
     parser.add_argument("--hold", type=float, default=60.0, help="s held before planning")
     parser.add_argument("--hog", action="store_true", help="one CPU hog beside everything")
     parser.add_argument("--cold-first", action="store_true", help="first: empty compile cache")
+    parser.add_argument(
+        "--sim-priority",
+        type=int,
+        default=0,
+        help="> 0: franky-sim under SCHED_FIFO at this priority (a robot's own real-time "
+        "computer never shares the stack's cores; default 0: as a user starts it)",
+    )
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     missing = [m for m in ("pylibfranka", "franky_sim") if importlib.util.find_spec(m) is None]
@@ -147,7 +155,7 @@ def main() -> int:
             with tempfile.TemporaryDirectory() as tmp:
                 if args.cold_first and k == 0:
                     env["SENSPLAN_CACHE"] = str(Path(tmp) / "cache")
-                row = bringup_once(design, args.hold, env, Path(tmp))
+                row = bringup_once(design, args.hold, env, Path(tmp), args.sim_priority)
             row["cold_cache"] = "SENSPLAN_CACHE" in env
             rows.append(row)
             loop = row["loop"] or {}
@@ -186,7 +194,8 @@ def main() -> int:
         }
         print(f"{design}: {json.dumps(summary[design])}")
     args.out.parent.mkdir(exist_ok=True)
-    result = {"hold_s": args.hold, "hog": args.hog, "summary": summary, "bringups": rows}
+    result = {"hold_s": args.hold, "hog": args.hog, "sim_priority": args.sim_priority}
+    result |= {"summary": summary, "bringups": rows}
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
