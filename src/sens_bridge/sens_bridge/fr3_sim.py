@@ -21,6 +21,7 @@ franky-sim is missing or the address is taken. `start_franky_sim` starts one for
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import random
 import signal
@@ -170,6 +171,10 @@ def main(argv=None) -> int:
                 print(
                     f"sens-fr3-sim: FR3 at {arm.hostname}, payload {_vector(payload)}", flush=True
                 )
+                # Everything built so far lives as long as the server: out of the collector's
+                # sight, as in our nodes (spinning.spin_node), so a full collection does not
+                # hold franky-sim's 1 kHz loop (it sent no state for 6-133 ms in bring-ups).
+                gc.freeze()
                 server.run_forever(realtime=args.slowdown)
     except KeyboardInterrupt:
         print("sens-fr3-sim: stopped", flush=True)
