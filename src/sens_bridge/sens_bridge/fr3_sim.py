@@ -173,7 +173,8 @@ def main(argv=None) -> int:
                 )
                 # Everything built so far lives as long as the server: out of the collector's
                 # sight, as in our nodes (spinning.spin_node), so a full collection does not
-                # hold franky-sim's 1 kHz loop (it sent no state for 6-133 ms in bring-ups; with this, 1 slow read in 10).
+                # hold franky-sim's 1 kHz loop (it sent no state for 6-133 ms in bring-ups;
+                # with this, one slow read in 10 bring-ups: docs/real-robot.md).
                 gc.freeze()
                 server.run_forever(realtime=args.slowdown)
     except KeyboardInterrupt:
