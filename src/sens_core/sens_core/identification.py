@@ -31,7 +31,14 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import least_squares
 
-from .payload import N_PARAMS, NOMINAL, PARAM_NAMES, physical_violation, to_inertia
+from .payload import (
+    N_PARAMS,
+    NOMINAL,
+    PARAM_NAMES,
+    from_inertia,
+    physical_violation,
+    to_inertia,
+)
 from .robot import CONTROL_PERIOD_NS, Robot
 
 MIN_ROWS_PER_PARAM = 50  # fewer states than 50 per parameter: too short to say anything
@@ -50,12 +57,7 @@ def dynamic_parameters(p) -> np.ndarray:
 
 def payload_from_dynamic(pi) -> np.ndarray:
     """The payload layout [m, c, I about the CoM] of dynamic parameters π."""
-    inertia = pin.Inertia.FromDynamicParameters(np.asarray(pi, dtype=float))
-    i = inertia.inertia
-    c = inertia.lever
-    return np.array(
-        [inertia.mass, *c, i[0, 0], i[0, 1], i[0, 2], i[1, 1], i[1, 2], i[2, 2]], dtype=float
-    )
+    return from_inertia(pin.Inertia.FromDynamicParameters(np.asarray(pi, dtype=float)))
 
 
 def _payload_jacobian(pi: np.ndarray) -> np.ndarray:
@@ -222,7 +224,7 @@ def identify(
     w = np.tile(sigma.mean() / sigma, states)  # relative: the scale is the covariance's
     X, z = Y * w[:, None], y * w
     pi = np.linalg.lstsq(X, z, rcond=None)[0]
-    constrained = physical_violation(payload_from_dynamic(pi)) is not None if pi[0] > 0 else True
+    constrained = pi[0] <= 0 or physical_violation(payload_from_dynamic(pi)) is not None
     if constrained:
         pi = _consistent_fit(X, z, pi)
     residual = z - X @ pi
@@ -257,9 +259,10 @@ def _consistent_fit(X: np.ndarray, z: np.ndarray, pi_ols: np.ndarray) -> np.ndar
     def jac_of(eta):
         return pin.LogCholeskyParameters(eta).calculateJacobian()
 
+    nominal = dynamic_parameters(NOMINAL)
+    size = np.abs(nominal) + 1e-6  # π's entries differ by 1e4
     ends = []
-    for start in (pi_ols, dynamic_parameters(NOMINAL)):
-        size = np.abs(dynamic_parameters(NOMINAL)) + 1e-6  # π's entries differ by 1e4
+    for start in (pi_ols, nominal):
         near = least_squares(
             lambda e, s=start, k=size: (pi_of(e) - s) / k,
             np.zeros(N_PARAMS),

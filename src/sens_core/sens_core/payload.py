@@ -95,6 +95,12 @@ def to_inertia(p: np.ndarray) -> pin.Inertia:
     return pin.Inertia(float(p[MASS]), p[COM].copy(), inertia_matrix(p))
 
 
+def from_inertia(inertia: pin.Inertia) -> np.ndarray:
+    """The payload layout of a Pinocchio spatial inertia (the inverse of `to_inertia`)."""
+    upper = inertia.inertia[np.triu_indices(3)]  # Ixx Ixy Ixz Iyy Iyz Izz, the layout's order
+    return np.r_[inertia.mass, inertia.lever, upper].astype(float)
+
+
 @dataclass(frozen=True)
 class UncertainPayload:
     """Nominal payload p_c, half-widths delta_p of (10), and the payload frame in the EE frame."""
