@@ -71,10 +71,14 @@ def _one_robot(paths, metadata: list[dict], robot: str | None) -> str:
     recorded = arms.pop()
     if robot is not None and robot != recorded:
         raise ValueError(f"--robot {robot}, but the bags were recorded on {recorded}")
-    payloads = [np.array(m["payload"].split(), float) for m in metadata if "payload" in m]
-    for path, p in zip(paths, payloads, strict=False):
-        if not np.allclose(p, payloads[0], rtol=SAME_PAYLOAD_REL, atol=0):
-            raise ValueError(f"{path} was recorded with another payload than {paths[0]}")
+    payloads = [
+        (path, np.array(m["payload"].split(), float))
+        for path, m in zip(paths, metadata, strict=True)
+        if "payload" in m
+    ]
+    for path, p in payloads:
+        if not np.allclose(p, payloads[0][1], rtol=SAME_PAYLOAD_REL, atol=0):
+            raise ValueError(f"{path} was recorded with another payload than {payloads[0][0]}")
     return recorded
 
 
