@@ -146,7 +146,7 @@ def test_sens_identify_recovers_the_campaigns_payload_and_writes_the_file(
     assert "payload of 1 run(s) on panda" in capsys.readouterr().out
 
 
-def _bag(tmp_path, name, n, robot="panda", tau=True, nan=False, payload=NOMINAL):
+def _bag(tmp_path, name, n, robot="panda", tau=True, nan=False, huge=False, payload=NOMINAL):
     rng = np.random.default_rng(1)
     arm = Robot(robot)
     t = np.arange(n) * 1e-3
@@ -155,6 +155,8 @@ def _bag(tmp_path, name, n, robot="panda", tau=True, nan=False, payload=NOMINAL)
     if nan:
         v[n // 2, 3] = np.nan
     torques = rng.normal(size=(n - 1, arm.nq)) if tau else np.zeros((0, arm.nq))
+    if huge:
+        torques[n // 2, 2] = 1e300
     metadata = run_metadata("init", [0.4, 0.3, 0.3], 2.2, payload, robot=robot)
     return write_run(tmp_path / name, t, q, v, torques, None, None, metadata)
 
@@ -167,6 +169,7 @@ def _bag(tmp_path, name, n, robot="panda", tau=True, nan=False, payload=NOMINAL)
         ([("a.mcap", {"tau": False})], "no /effort_commands"),
         ([("a.mcap", {"n": 100})], "too short"),
         ([("a.mcap", {"nan": True})], "non-finite"),
+        ([("a.mcap", {"huge": True})], "commands beyond 10 times the arm's limits"),
     ],
 )
 def test_bad_input_is_refused_with_its_reason_and_nothing_written(tmp_path, capsys, bags, reason):

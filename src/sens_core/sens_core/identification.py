@@ -44,6 +44,7 @@ from .robot import CONTROL_PERIOD_NS, Robot
 MIN_ROWS_PER_PARAM = 50  # fewer states than 50 per parameter: too short to say anything
 CLIPPED_SHARE = 0.05  # more of the commands than this at a torque limit: the data is clipped
 POOR_RELATIVE_STD = 0.5  # a direction known worse than half its own scale is "poorly excited"
+BEYOND_LIMITS = 10  # torques or speeds above this many times the arm's limits: not a robot's
 
 
 class IdentificationError(ValueError):
@@ -213,6 +214,12 @@ def identify(
         raise IdentificationError("the runs hold non-finite joint states or commands")
     warnings = []
     u = np.vstack([run.u[p[2]] for run, p in zip(runs, parts, strict=True)])
+    v = np.vstack([run.v[p[2]] for run, p in zip(runs, parts, strict=True)])
+    for name, values, limit in (("commands", u, robot.tau_max), ("joint speeds", v, robot.v_max)):
+        if np.any(np.abs(values) > BEYOND_LIMITS * limit):
+            raise IdentificationError(
+                f"{name} beyond {BEYOND_LIMITS} times the arm's limits: not what a robot did"
+            )
     clipped = np.mean(np.any(np.abs(u) >= robot.tau_max * (1 - 1e-6), axis=1))
     if clipped > CLIPPED_SHARE:
         warnings.append(f"{100 * clipped:.0f} % of the commands are at a torque limit")
