@@ -155,6 +155,19 @@ def _built_once(build):
 
 
 COMPILED: list[str] = []  # the loop's pieces that are C code, by name (`ClosedLoop.compile`)
+# Where gcc's time goes on a cold cache (the FR3, idle, -O1): sensitivity_step with its
+# reverse ~115 s, the Jacobians' batch ~50 s, direction_step with its reverse ~22 s, every
+# other piece under 5 s. Started first, every arm's at once, so no core ends waiting on one.
+LONGEST_FIRST = ("compiled_sensitivity_step", "_jacobians_batch", "compiled_direction_step")
+
+
+def compile_loops(loops: list[ClosedLoop], threads: int = 2) -> None:
+    """Every compiled piece of every loop, `threads` gcc at a time, the longest first."""
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    order = sorted(COMPILED, key=lambda name: rank.get(name, len(rank)))
+    with ThreadPoolExecutor(threads) as pool:
+        for done in [pool.submit(getattr, loop, name) for name in order for loop in loops]:
+            done.result()
 
 
 def _compiled_once(build):
@@ -449,9 +462,7 @@ class ClosedLoop:
     def compile(self, threads: int = 2) -> None:
         """Build every compiled piece now, `threads` gcc at a time (each cached on disk by
         content: on a machine that built them once, this loads them in milliseconds)."""
-        with ThreadPoolExecutor(threads) as pool:
-            for done in [pool.submit(getattr, self, name) for name in COMPILED]:
-                done.result()
+        compile_loops([self], threads)
 
     def rollout_function(self, n_steps: int, sensitivity: bool = True) -> cs.Function:
         key = (n_steps, sensitivity)

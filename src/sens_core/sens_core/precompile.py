@@ -13,16 +13,16 @@ import argparse
 import sys
 import time
 
-from .closed_loop import ClosedLoop
+from .closed_loop import ClosedLoop, compile_loops
 from .compiled import cache_dir
 from .dynamics import Dynamics
 from .environment import batch, configure
 from .robot import Robot, robot_names
 
 
-def compile_arm(name: str, threads: int = 2) -> None:
-    """Every compiled piece of `name`'s closed loop (planner, controller, campaigns)."""
-    ClosedLoop(Dynamics(Robot(name))).compile(threads)
+def compile_arms(names: list[str], threads: int = 2) -> None:
+    """Every compiled piece of these arms' closed loops (planner, controller, campaigns)."""
+    compile_loops([ClosedLoop(Dynamics(Robot(name))) for name in names], threads)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,10 +39,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.threads < 1:
         parser.error("--threads must be at least 1")
-    for name in args.robot or robot_names():
-        start = time.perf_counter()
-        compile_arm(name, args.threads)
-        print(f"sens-compile: {name} ready in {time.perf_counter() - start:.1f} s ({cache_dir()})")
+    names = args.robot or robot_names()
+    start = time.perf_counter()
+    compile_arms(names, args.threads)
+    took = time.perf_counter() - start
+    print(f"sens-compile: {', '.join(names)} ready in {took:.1f} s ({cache_dir()})")
     return 0
 
 
