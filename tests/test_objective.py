@@ -2,6 +2,7 @@
 
 from dataclasses import replace
 
+import casadi as cs
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -9,13 +10,14 @@ import pytest
 from sens_core.payload import N_PARAMS, UncertainPayload
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import TrajectorySpec
-from sens_core.tubes import expected_squared_error, mean_error
+from sens_core.tubes import expected_squared_error, mean_error, tube_radii
 from sens_planner.planner import (
     EXPECTED,
     WORST_CASE,
     Planner,
     PlannerConfig,
     _OptProblem,
+    stacked_tube_radii,
 )
 
 # A small search keeps the tests short: the bench measures the default one.
@@ -184,3 +186,18 @@ def test_perturbed_speed_peak_flags_payloads_that_overspeed_the_arm():
             result = planner.plan(_spec(planner), READY_JOINTS, "init")
             assert result.trajectory.info["speed_peak"] == pytest.approx(peaks[0], rel=1e-9)
     assert peaks[0] <= 1.0 < peaks[1]
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_opt_tube_radii_are_those_of_the_ellipsoid(full, rng):
+    """The OPT's CasADi tube radii of stacked sensitivities equal sqrt(diag(S W Sᵀ)) (numpy,
+    sens_core.tubes) for the paper's box and for a full (identified) ellipsoid."""
+    box = UncertainPayload()
+    W = box.W
+    if full:
+        A = rng.standard_normal((N_PARAMS, N_PARAMS))
+        W = np.outer(box.delta, box.delta) * np.corrcoef(A @ A.T + N_PARAMS * np.eye(N_PARAMS))
+    S = rng.standard_normal((5, 7, N_PARAMS)) / box.delta  # 5 steps of 7 x 10
+    stacked = cs.DM(np.hstack(list(S)))
+    radii = np.array(stacked_tube_radii(stacked, 7, W))  # (7, 5)
+    assert np.allclose(radii.T, tube_radii(S, W), rtol=1e-12)

@@ -1,17 +1,26 @@
 """Payload layout, the brief's nominal and uncertainty, physical checks and ellipsoid sampling."""
 
+import re
+
 import numpy as np
 import pytest
+import yaml
 from scipy import stats
 
 from sens_core.payload import (
+    CONFIDENCE,
     INERTIA,
     N_PARAMS,
+    NOMINAL,
+    PARAM_NAMES,
     InvalidPayload,
     UncertainPayload,
     check_physical,
+    default_delta,
     physical_violation,
+    read_payload_file,
 )
+from sens_core.tubes import mean_error
 
 PAPER_INERTIA = np.array([7.4, -0.0001, 0.1, 11.4, -0.005, 1.6]) * 1e-3
 
@@ -89,3 +98,97 @@ def test_non_physical_samples_are_redrawn():
     assert all(physical_violation(s) is None for s in samples)
     z = (samples - nominal) / payload.delta
     assert np.linalg.norm(z, axis=1).max() <= 1.0
+
+
+def _full_ellipsoid(payload: UncertainPayload, rng) -> np.ndarray:
+    """A shape matrix with correlations: the box's bounding widths, a random correlation."""
+    A = rng.standard_normal((N_PARAMS, N_PARAMS))
+    C = A @ A.T + N_PARAMS * np.eye(N_PARAMS)
+    corr = C / np.sqrt(np.outer(np.diag(C), np.diag(C)))
+    return 0.25 * np.outer(payload.delta, payload.delta) * corr  # half the box: all physical
+
+
+def test_full_ellipsoid_draws_stay_inside_and_spread_as_the_ellipsoid(rng):
+    box = UncertainPayload()
+    W = _full_ellipsoid(box, rng)
+    payload = UncertainPayload(box.nominal, ellipsoid=W)
+    assert np.allclose(payload.W, W) and np.allclose(payload.delta, np.sqrt(np.diag(W)))
+    assert np.allclose(payload.factor @ payload.factor.T, W)
+    draws = payload.sample(20000, rng) - payload.nominal
+    inside = np.einsum("ni,ij,nj->n", draws, np.linalg.inv(W), draws)
+    assert inside.max() <= 1 + 1e-9
+    # Uniform inside the ellipsoid: E[Δp Δpᵀ] = W / (n + 2) (tubes.expected_squared_error).
+    scale = np.sqrt(np.outer(np.diag(W), np.diag(W)))
+    assert np.abs(np.cov(draws.T, bias=True) - W / (N_PARAMS + 2)).max() <= 0.02 * scale.max()
+
+
+def test_first_order_errors_of_a_full_ellipsoid_are_those_of_its_draws(rng):
+    box = UncertainPayload()
+    payload = UncertainPayload(box.nominal, ellipsoid=_full_ellipsoid(box, rng))
+    S = rng.standard_normal((3, N_PARAMS)) / payload.delta  # every parameter matters
+    sampled = np.linalg.norm((payload.sample(20000, rng) - payload.nominal) @ S.T, axis=1)
+    se = sampled.std() / np.sqrt(sampled.size)
+    assert mean_error(S, payload.W) == pytest.approx(sampled.mean(), abs=5 * se)
+
+
+def _write(path, text: dict):
+    path.write_text(yaml.safe_dump(text))
+    return path
+
+
+def test_a_payload_file_gives_the_nominal_and_the_ellipsoid(tmp_path, rng):
+    box = UncertainPayload()
+    nominal = box.nominal.copy()
+    nominal[0] = 2.5
+    named = lambda v: {n: float(x) for n, x in zip(PARAM_NAMES, v, strict=True)}  # noqa: E731
+    # As sens-identify writes it: a covariance, read as the 95 % ellipsoid.
+    cov = _full_ellipsoid(box, rng) / 100
+    f = _write(tmp_path / "id.yaml", {"robot": "fr3", "payload": named(nominal),
+                                      "std": named(np.sqrt(np.diag(cov))),
+                                      "covariance": cov.tolist()})  # fmt: skip
+    payload = read_payload_file(f, "fr3")
+    assert np.array_equal(payload.nominal, nominal)
+    assert np.allclose(payload.W, stats.chi2.ppf(CONFIDENCE, N_PARAMS) * cov)
+    # The paper's box half-widths, or neither: the paper's box around the file's nominal.
+    f = _write(tmp_path / "box.yaml", {"payload": named(nominal), "delta": named(box.delta)})
+    assert np.array_equal(read_payload_file(f).W, box.W)
+    f = _write(tmp_path / "nominal.yaml", {"payload": named(nominal)})
+    assert np.array_equal(read_payload_file(f).delta, default_delta(nominal))
+
+
+@pytest.mark.parametrize(
+    "text, reason",
+    [
+        ("[1, 2]", "no `payload:` mapping"),
+        ("{payload: {m: 2}}", "must map each of"),
+        ("[unclosed", "not YAML"),
+        ("payload: {}\nmass: 2", "unknown keys ['mass']"),
+        ("robot: panda\npayload: {}", "identified on panda, not fr3"),
+        ("NOMINAL\ncovariance: [[1, 2], [3, 4]]", "10 x 10"),
+        ("NOMINAL\ncovariance: NEGATIVE", "positive definite"),
+        ("NOMINAL\ndelta: NOMINAL_MAP\ncovariance: IDENTITY", "not both"),
+        ("payload: NAN_MAP", "must be finite"),
+        ("payload: NEGATIVE_MASS_MAP", "mass must be positive"),
+    ],
+)
+def test_a_bad_payload_file_is_refused_naming_the_file_and_why(text, reason, tmp_path):
+    named = lambda v: yaml.safe_dump(  # noqa: E731
+        {n: float(x) for n, x in zip(PARAM_NAMES, v, strict=True)}, default_flow_style=True
+    ).strip()
+    bad_mass = NOMINAL.copy()
+    bad_mass[0] = -1
+    text = (
+        text.replace("NOMINAL_MAP", named(NOMINAL))
+        .replace("NOMINAL\n", f"payload: {named(NOMINAL)}\n")
+        .replace("NAN_MAP", named(np.full(N_PARAMS, np.nan)))
+        .replace("NEGATIVE_MASS_MAP", named(bad_mass))
+        .replace("NEGATIVE", str((-np.eye(N_PARAMS)).tolist()))
+        .replace("IDENTITY", str(np.eye(N_PARAMS).tolist()))
+    )
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(InvalidPayload, match=re.escape(reason)) as err:
+        read_payload_file(path, "fr3")
+    assert str(err.value).startswith(f"{path}: ")
+    with pytest.raises(InvalidPayload, match="No such file"):
+        read_payload_file(tmp_path / "missing.yaml")

@@ -6,7 +6,9 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
+from sens_core.payload import NOMINAL, PARAM_NAMES
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import PRESETS, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_core.tubes import sensitivity_norm, tube_radii
@@ -98,10 +100,26 @@ def sens_plan(*args):
 
 
 def test_cli_json(tmp_path):
-    out = tmp_path / "plan.json"
-    r = sens_plan("--preset", "traj2", "--method", "init", "--json", "--out", str(out))
+    """sens-plan --json, planning for a payload file's box (a heavier nominal, its ellipsoid
+    from a covariance): the plan says which nominal the controller must hold."""
+    out, box = tmp_path / "plan.json", tmp_path / "box.yaml"
+    nominal = NOMINAL.copy()
+    nominal[0] = 2.5  # kg, against the paper's 2
+    std = 0.01 * np.abs(nominal) + 1e-4
+    box.write_text(
+        yaml.safe_dump(
+            {
+                "robot": "panda",
+                "payload": dict(zip(PARAM_NAMES, nominal.tolist(), strict=True)),
+                "covariance": np.diag(std**2).tolist(),
+            }
+        )
+    )
+    argv = ["--preset", "traj2", "--method", "init", "--json", "--payload-file", str(box)]
+    r = sens_plan(*argv, "--out", str(out))
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout)
+    assert result["payload_nominal"] == nominal.tolist() and result["payload_file"] == str(box)
     for key in [
         "norm_init",
         "norm_opt",
@@ -126,6 +144,7 @@ def test_cli_json(tmp_path):
         ["--preset", "traj1", "--start-joints", "0", "0", "0", "0", "0", "0", "0"],
         ["--preset", "traj1", "--tw", "5"],
         ["--target", "0.4", "0.1"],
+        ["--preset", "traj1", "--payload-file", "no-such-box.yaml"],
     ],
 )
 def test_cli_bad_input_ends_with_one_error_line_and_exit_2(args, tmp_path):

@@ -103,14 +103,26 @@ def from_inertia(inertia: pin.Inertia) -> np.ndarray:
 
 @dataclass(frozen=True)
 class UncertainPayload:
-    """Nominal payload p_c, half-widths delta_p of (10), and the payload frame in the EE frame."""
+    """Nominal payload p_c, the ellipsoid (11) around it, and the payload frame in the EE frame.
+
+    The ellipsoid is the paper's box: half-widths `delta` (10), W = diag(δ_p²). Or, from an
+    identification, a full shape matrix `ellipsoid` (W itself); `delta` is then the
+    ellipsoid's bounding box, sqrt(diag W).
+    """
 
     nominal: np.ndarray = field(default_factory=NOMINAL.copy)
     delta: np.ndarray | None = None
     placement: pin.SE3 = field(default_factory=pin.SE3.Identity)
+    ellipsoid: np.ndarray | None = None
 
     def __post_init__(self):
         nominal = check_physical(self.nominal)
+        if self.ellipsoid is not None:
+            if self.delta is not None:
+                raise InvalidPayload("give delta or an ellipsoid, not both")
+            W = _shape_matrix(self.ellipsoid)
+            object.__setattr__(self, "ellipsoid", W)
+            object.__setattr__(self, "delta", np.sqrt(np.diag(W)))
         delta = default_delta(nominal) if self.delta is None else np.asarray(self.delta, float)
         if delta.shape != (N_PARAMS,) or not np.all(np.isfinite(delta)) or np.any(delta < 0):
             raise InvalidPayload(f"delta must be {N_PARAMS} finite values >= 0")
@@ -119,8 +131,13 @@ class UncertainPayload:
 
     @property
     def W(self) -> np.ndarray:
-        """Weight matrix W = diag(delta_p^2) of the ellipsoid (11)."""
-        return np.diag(self.delta**2)
+        """Shape matrix W of the ellipsoid (11): diag(δ_p²) for the paper's box."""
+        return np.diag(self.delta**2) if self.ellipsoid is None else self.ellipsoid.copy()
+
+    @property
+    def factor(self) -> np.ndarray:
+        """L with W = L Lᵀ: p = p_c + L u maps the unit ball onto the ellipsoid (11)."""
+        return np.diag(self.delta) if self.ellipsoid is None else np.linalg.cholesky(self.W)
 
     def sample(self, n: int, rng: np.random.Generator, max_tries: int = 1000) -> np.ndarray:
         """n payloads drawn uniformly inside the ellipsoid (11), shape (n, 10).
@@ -140,9 +157,86 @@ class UncertainPayload:
             direction = rng.standard_normal((n, N_PARAMS))
             direction /= np.linalg.norm(direction, axis=1, keepdims=True)
             radius = rng.random((n, 1)) ** (1.0 / N_PARAMS)
-            candidates = self.nominal + radius * direction * self.delta
+            candidates = self.nominal + (radius * direction) @ self.factor.T
             physical = [c for c in candidates if physical_violation(c) is None]
             take = min(len(physical), n - filled)
             out[filled : filled + take] = physical[:take]
             filled += take
         return out
+
+
+def _shape_matrix(W) -> np.ndarray:
+    """W as a symmetric positive-definite 10 x 10 array, or InvalidPayload saying why not."""
+    try:
+        W = np.asarray(W, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidPayload(f"the ellipsoid must be {N_PARAMS} x {N_PARAMS} numbers") from None
+    if W.shape != (N_PARAMS, N_PARAMS) or not np.all(np.isfinite(W)):
+        raise InvalidPayload(f"the ellipsoid must be {N_PARAMS} x {N_PARAMS} finite numbers")
+    if not np.allclose(W, W.T, rtol=1e-9, atol=0):
+        raise InvalidPayload("the ellipsoid's matrix must be symmetric")
+    W = (W + W.T) / 2
+    if np.linalg.eigvalsh(W)[0] <= 0:
+        raise InvalidPayload("the ellipsoid's matrix must be positive definite")
+    return W
+
+
+# A payload file's covariance becomes the ellipsoid (11) that holds the payload with this
+# probability, W = χ²₁₀(CONFIDENCE) Σ (the payload's estimate taken as Gaussian).
+CONFIDENCE = 0.95
+_FILE_KEYS = {"robot", "payload", "delta", "covariance", "std", "identified_from"}
+
+
+def read_payload_file(path, robot: str | None = None) -> UncertainPayload:
+    """The uncertain payload of a payload file (YAML, as `sens-identify --out` writes it):
+
+        robot: fr3                   # optional; refused when it is not `robot`
+        payload: {m: 2.0, rcx: 0.0, ..., Izz: 7.5e-3}   # the nominal p_c, all ten
+        delta: {m: 0.4, ...}         # the paper's box half-widths, or
+        covariance: [[...], ...]     # 10 x 10: the ellipsoid holding p with 95 %
+
+    With neither, the paper's box around the nominal (`default_delta`). `std` and
+    `identified_from` are read by people, not here. Raises InvalidPayload naming the file
+    and what is wrong.
+    """
+    import yaml  # a payload file is the only YAML of this package
+
+    def fail(why: str):
+        return InvalidPayload(f"{path}: {why}")
+
+    try:
+        with open(path) as f:
+            text = yaml.safe_load(f)
+    except OSError as err:
+        raise fail(err.strerror or str(err)) from None
+    except yaml.YAMLError as err:
+        raise fail(f"not YAML ({str(err).splitlines()[0]})") from None
+    if not isinstance(text, dict) or "payload" not in text:
+        raise fail("no `payload:` mapping of the ten parameters")
+    unknown = sorted(set(map(str, text)) - _FILE_KEYS)
+    if unknown:
+        raise fail(f"unknown keys {unknown} (known: {sorted(_FILE_KEYS)})")
+    if robot is not None and text.get("robot", robot) != robot:
+        raise fail(f"a payload identified on {text['robot']}, not {robot}")
+
+    def vector(key: str) -> np.ndarray:
+        values = text[key]
+        if not isinstance(values, dict) or set(values) != set(PARAM_NAMES):
+            raise InvalidPayload(f"`{key}:` must map each of {list(PARAM_NAMES)} to a number")
+        try:
+            return np.array([float(values[n]) for n in PARAM_NAMES])
+        except (TypeError, ValueError):
+            raise InvalidPayload(f"`{key}:` values must be numbers") from None
+
+    if "delta" in text and "covariance" in text:
+        raise fail("give `delta:` or `covariance:`, not both")
+    try:
+        nominal = vector("payload")
+        if "covariance" in text:
+            from scipy.stats import chi2
+
+            scale = chi2.ppf(CONFIDENCE, N_PARAMS)
+            return UncertainPayload(nominal, ellipsoid=scale * _shape_matrix(text["covariance"]))
+        return UncertainPayload(nominal, vector("delta") if "delta" in text else None)
+    except InvalidPayload as err:
+        raise fail(str(err)) from None

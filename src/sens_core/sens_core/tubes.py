@@ -45,11 +45,19 @@ def _unit_ball(n: int, dim: int, seed: int = 0) -> np.ndarray:
     return u
 
 
+def ellipsoid_factor(W: np.ndarray) -> np.ndarray:
+    """L with W = L Lᵀ, so Δp = L u maps the unit ball onto the ellipsoid (11): diag(δ_p)
+    for the paper's box (its square roots, exactly), the Cholesky factor otherwise."""
+    W = np.asarray(W, dtype=float)
+    diagonal = np.diag(np.diag(W))
+    return np.sqrt(diagonal) if np.array_equal(W, diagonal) else np.linalg.cholesky(W)
+
+
 def first_order_errors(S: np.ndarray, W: np.ndarray, n_samples: int = 20000) -> np.ndarray:
-    """‖S Δp‖ at fixed draws Δp uniform inside the ellipsoid (11), W diagonal (the same
-    draws on every call, so plans compare without noise)."""
+    """‖S Δp‖ at fixed draws Δp uniform inside the ellipsoid (11) (the same draws on every
+    call, so plans compare without noise)."""
     u = _unit_ball(n_samples, S.shape[-1])
-    return np.linalg.norm((u * np.sqrt(np.diag(W))) @ S.T, axis=1)
+    return np.linalg.norm(u @ ellipsoid_factor(W).T @ S.T, axis=1)
 
 
 def mean_error(S: np.ndarray, W: np.ndarray, n_samples: int = 20000) -> float:

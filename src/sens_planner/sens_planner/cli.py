@@ -15,7 +15,7 @@ import numpy as np
 from sens_core import limits
 from sens_core.control_law import Gains
 from sens_core.environment import batch, configure
-from sens_core.payload import InvalidPayload, UncertainPayload
+from sens_core.payload import InvalidPayload, UncertainPayload, read_payload_file
 from sens_core.robot import DEFAULT_ROBOT, robot_names
 from sens_core.trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
@@ -73,6 +73,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--degree", type=int, default=spec.degree, help=f"Bézier degree (default {spec.degree})"
     )
     p.add_argument("--integral", action="store_true", help="plan for K_I = 60 (integral action)")
+    p.add_argument(
+        "--payload-file",
+        type=Path,
+        metavar="FILE",
+        help="the nominal payload and its uncertainty (YAML, as sens-identify --out writes "
+        "it; default: the paper's box)",
+    )
     p.add_argument("--method", choices=["init", "opt"], default="opt")
     p.add_argument("--solver", choices=sorted(SOLVERS), default="gradient")
     p.add_argument(
@@ -149,7 +156,11 @@ def run(args) -> dict:
     config = PlannerConfig(
         robot=args.robot,
         gains=Gains.paper(integral=args.integral),
-        payload=UncertainPayload(),
+        payload=(
+            read_payload_file(args.payload_file, args.robot)
+            if args.payload_file
+            else UncertainPayload()
+        ),
         solver=args.solver,
         objective=args.objective,
         time_budget=args.time_budget,
@@ -209,6 +220,8 @@ def _plan(args, planner: Planner) -> dict:
         "solve_seconds": result.solve_seconds,
         "iterations": result.trajectory.info.get("iterations", 0),
         "trajectory_file": str(path),
+        "payload_nominal": planner.config.payload.nominal.tolist(),
+        "payload_file": None if args.payload_file is None else str(args.payload_file),
     }
 
 
@@ -242,6 +255,13 @@ def print_table(r: dict) -> None:
     if r["speed_peak"] > 1.0:
         print(f"WARNING: {speed_warning(r['speed_peak'])}")
     print(f"wrote {r['trajectory_file']}")
+    if r["payload_file"]:
+        # The law runs at p_c: the controller must hold the same nominal as the plan.
+        nominal = ", ".join(f"{x:.6g}" for x in r["payload_nominal"])
+        print(
+            f"planned for the payload of {r['payload_file']}: run it with the controller's "
+            f"payload_nominal:=[{nominal}]"
+        )
 
 
 def _stderr(*parts):

@@ -722,6 +722,20 @@ def _scaled_progress(progress, scale: float, start: float):
     return report
 
 
+def stacked_tube_radii(stacked, rows: int, W: np.ndarray):
+    """Tube radii (rows, N) of N horizontally stacked (rows x 10) sensitivities S_k, (15):
+    r_i² = (S W Sᵀ)_ii = Σ_j W_jj S_ij² + Σ_j S_ij Σ_k≠j W_jk S_ik (the second sum only for
+    an ellipsoid that is not the paper's axis-aligned box)."""
+    sq = cs.reshape(stacked**2, rows * N_PARAMS, -1)  # block k -> column k
+    r_sq = cs.DM(np.kron(np.diag(W)[None, :], np.eye(rows))) @ sq
+    off_diagonal = W - np.diag(np.diag(W))
+    if np.any(off_diagonal):
+        S = cs.reshape(stacked, rows * N_PARAMS, -1)  # vec(S_k) in column k
+        SW = cs.DM(np.kron(off_diagonal, np.eye(rows))) @ S  # vec(S_k W_off)
+        r_sq += cs.DM(np.kron(np.ones((1, N_PARAMS)), np.eye(rows))) @ (S * SW)
+    return cs.sqrt(r_sq + 1e-30)
+
+
 class _OptProblem:
     """The CasADi graph of local OPT from one start: z -> (ᵡΠ_p(t̄), aggregated constraint).
 
@@ -767,13 +781,10 @@ class _OptProblem:
             x0, np.zeros((loop.nx, N_PARAMS)), refs, init.reference_orientation, p_c, gains, dt
         )
         XPi_bar = XPis[norm_rows(spec), k_bar * N_PARAMS : (k_bar + 1) * N_PARAMS]
-        delta_sq = cfg.payload.delta[None, :] ** 2
+        W = cfg.payload.W
 
         def radii(stacked, rows):
-            """Tube radii (rows, N) of horizontally stacked (rows x 10) sensitivities, (15)."""
-            sq = cs.reshape(stacked**2, rows * N_PARAMS, -1)  # block k -> column k
-            select = cs.DM(np.kron(delta_sq, np.eye(rows)))  # Σ_j S_ij² δ_j², W diagonal
-            return cs.sqrt(select @ sq + 1e-30)
+            return stacked_tube_radii(stacked, rows, W)
 
         U = cs.DM(robot.tau_max)
         r_u = radii(Thetas, robot.nq)
