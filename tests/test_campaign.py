@@ -4,10 +4,11 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 from outside_reader import final_error
 
 from sens_core.control_law import Gains
-from sens_core.payload import UncertainPayload
+from sens_core.payload import PARAM_NAMES, UncertainPayload, read_payload_file
 from sens_core.trajectory import Trajectory
 from sens_experiments.campaign import (
     CASES,
@@ -17,6 +18,7 @@ from sens_experiments.campaign import (
     run_campaign,
     simulate_run,
 )
+from sens_experiments.campaign import main as campaign_main
 from sens_experiments.tubes import compare
 from sens_experiments.tubes import main as tubes_main
 from sens_ros.recording import read_run
@@ -101,6 +103,48 @@ def test_a_campaign_run_is_the_planned_closed_loop_with_the_true_payload(
     assert tubes_main(cut) == 2
     assert "cut short" in capsys.readouterr().err
     assert tubes_main([*cut, "--allow-incomplete"]) == 0
+
+
+def test_a_campaign_with_a_payload_file_plans_and_controls_for_its_nominal(
+    closed_loop, tmp_path, capsys
+):
+    # A heavier box than the paper's, known to ±2 % (its box half-widths): plan, controller
+    # nominal, draws and sens-tubes all take the file's, not the paper's.
+    box = UncertainPayload()
+    nominal = box.nominal.copy()
+    nominal[0] *= 1.5
+    named = lambda v: {n: float(x) for n, x in zip(PARAM_NAMES, v, strict=True)}  # noqa: E731
+    f = tmp_path / "box.yaml"
+    f.write_text(yaml.safe_dump({"payload": named(nominal), "delta": named(0.02 * abs(nominal))}))
+    out = tmp_path / "c"
+    argv = ["--cases", "init", "--runs", "2", "--workers", "1", "--out", str(out)]
+    summary = run_campaign(build_parser().parse_args([*argv, "--payload-file", str(f)]), log=len)
+    traj = Trajectory.load(out / "init.traj.json")
+    file_payload = read_payload_file(f)
+    assert UncertainPayload.from_record(traj.info["payload"]).nominal.tolist() == nominal.tolist()
+    samples = file_payload.sample(2, np.random.default_rng(0))
+    assert np.all(np.abs(samples - nominal) <= 0.02 * abs(nominal) + 1e-12)
+    loop = closed_loop
+    x0 = np.r_[traj.start_joints, np.zeros(loop.nx - loop.nq)]
+    k = round(traj.duration / loop.dt)
+    for i, p in enumerate(samples):
+        meta = read_run(out / "init" / f"run_{i:03d}.mcap")["metadata"]
+        assert np.allclose([float(x) for x in meta["payload"].split()], p)
+        ro = loop.simulate(
+            x0, traj.references(loop.dt), traj.reference_orientation, nominal,
+            Gains.paper().vector(), p=p,
+        )  # fmt: skip
+        run = simulate_run(CASES["init"], traj, i, p, nominal=nominal)
+        assert np.abs(np.array(run.position_error) - (ro.X[k, :3] - traj.spec.target)).max() <= 1e-9
+    # sens-tubes takes the plan's recorded payload: its tube is the campaign's.
+    table, _, _ = compare(sorted((out / "init").glob("*.mcap")), traj)
+    (case,) = summary["cases"]
+    for axis, fraction in zip("xyz", case["tube_coverage_xyz"], strict=True):
+        assert abs(table[axis]["inside"] - fraction) < 0.01
+    # The ROS and franky-sim paths do not take a payload file yet: refused, not ignored.
+    capsys.readouterr()
+    assert campaign_main([*argv, "--payload-file", str(f), "--ros"]) == 2
+    assert "--payload-file" in capsys.readouterr().err
 
 
 def test_random_targets_give_one_campaign_each_and_an_aggregate(tmp_path):

@@ -1,5 +1,6 @@
 """Payload layout, the brief's nominal and uncertainty, physical checks and ellipsoid sampling."""
 
+import json
 import re
 
 import numpy as np
@@ -192,3 +193,14 @@ def test_a_bad_payload_file_is_refused_naming_the_file_and_why(text, reason, tmp
     assert str(err.value).startswith(f"{path}: ")
     with pytest.raises(InvalidPayload, match="No such file"):
         read_payload_file(tmp_path / "missing.yaml")
+
+
+def test_a_payload_record_gives_back_the_payload(rng):
+    box = UncertainPayload()
+    full = UncertainPayload(box.nominal, ellipsoid=_full_ellipsoid(box, rng))
+    for payload in (box, full):
+        back = UncertainPayload.from_record(json.loads(json.dumps(payload.to_record())))
+        assert np.array_equal(back.nominal, payload.nominal) and np.array_equal(back.W, payload.W)
+        assert (back.ellipsoid is None) == (payload.ellipsoid is None)
+    with pytest.raises(InvalidPayload, match="needs its nominal"):
+        UncertainPayload.from_record({"delta": box.delta.tolist()})

@@ -134,6 +134,19 @@ class UncertainPayload:
         """Shape matrix W of the ellipsoid (11): diag(δ_p²) for the paper's box."""
         return np.diag(self.delta**2) if self.ellipsoid is None else self.ellipsoid.copy()
 
+    def to_record(self) -> dict:
+        """What a trajectory file keeps of the payload it was planned for (JSON)."""
+        shape = {"delta": self.delta} if self.ellipsoid is None else {"ellipsoid": self.W}
+        return {"nominal": self.nominal.tolist(), **{k: v.tolist() for k, v in shape.items()}}
+
+    @classmethod
+    def from_record(cls, record: dict) -> UncertainPayload:
+        """The payload of `to_record` (InvalidPayload when it is not one)."""
+        if not isinstance(record, dict) or "nominal" not in record:
+            raise InvalidPayload("a payload record needs its nominal")
+        shape = record.get("ellipsoid")
+        return cls(record["nominal"], record.get("delta"), ellipsoid=shape)
+
     @property
     def factor(self) -> np.ndarray:
         """L with W = L Lᵀ: p = p_c + L u maps the unit ball onto the ellipsoid (11)."""

@@ -33,7 +33,7 @@ from sens_core.control_law import Gains
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
 from sens_core.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
-from sens_core.payload import UncertainPayload
+from sens_core.payload import UncertainPayload, read_payload_file
 from sens_core.robot import CONTROL_PERIOD_NS, DEFAULT_ROBOT, Robot, robot_names, shared_robot
 from sens_core.trajectory import PRESETS, Trajectory, TrajectorySpec
 from sens_core.tubes import first_order_errors
@@ -145,11 +145,25 @@ class RunResult:
         )
 
 
-@cache
-def _planner(integral: bool, objective: str = EXPECTED, robot: str = DEFAULT_ROBOT) -> Planner:
-    # workers=0: the campaign's own workers plan the cases side by side.
-    config = PlannerConfig(robot, Gains.paper(integral), objective=objective, workers=0)
-    return Planner(config)
+_PLANNERS: dict[tuple, Planner] = {}
+
+
+def _planner(
+    integral: bool,
+    objective: str = EXPECTED,
+    robot: str = DEFAULT_ROBOT,
+    payload: UncertainPayload | None = None,
+) -> Planner:
+    """One planner per configuration and process (the paper's box unless `payload`)."""
+    payload = payload or UncertainPayload()
+    key = (integral, objective, robot, payload.nominal.tobytes(), payload.W.tobytes())
+    if key not in _PLANNERS:
+        # workers=0: the campaign's own workers plan the cases side by side.
+        config = PlannerConfig(
+            robot, Gains.paper(integral), payload, objective=objective, workers=0
+        )
+        _PLANNERS[key] = Planner(config)
+    return _PLANNERS[key]
 
 
 def _plan_line(case: Case, init_error: float, error: float, seconds: float) -> str:
@@ -161,11 +175,16 @@ def _plan_line(case: Case, init_error: float, error: float, seconds: float) -> s
 
 
 def plan_case(
-    case: Case, spec: TrajectorySpec, q0, solver: str, robot: str = DEFAULT_ROBOT
+    case: Case,
+    spec: TrajectorySpec,
+    q0,
+    solver: str,
+    robot: str = DEFAULT_ROBOT,
+    payload: UncertainPayload | None = None,
 ) -> tuple[Trajectory, dict, str]:
-    """The case's trajectory for `robot`, planned for its gains, its predicted tubes (1 kHz),
-    a summary."""
-    planner = _planner(case.integral, case.objective or EXPECTED, robot)
+    """The case's trajectory for `robot`, planned for its gains and `payload` (the paper's
+    box by default), its predicted tubes (1 kHz), a summary."""
+    planner = _planner(case.integral, case.objective or EXPECTED, robot, payload)
     result = planner.plan(spec, q0, case.method, solver)
     ev = result.evaluation
     line = _plan_line(case, result.init_evaluation.mean_error, ev.mean_error, result.solve_seconds)
@@ -194,10 +213,12 @@ def _worker_sim(robot: str = DEFAULT_ROBOT) -> PandaSim:
 
 @cache
 def _worker_controller(
-    integral: bool, extra_time: float, robot: str = DEFAULT_ROBOT
+    integral: bool, extra_time: float, robot: str = DEFAULT_ROBOT, nominal: tuple | None = None
 ) -> TorqueController:
     """One controller per configuration and worker: building one costs ~75 ms, a run ~300."""
     config = ControllerConfig(gains=Gains.paper(integral), extra_time=extra_time)
+    if nominal is not None:
+        config = replace(config, payload_nominal=np.array(nominal))
     return TorqueController(config, Dynamics(Robot(robot)))
 
 
@@ -217,14 +238,17 @@ def simulate_run(
     bag: Path | None = None,
     seed: int = 0,
     markers=None,
+    nominal: np.ndarray | None = None,
 ) -> RunResult:
-    """One run: MuJoCo with `payload`, the controller core with the nominal model.
+    """One run: MuJoCo with `payload`, the controller core with the nominal model (`nominal`,
+    the paper's by default: the p_c the trajectory was planned for).
 
     With `bag`, the whole 1 kHz run is recorded there as the live nodes publish it, with the
     robot and the plan's `markers` for viewers.
     """
     sim = _worker_sim(traj.robot)
-    controller = _worker_controller(case.integral, case.extra_time, traj.robot)
+    nominal = None if nominal is None else tuple(map(float, nominal))
+    controller = _worker_controller(case.integral, case.extra_time, traj.robot, nominal)
     controller.reset()
     sim.set_payload(payload)
     sim.reset(traj.start_joints)
@@ -271,7 +295,7 @@ def ros_run(
     return RunResult.of(case, sample, payload, dr, dv, ees, taus, traj.spec.target)
 
 
-def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
+def _case_summary(case: Case, runs: list[RunResult], tubes: dict, W: np.ndarray) -> dict:
     pos = np.linalg.norm([r.position_error for r in runs], axis=1)
     vel = np.linalg.norm([r.velocity_error for r in runs], axis=1)
     fraction, excess = coverage(runs, tubes, slice(0, 3))
@@ -289,7 +313,7 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
         # standard deviation of a mean of this many draws about it (what a campaign can show)
         "predicted_position_error_mean": tubes["mean_error"],
         "predicted_position_error_spread": float(
-            first_order_errors(tubes["S_tbar"][:3], UncertainPayload().W).std() / np.sqrt(len(runs))
+            first_order_errors(tubes["S_tbar"][:3], W).std() / np.sqrt(len(runs))
         ),
         # the same first-order map on this campaign's own draws: what its runs sample of
         # the ellipsoid (the mean of 30 draws sits ~8 % (1 spread) from the ellipsoid's)
@@ -343,8 +367,13 @@ def run_campaign(args, log=print) -> dict:
 
     Returns the summary (of the one target, or the aggregate over several)."""
     cases = resolve_cases(args.cases, args.objective)
+    payload = UncertainPayload()
+    if args.payload_file is not None:
+        if args.ros or args.franky_sim:  # their sim draws and controller nominal: not yet
+            raise ValueError("--payload-file is taken by the in-process campaign only, so far")
+        payload = read_payload_file(args.payload_file, args.robot)
     units, q0 = _specs(args)  # unit u: one target's campaign, in its own folder
-    samples = UncertainPayload().sample(args.runs, np.random.default_rng(args.seed))
+    samples = payload.sample(args.runs, np.random.default_rng(args.seed))
     keys = [(u, c) for u in range(len(units)) for c in cases]
     jobs = [(u, c, i) for u, c in keys for i in range(args.runs)]
     for u, c in keys:
@@ -375,7 +404,9 @@ def run_campaign(args, log=print) -> dict:
         else:
             pool = resources.enter_context(open_pool(args.workers, args.ray))
             futures = {
-                (u, c.name): pool.submit(plan_case, c, units[u][1], q0, args.solver, args.robot)
+                (u, c.name): pool.submit(
+                    plan_case, c, units[u][1], q0, args.solver, args.robot, payload
+                )
                 for u, c in keys
             }
             for key, future in futures.items():
@@ -413,7 +444,9 @@ def run_campaign(args, log=print) -> dict:
             # runs that did not complete, with the reason; not in the figures
             "failed": [f for f in failures if f["target"] == u],
             "cases": [
-                _case_summary(c, mine[c.name], plans[u, c.name][1]) for c in cases if mine[c.name]
+                _case_summary(c, mine[c.name], plans[u, c.name][1], payload.W)
+                for c in cases
+                if mine[c.name]
             ],
         }
         (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -504,7 +537,8 @@ def _run_pool(pool, jobs, plans, samples, bags, seed):
     markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
     for u, c, i in jobs:
         traj, bag = plans[u, c.name][0], bags[u, c.name, i]
-        job = (c, traj, i, samples[i], bag, seed, markers[u, c.name] if bag else None)
+        nominal = plans[u, c.name][1]["p_nominal"]  # the p_c it was planned for
+        job = (c, traj, i, samples[i], bag, seed, markers[u, c.name] if bag else None, nominal)
         futures[pool.submit(simulate_run, *job)] = (u, c, i)
     try:
         for done, future in enumerate(as_completed(futures), 1):
@@ -581,6 +615,13 @@ def build_parser() -> argparse.ArgumentParser:
     count, seed = argument(N_SAMPLES, integer=True), argument(SEED, integer=True)
     p.add_argument("--runs", type=count, default=30, help="perturbed runs per case (default 30)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the payload draws")
+    p.add_argument(
+        "--payload-file",
+        type=Path,
+        metavar="FILE",
+        help="plan for this file's nominal payload and draw the runs' payloads in its "
+        "ellipsoid (YAML, as sens-identify --out writes it; default: the paper's box)",
+    )
     p.add_argument("--target-seed", type=seed, default=1, help="seed of --random-targets")
     p.add_argument("--solver", default="gradient")
     p.add_argument(

@@ -17,6 +17,7 @@ import numpy as np
 
 from sens_core.control_law import Gains
 from sens_core.environment import configure
+from sens_core.payload import UncertainPayload
 from sens_core.trajectory import Trajectory, TrajectorySpec
 from sens_planner.planner import Evaluation, Planner, PlannerConfig
 from sens_ros.recording import BagError, read_run
@@ -95,7 +96,10 @@ def compare(
 ) -> tuple[dict, dict, list[RecordedRun]]:
     runs = [RecordedRun(p, allow_incomplete) for p in bags]
     integral = runs[0].metadata.get("integral", str(traj.integral)) == "True"
-    planner = Planner(PlannerConfig(robot=traj.robot, gains=Gains.paper(integral)))
+    # The payload the plan was made for (a payload file's), the paper's box for older files.
+    record = traj.info.get("payload")
+    payload = UncertainPayload() if record is None else UncertainPayload.from_record(record)
+    planner = Planner(PlannerConfig(traj.robot, Gains.paper(integral), payload))
     tubes = predicted_tubes(planner.evaluate(traj), traj.spec)
     ee_in, ee_over = coverage(runs, tubes, slice(0, 6))
     tau_in, tau_over = coverage(runs, tubes, slice(0, 7), "tau")

@@ -424,6 +424,7 @@ class Planner:
             tube_radius=ev.tube_at_tbar[:3].tolist(),
             solve_seconds=solve_seconds,
             constraints_ok=ev.constraints_ok,
+            payload=self.config.payload.to_record(),  # p_c and the ellipsoid planned for
         )
         return PlanResult(init, traj, init_ev, ev, solve_seconds)
 
