@@ -43,7 +43,7 @@ $(VENV)/.msgs: $(VENV)/.deps tools/build_msgs.py $(shell find src/sens_msgs tool
 	$(BIN)/python tools/build_msgs.py
 	@touch $@
 
-$(VENV)/.packages: $(VENV)/.msgs $(foreach p,$(PKGS),src/$(p)/setup.py src/$(p)/setup.cfg)
+$(VENV)/.packages: $(VENV)/.msgs $(foreach p,$(PKGS),src/$(p)/setup.py src/$(p)/setup.cfg) src/sens_ros/sens_ros/_sender.c
 	@# Executables a package no longer has (an older layout's) must not shadow the new ones.
 	@rm -rf $(foreach p,$(PKGS),$(VENV)/lib/$(p)) && find $(BIN) -xtype l -delete
 	@# pip, not uv: uv's editables (PEP 660) ignore setup.cfg's [develop] script_dir.

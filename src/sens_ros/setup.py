@@ -1,4 +1,4 @@
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = "sens_ros"
 
@@ -6,6 +6,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
+    # The outbox's sender thread, in C so that it never takes the GIL (sens_ros/outbox.py).
+    ext_modules=[Extension(f"{PACKAGE}._sender", [f"{PACKAGE}/_sender.c"])],
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

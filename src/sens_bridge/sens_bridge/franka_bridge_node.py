@@ -36,6 +36,7 @@ from sens_core.environment import configure
 from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_ros.messages import effort_command_stamp, joint_state
+from sens_ros.outbox import Outbox
 from sens_ros.qos import LATEST_QOS, REALTIME_HISTORY_QOS
 
 from .franka_bridge import (
@@ -93,6 +94,7 @@ class FrankaBridgeNode(Node):
         self.cycle_s, self._new_state_s = POLL_PERIOD_S, None  # robot cycle, averaged (wall)
         self.stats = LoopStats()  # of the states published under torque control
         self.state_pub = self.create_publisher(JointState, "joint_states", REALTIME_HISTORY_QOS)
+        self.outbox = Outbox()  # a send Fast DDS blocks holds no GIL (outbox.py)
         self._state_msg = JointState(name=self.names)
         self.create_subscription(Float64MultiArray, "effort_commands", self.on_command, LATEST_QOS)
 
@@ -114,7 +116,7 @@ class FrankaBridgeNode(Node):
                 self.stats.stepped(now, fresh=self.answered)
             self.last_stamp, self.answered = reading.stamp_ns, False
             state = (reading.stamp_ns, reading.q, reading.dq, reading.tau_measured)
-            self.state_pub.publish(joint_state(self._state_msg, *state))
+            self.outbox.publish(self.state_pub, joint_state(self._state_msg, *state))
         reason = self.bridge.check(time.monotonic())
         if reason is not None:
             self.fail(reason)
@@ -177,6 +179,7 @@ def main(args=None) -> int:
     finally:
         if node is not None:
             node.stop_robot()  # zero torque, then stop, whatever ended the loop
+            node.outbox.close(warn=node.get_logger().warning)  # before its publisher goes
             executor.shutdown()
             node.destroy_node()
         rclpy.try_shutdown()

@@ -53,6 +53,7 @@ from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
 from sens_ros.messages import effort_command, joint_state, trajectory_from_msg
+from sens_ros.outbox import Outbox
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS, REALTIME_HISTORY_QOS
 from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
@@ -135,8 +136,12 @@ class ControllerNode(Node):
         self.last_state_wall = time.monotonic()
         self.exit_code = 0
         self.fault: str | None = None  # why the robot stopped (hardware): nothing runs again
-        # A robot's loop runs on wall time: a shorter history bounds what a dead reader costs it.
-        qos = HISTORY_QOS if self.hardware in ("", SIM) else REALTIME_HISTORY_QOS
+        # A robot's loop runs on wall time: a shorter history bounds what a dead reader costs it,
+        # and its messages go out from an outbox's thread (a send Fast DDS blocks holds no GIL).
+        wall_clock = self.hardware not in ("", SIM)
+        qos = REALTIME_HISTORY_QOS if wall_clock else HISTORY_QOS
+        self.outbox = Outbox() if wall_clock else None
+        self._send = self.outbox.publish if wall_clock else lambda pub, msg: pub.publish(msg)
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_commands", qos)
         self.ref_pub = self.create_publisher(Float64MultiArray, "~/reference", qos)
         self.ee_pub = self.create_publisher(Float64MultiArray, "~/ee_state", qos)
@@ -216,6 +221,8 @@ class ControllerNode(Node):
     def destroy_node(self):
         if self.robot_loop is not None:
             self.robot_loop.stop()  # zero torque, then stop, whatever ended the node
+        if self.outbox is not None:
+            self.outbox.close(warn=self.get_logger().warning)  # before its publishers go
         return super().destroy_node()
 
     def on_set_parameters(self, parameters) -> SetParametersResult:
@@ -246,12 +253,12 @@ class ControllerNode(Node):
 
     def _publish(self, tau, stamp_ns: int, ref, ee) -> None:
         """The command (and the run's reference and EE state, while one runs)."""
-        self.cmd_pub.publish(effort_command(tau, stamp_ns, self._command))
+        self._send(self.cmd_pub, effort_command(tau, stamp_ns, self._command))
         if ref is not None:  # refilled messages, arrays as array('d'): see effort_command
             self._ref_msg.data = array.array("d", ref)
-            self.ref_pub.publish(self._ref_msg)
+            self._send(self.ref_pub, self._ref_msg)
             self._ee_msg.data = array.array("d", ee)
-            self.ee_pub.publish(self._ee_msg)
+            self._send(self.ee_pub, self._ee_msg)
 
     def on_joint_state(self, msg: JointState) -> None:
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -275,7 +282,7 @@ class ControllerNode(Node):
     def _report(self, reading, tau) -> None:
         """After the torque went to the robot: the state, and the command it was sent."""
         state = (reading.stamp_ns, reading.q, reading.dq, reading.tau_measured)
-        self.state_pub.publish(joint_state(self._state_msg, *state))
+        self._send(self.state_pub, joint_state(self._state_msg, *state))
         if tau is not None:
             self._publish(tau, reading.stamp_ns, *self._out[1:])
 
