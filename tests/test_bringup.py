@@ -332,6 +332,35 @@ def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
     assert bringup.bridge_backend("fake", "fr3") == "fake"
 
 
+def test_a_payload_file_reaches_planner_controller_and_robot_from_one_reading(tmp_path, capsys):
+    from sens_core.payload import PARAM_NAMES, UncertainPayload
+
+    nominal = UncertainPayload().nominal * 1.2
+    f = tmp_path / "box.yaml"
+    f.write_text(
+        yaml.safe_dump(
+            {"robot": "fr3", "payload": dict(zip(PARAM_NAMES, nominal.tolist(), strict=True))}
+        )
+    )
+    for split in ([], ["--split"]):
+        args = bringup.parse_args(
+            ["--robot", "fr3", "--robot-ip", "10.0.0.2", "--payload-file", str(f), *split]
+        )
+        assert bringup.node_parameters("planner", args)["payload_file"] == str(f.resolve())
+        assert bringup.node_parameters("controller", args)["payload_nominal"] == nominal.tolist()
+    assert bringup.node_parameters("bridge", args)["payload"] == nominal.tolist()  # its setLoad
+    # Refused before any node starts, naming the file and why: another arm's, or unreadable.
+    for argv in (
+        ["--robot", "panda"],
+        ["--robot", "fr3", "--payload-file", str(tmp_path / "no.yaml")],
+    ):
+        with pytest.raises(SystemExit) as exit_:
+            bringup.parse_args(["--payload-file", str(f), *argv])
+        assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "identified on fr3, not panda" in err and "no.yaml: " in err
+
+
 def test_shipped_parameters_are_the_code_defaults():
     """sensplan.yaml spells out the defaults; it must follow them when the code changes."""
     from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE

@@ -9,13 +9,18 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 from action_msgs.msg import GoalStatus
 from geometry_msgs.msg import Point, Vector3
 from ros_harness import Client, claim_domains, processes
 
-from sens_core.trajectory import PRESETS
+from sens_core.control_law import Gains
+from sens_core.payload import N_PARAMS, PARAM_NAMES, UncertainPayload, read_payload_file
+from sens_core.robot import READY_JOINTS
+from sens_core.trajectory import PRESETS, TrajectorySpec
 from sens_msgs.msg import PayloadParameters, PlanProgress
 from sens_msgs.srv import PlanTrajectory
+from sens_planner.planner import Planner, PlannerConfig
 from sens_ros.messages import trajectory_from_msg, tube_from_msg
 
 DOMAIN, STOP_DOMAIN = claim_domains(2)
@@ -106,13 +111,29 @@ def test_plan_then_execute_lands_on_target(log_dir):
 
 
 @pytest.mark.timeout(120)
-def test_a_stopped_planner_answers_its_running_solve(log_dir):
-    """SIGINT mid-solve (bringup stopping the stack): the client gets an answer, not a hang."""
-    with processes(STOP_DOMAIN, log_dir, ("sens_planner.planner_node", [])) as procs:
+def test_a_stopped_planner_answers_its_running_solve(log_dir, tmp_path):
+    """SIGINT mid-solve (bringup stopping the stack): the client gets an answer, not a hang.
+    Started with a payload file, it plans the requests that name no payload for the file's."""
+    box = UncertainPayload()
+    nominal = box.nominal * np.r_[1.5, np.ones(N_PARAMS - 1)]
+    named = lambda v: {n: float(x) for n, x in zip(PARAM_NAMES, v, strict=True)}  # noqa: E731
+    f = tmp_path / "box.yaml"
+    f.write_text(yaml.safe_dump({"payload": named(nominal), "covariance": (box.W / 4).tolist()}))
+    planner = ("sens_planner.planner_node", ["-p", f"payload_file:={f}", "-p", "workers:=0"])
+    with processes(STOP_DOMAIN, log_dir, planner) as procs:
         client = Client(STOP_DOMAIN, record_commands=False)
         try:
             service = client.node.create_client(PlanTrajectory, "/sens_planner/plan")
             client.spin_until(service.service_is_ready, 30.0, "the plan service")
+            init = client.call(PlanTrajectory, "/sens_planner/plan", plan_request(TARGET))
+            assert init.success, init.message
+            expected = {}
+            for name, payload in (("file", read_payload_file(f)), ("box", box)):
+                own = Planner(PlannerConfig("panda", Gains.paper(), payload, workers=0))
+                spec = TrajectorySpec(own.start_pose(READY_JOINTS)[0], TARGET)
+                expected[name] = own.plan(spec, READY_JOINTS, "init").init_evaluation.mean_error
+            assert init.expected_error_init == pytest.approx(expected["file"], rel=1e-9)
+            assert abs(expected["file"] / expected["box"] - 1) > 0.05
             progress = []
             client.node.create_subscription(
                 PlanProgress, "/sens_planner/progress", progress.append, 10

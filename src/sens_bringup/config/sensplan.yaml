@@ -66,3 +66,4 @@ sens_planner:             # planner_node: /sens_planner/plan
     max_iterations: 20    # per local search of OPT (3 times that for a t_w trajectory)
     plan_dt: 0.005        # s, step of the OPT rollouts (reports are re-evaluated at 1 kHz)
     k_d: 30.0             # null-space damping the planner's closed loop uses (= the controller's)
+    payload_file: ""      # YAML of requests naming no payload (sens-identify --out); "": the paper's box

@@ -174,7 +174,7 @@ def node_parameters(role: str, args) -> dict:
     """The parameters of one node that the command line (or the launch arguments) sets over
     the parameter file: the arm always; the sim's mode; the robot's backend (the bridge's, or
     the controller's `hardware` when it hosts the robot), and its address and torque enable
-    when given."""
+    when given; the payload file's nominal and ellipsoid when given."""
     values: dict = {"robot": args.robot}
     if role == "sim":
         values["mode"] = args.mode
@@ -190,6 +190,14 @@ def node_parameters(role: str, args) -> dict:
             values["enable_torque_control"] = True
     if role == "controller" and args.plant != "sim" and getattr(args, "priority", 0):
         values["thread_priority"] = args.priority
+    payload = getattr(args, "payload", None)  # --payload-file's, read and checked already
+    if payload is not None:  # one file: the planner's ellipsoid, the law's p_c, the setLoad
+        if role == "planner":
+            values["payload_file"] = str(args.payload_file)
+        elif role in ("controller", "bridge"):
+            values["payload_nominal" if role == "controller" else "payload"] = (
+                payload.nominal.tolist()
+            )
     return values
 
 
@@ -346,6 +354,13 @@ def parse_args(argv=None):
     parser.add_argument(
         "--no-compile", action="store_true", help="skip building the arm's code before the start"
     )
+    parser.add_argument(
+        "--payload-file",
+        type=Path,
+        metavar="FILE",
+        help="the payload (YAML, sens-identify --out): the planner's nominal and ellipsoid, the "
+        "controller's p_c and the load announced to the robot (default: the paper's box)",
+    )
     wait = argument(WAIT_S)
     parser.add_argument("--ready-timeout", type=wait, default=60.0, help="s (default 60)")
     parser.add_argument("--stop-timeout", type=wait, default=10.0, help="s before SIGKILL")
@@ -368,6 +383,15 @@ def parse_args(argv=None):
     if not 0 <= args.priority <= 99:
         parser.error(f"--priority must be 0..99, got {args.priority}")
     args.params = (args.params or default_params(prefixes())).resolve()
+    args.payload = None
+    if args.payload_file is not None:  # checked before any node starts
+        from sens_core.payload import InvalidPayload, read_payload_file
+
+        args.payload_file = args.payload_file.resolve()
+        try:
+            args.payload = read_payload_file(args.payload_file, args.robot)
+        except InvalidPayload as err:
+            parser.error(str(err))
     if not args.params.is_file():
         parser.error(f"parameter file {args.params} not found")
     return args

@@ -10,8 +10,10 @@ and a message; the node stays up.
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -24,7 +26,7 @@ from rclpy.signals import SignalHandlerOptions
 from sens_core.control_law import NULL_SPACE_DAMPING, Gains
 from sens_core.environment import configure
 from sens_core.limits import TIME_BUDGET_S
-from sens_core.payload import UncertainPayload
+from sens_core.payload import UncertainPayload, read_payload_file
 from sens_core.robot import DEFAULT_ROBOT, shared_robot
 from sens_core.trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 from sens_msgs.msg import PlanProgress
@@ -56,13 +58,24 @@ class PlannerNode(Node):
         self.declare_parameter("max_iterations", PlannerConfig.max_iterations)
         self.declare_parameter("plan_dt", PlannerConfig.plan_dt)
         self.declare_parameter("k_d", NULL_SPACE_DAMPING)
+        path = self.declare_parameter(
+            "payload_file",
+            "",
+            ParameterDescriptor(
+                description="payload file (YAML, sens-identify --out) of the requests that name "
+                "no payload; empty: the paper's box",
+                read_only=True,
+            ),
+        ).value
+        # InvalidPayload naming the file and why, before serving
+        self.payload = read_payload_file(Path(path), robot) if path else UncertainPayload()
         self._planners: dict[tuple, Planner] = {}
         self._solve_lock = threading.Lock()
         self._stopping = threading.Event()
         self._count_lock, self._in_progress = threading.Lock(), 0
         self._progress = self.create_publisher(PlanProgress, "~/progress", 10)
         # The default configuration's code loaded and OPT's workers started before serving.
-        self._planner(False, UncertainPayload(), self._param("objective")).warm_up()
+        self._planner(False, self.payload, self._param("objective")).warm_up()
         self.create_service(
             PlanTrajectory, "~/plan", self._on_plan, callback_group=ReentrantCallbackGroup()
         )
@@ -86,7 +99,7 @@ class PlannerNode(Node):
 
     def _planner(self, integral: bool, payload: UncertainPayload, objective: str) -> Planner:
         """One Planner per (integral, payload, objective) configuration, built on first use."""
-        key = (integral, payload.nominal.tobytes(), payload.delta.tobytes(), objective)
+        key = (integral, payload.nominal.tobytes(), payload.W.tobytes(), objective)
         if key not in self._planners:
             if len(self._planners) >= MAX_PLANNERS:  # requests can name any number of payloads
                 self._planners.pop(next(iter(self._planners))).close()
@@ -117,7 +130,7 @@ class PlannerNode(Node):
             nominal, delta = payload_from_msg(request.payload, self.robot.ee_frame)
             payload = UncertainPayload(nominal=nominal, delta=delta)
         else:
-            payload = UncertainPayload()
+            payload = self.payload
         objective = request.objective or self._param("objective")  # Planner checks it
         planner = self._planner(request.integral, payload, objective)
         q0 = request.start_joints if len(request.start_joints) else self.robot.ready_joints
@@ -184,7 +197,12 @@ def main(args=None):
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    node = PlannerNode()
+    try:
+        node = PlannerNode()
+    except ValueError as err:  # an unknown arm, a bad payload file: said, not a traceback
+        print(f"sens_planner: error: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
     try:
