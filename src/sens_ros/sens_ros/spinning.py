@@ -55,7 +55,7 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored
         signal.signal(sig, lambda *_: stop.append(True))
-    node = None
+    node = executor = None
     try:
         node = make_node()
         # Everything built so far (models, compiled code, messages) lives as long as the node:
@@ -75,6 +75,12 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
     except ExternalShutdownException:
         pass
     finally:
+        # rclpy's order: the executor (its callbacks off every entity while they live), the
+        # nodes, the context. Before, the EventsExecutor's destructor did it after all were
+        # gone, and 2 in ~20 hosted FR3 bring-ups ended in `malloc_consolidate(): unaligned
+        # fastbin chunk detected` on the way out (the cause not proven).
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()  # first: it stops what uses the nodes it hosts
             for hosted in getattr(node, "hosted_nodes", ()):
