@@ -27,10 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Point
-from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
 
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
@@ -41,6 +38,7 @@ from sens_msgs.action import ExecuteTrajectory
 from sens_msgs.srv import PlanTrajectory
 from sens_ros.messages import trajectory_to_msg
 from sens_ros.recording import BagError, read_run
+from sens_ros.stack_client import StackClient
 
 RESULTS = Path(__file__).resolve().parent / "results" / "faults.json"
 BRINGUP = Path(sys.prefix) / "lib/sens_bringup/sens-bringup"
@@ -68,16 +66,12 @@ def one_fault(victim: str, goal_msg, wait_s: float, log: Path) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), OPENBLAS_NUM_THREADS="1")
     out = open(log, "w")
     proc = subprocess.Popen([str(BRINGUP)], env=env, stdout=out, stderr=subprocess.STDOUT)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node("faults_bench", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
+    client = StackClient("faults_bench", domain)
+    node, executor, action = client.node, client.executor, client.action
     try:
         if not _spin_until(executor, lambda: "nodes:" in log.read_text(), 120.0):
             raise RuntimeError(f"bringup not ready:\n{log.read_text()}")
         pids = {m[0]: int(m[1]) for m in re.findall(r"(\w+)\s+pid (\d+)", log.read_text())}
-        action = ActionClient(node, ExecuteTrajectory, "/sens_controller/execute")
         plan = node.create_client(PlanTrajectory, "/sens_planner/plan")
         _spin_until(executor, lambda: action.server_is_ready() and plan.service_is_ready(), 30)
         for _ in range(10):  # the controller may not have had its first joint state yet
@@ -116,9 +110,7 @@ def one_fault(victim: str, goal_msg, wait_s: float, log: Path) -> dict:
             "plan_answer": planned if planned is not None else f"none within {wait_s:g} s",
         }
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        client.close()
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
             try:

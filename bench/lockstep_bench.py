@@ -26,9 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.action import ActionClient
 from rclpy.experimental import EventsExecutor
 from std_srvs.srv import Trigger
 
@@ -38,6 +36,7 @@ from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import Trajectory, TrajectorySpec
 from sens_msgs.action import ExecuteTrajectory
 from sens_ros.messages import trajectory_to_msg
+from sens_ros.stack_client import StackClient
 
 RESULTS = Path(__file__).resolve().parent / "results" / "loop.json"
 REALTIME_STALE_TIMEOUT = 0.05  # s; the controller's default 0.005 aborts on Python stalls
@@ -55,7 +54,7 @@ def traj1(dynamics: Dynamics) -> Trajectory:
     return Trajectory(spline, spline.min_cost(*spec.constraints(spline)), READY_JOINTS, R, spec)
 
 
-class Session:
+class Session(StackClient):
     """Both nodes as processes in a private domain + the bench's client node."""
 
     def __init__(self, mode: str, controller_params: dict, logs: bool, sim_priority: int = 0):
@@ -76,22 +75,12 @@ class Session:
             )
             for module, extra in nodes
         ]
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=self.domain)
-        self.node = rclpy.create_node("lockstep_bench", context=self.context)
         # EventsExecutor (as in sim_node): less per-message overhead for the 1 kHz recorder
-        self.executor = EventsExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.action = ActionClient(self.node, ExecuteTrajectory, "/sens_controller/execute")
+        super().__init__("lockstep_bench", self.domain, EventsExecutor)
         self.reset = self.node.create_client(Trigger, "/panda_sim/reset")
 
     def wait(self, future, timeout=20.0):
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline:
-                raise TimeoutError("no answer from the nodes")
-            self.executor.spin_once(timeout_sec=0.01)
-        return future.result()
+        return self.answer(future, timeout, "answer from the nodes")
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -99,16 +88,11 @@ class Session:
             self.executor.spin_once(timeout_sec=0.01)
 
     def ready(self) -> None:
-        deadline = time.monotonic() + 30.0
-        while not (self.action.server_is_ready() and self.reset.service_is_ready()):
-            if time.monotonic() > deadline:
-                raise TimeoutError("nodes did not come up")
-            self.executor.spin_once(timeout_sec=0.05)
+        ready = lambda: self.action.server_is_ready() and self.reset.service_is_ready()  # noqa: E731
+        self.spin_until(ready, 30.0, "nodes up", period=0.05)
 
     def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        super().close()
         for p in self.procs:
             p.send_signal(signal.SIGINT)
         for p in self.procs:

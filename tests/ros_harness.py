@@ -21,15 +21,12 @@ import numpy as np
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
 
-import rclpy  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from sens_core.processes import stop  # noqa: E402
-from sens_msgs.action import ExecuteTrajectory  # noqa: E402
+from sens_ros.stack_client import StackClient  # noqa: E402
 
 DISCOVERY_S = 20.0  # bound on start-up + discovery (imports and CasADi builds included)
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -119,15 +116,11 @@ def campaign(domain: int, log_path: Path, *args: str, timeout: float = 240) -> N
                     proc.wait()
 
 
-class Client:
+class Client(StackClient):
     """This test's own node: action client, recorder, fake sim, service clients."""
 
     def __init__(self, domain: int, record_commands: bool = True):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node("test_client", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("test_client", domain_id=domain)
         self.states: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
         self.commands: list[np.ndarray] = []
         self.node.create_subscription(
@@ -145,37 +138,20 @@ class Client:
             )
         self.state_pub = self.node.create_publisher(JointState, "joint_states", RELIABLE)
         self.cmd_pub = self.node.create_publisher(Float64MultiArray, "effort_commands", RELIABLE)
-        self.action = ActionClient(self.node, ExecuteTrajectory, "/sens_controller/execute")
 
     def _on_state(self, m: JointState) -> None:
         stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
         self.states.append((stamp, np.array(m.position), np.array(m.velocity), np.array(m.effort)))
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-    def spin_until(self, condition, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while not condition():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.01)
 
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.01)
 
-    def future(self, future, timeout: float, what: str):
-        self.spin_until(future.done, timeout, what)
-        return future.result()
-
     def call(self, srv_type, name: str, request, timeout: float = DISCOVERY_S, answer_s=5.0):
         client = self.node.create_client(srv_type, name)
         self.spin_until(client.service_is_ready, timeout, f"service {name}")
-        return self.future(client.call_async(request), answer_s, f"response of {name}")
+        return self.answer(client.call_async(request), answer_s, f"response of {name}")
 
     def wait_for_action(self) -> None:
         self.spin_until(self.action.server_is_ready, DISCOVERY_S, "the action server")
@@ -189,22 +165,11 @@ class Client:
 
     def send(self, traj_msg, feedback=None):
         """Goal handle (accepted or not) of an ExecuteTrajectory goal."""
-        goal = ExecuteTrajectory.Goal(trajectory=traj_msg)
-        future = self.action.send_goal_async(goal, feedback_callback=feedback)
-        return self.future(future, 5.0, "goal response")
+        return self.send_goal(traj_msg, 5.0, feedback)
 
     def result(self, handle, timeout: float, drive=None):
         """(status, result) of an accepted goal; `drive()` runs between spins (fake sim)."""
-        future = handle.get_result_async()
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline:
-                raise TimeoutError("timed out waiting for the goal result")
-            if drive is not None:
-                drive()
-            self.executor.spin_once(timeout_sec=0.005)
-        response = future.result()
-        return response.status, response.result
+        return self.goal_result(handle, timeout, between=drive, period=0.005)
 
     # ---- fake sim (controller-only tests) -----------------------------------------------------
     def offer(self, stamp_ns: int, q, v=None, timeout: float = 2.0) -> np.ndarray | None:

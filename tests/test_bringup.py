@@ -33,6 +33,7 @@ from sens_bringup import bringup  # noqa: E402
 from sens_core.environment import BATCH_NICE, child_env  # noqa: E402
 from sens_core.processes import alive  # noqa: E402
 from sens_msgs.srv import PlanTrajectory  # noqa: E402
+from sens_ros.stack_client import PLAN_SERVICE  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "src/sens_bringup/config/sensplan.yaml"
@@ -101,7 +102,7 @@ def test_lockstep_bringup_serves_and_stops_on_sigint(log_dir, design, processes)
         assert "nodes: /panda_sim /sens_controller /sens_planner" in run.output()
         client = Client(_DOMAINS[0], record_commands=False)
         try:
-            plan = client.node.create_client(PlanTrajectory, bringup.PLAN_SERVICE)
+            plan = client.node.create_client(PlanTrajectory, PLAN_SERVICE)
             client.spin_until(plan.service_is_ready, 10.0, "the planner service")
             client.wait_for_action()
             client.spin_until(lambda: len(client.states) > 0, 10.0, "joint states")
@@ -332,6 +333,23 @@ def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
     assert bringup.bridge_backend("fake", "fr3") == "fake"
 
 
+def parsed_overrides(overrides: list[str]) -> dict:
+    """`-p name:=value` arguments as a node given them has its parameters."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=["node", "--ros-args", *overrides])
+    try:
+        node = rclpy.create_node(
+            "overrides", context=context, automatically_declare_parameters_from_overrides=True
+        )
+        values = {name: p.value for name, p in node.get_parameters_by_prefix("").items()}
+        node.destroy_node()
+        return values
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 def test_a_payload_file_reaches_planner_controller_and_robot_from_one_reading(tmp_path, capsys):
     from sens_core.payload import PARAM_NAMES, UncertainPayload
 
@@ -349,6 +367,9 @@ def test_a_payload_file_reaches_planner_controller_and_robot_from_one_reading(tm
         assert bringup.node_parameters("planner", args)["payload_file"] == str(f.resolve())
         assert bringup.node_parameters("controller", args)["payload_nominal"] == nominal.tolist()
     assert bringup.node_parameters("bridge", args)["payload"] == nominal.tolist()  # its setLoad
+    # ... and on the command lines the stack starts, as rcl's own parser reads them back.
+    for role, name in (("controller", "payload_nominal"), ("bridge", "payload")):
+        assert list(parsed_overrides(bringup.node_overrides(role, args))[name]) == nominal.tolist()
     # Refused before any node starts, naming the file and why: another arm's, or unreadable.
     for argv in (
         ["--robot", "panda"],

@@ -318,7 +318,7 @@ def test_fuzz_execute_action(controller, traj1, dynamics, data, tmp_path_factory
         path.write_text(json.dumps(_mutated_file(traj1.to_dict(), data)))
         other = data.draw(st.sampled_from([str(path), str(path), "/dev/zero", "/", "/nonexistent"]))
         goal = ExecuteTrajectory.Goal(trajectory_file=other)
-    handle = client.future(client.action.send_goal_async(goal), 5.0, "goal response")
+    handle = client.answer(client.action.send_goal_async(goal), 5.0, "goal response")
     COUNTS["execute goals"] += 1
     if handle.accepted:
         COUNTS["execute goals accepted"] += 1
@@ -333,7 +333,7 @@ def test_fuzz_execute_action(controller, traj1, dynamics, data, tmp_path_factory
         assert np.linalg.norm(traj.sample([0.0])[0, :3] - pos) <= 0.01  # starts at the hand
         for _ in range(3):
             assert _command_ok(offer())
-        client.future(handle.cancel_goal_async(), 5.0, "cancel response")
+        client.answer(handle.cancel_goal_async(), 5.0, "cancel response")
         client.result(handle, 5.0, drive=offer)
     else:
         COUNTS["execute goals rejected"] += 1

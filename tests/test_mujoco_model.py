@@ -9,9 +9,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from panda_sim.mujoco_model import PAYLOAD_BODY, TIMESTEP, PandaSim
+from panda_sim.mujoco_model import PAYLOAD_BODY, PandaSim
 from sens_core.payload import NOMINAL, InvalidPayload, UncertainPayload
-from sens_core.robot import GRAVITY
+from sens_core.robot import CONTROL_PERIOD_S, GRAVITY
 
 TOL_DYN = 1e-6
 TOL_STEP = 1e-9
@@ -85,13 +85,13 @@ def test_step_is_semi_implicit_euler_of_aba(robot, sim):
         sim.reset(q, v)
         sim.step(tau)
         model, data = reference(robot, p, placement)
-        v_next = v + TIMESTEP * pin.aba(model, data, q, v, tau)
-        q_next = q + TIMESTEP * v_next
+        v_next = v + CONTROL_PERIOD_S * pin.aba(model, data, q, v, tau)
+        q_next = q + CONTROL_PERIOD_S * v_next
         err_q = max(err_q, np.abs(sim.q - q_next).max())
         err_v = max(err_v, np.abs(sim.v - v_next).max())
         # mass_matrix() after a step is that of the new state
         err_m = max(err_m, np.abs(sim.mass_matrix() - pin.crba(model, data, sim.q)).max())
-        assert sim.time == pytest.approx(TIMESTEP, abs=1e-15)
+        assert sim.time == pytest.approx(CONTROL_PERIOD_S, abs=1e-15)
     print(f"one step: max |q err| = {err_q:.2e}, max |v err| = {err_v:.2e}, M after: {err_m:.2e}")
     assert err_q <= TOL_STEP
     assert err_v <= TOL_STEP
@@ -144,7 +144,7 @@ def test_actuators_limits_and_options(robot, sim):
     np.testing.assert_array_equal(robot.tau_max, [87, 87, 87, 87, 12, 12, 12])
     for field in (m.dof_armature, m.dof_damping, m.dof_frictionloss, m.jnt_stiffness):
         assert not np.any(field)
-    assert m.opt.timestep == TIMESTEP
+    assert m.opt.timestep == CONTROL_PERIOD_S
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
     np.testing.assert_array_equal(m.opt.gravity, GRAVITY)

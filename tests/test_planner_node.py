@@ -92,7 +92,7 @@ def test_plan_then_execute_lands_on_target(log_dir):
             answered_s = time.monotonic() - t0
             assert not meanwhile.success and "method" in meanwhile.message
             assert not solving.done() and answered_s < 2.0
-            resp = client.future(solving, 120.0, "the OPT response")
+            resp = client.answer(solving, 120.0, "the OPT response")
             assert resp.success, resp.message
             assert 0 < resp.expected_error_opt <= resp.expected_error_init
             names, times, nominal, radius = tube_from_msg(resp.ee_tube)
@@ -141,7 +141,7 @@ def test_a_stopped_planner_answers_its_running_solve(log_dir, tmp_path):
             solving = service.call_async(plan_request(TARGET, "opt", time_budget=60.0))
             client.spin_until(lambda: progress, 60.0, "the first OPT iteration")
             procs[0].send_signal(signal.SIGINT)
-            resp = client.future(solving, 30.0, "the answer of the stopped solve")
+            resp = client.answer(solving, 30.0, "the answer of the stopped solve")
         finally:
             client.close()
     assert resp.message  # what the solve had when it stopped

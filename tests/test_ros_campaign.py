@@ -3,18 +3,21 @@
 `sens-campaign --ros` starts its own stack (sim lockstep, controller, planner) as processes
 in this test's domain, plans through the service, runs each payload through the controller's
 action and records the live topics; every one of its runs must equal the in-process run of
-the same trajectory and payload (MuJoCo + the controller core) to 1e-6 m.
+the same trajectory and payload (MuJoCo + the controller core) to 1e-6 m. It runs with a
+payload file of a box other than the paper's, so the planner's ellipsoid, the controller's
+nominal and the draws must all be the file's for the runs to agree.
 """
 
 import json
 
 import numpy as np
+import yaml
 from outside_reader import SAME_STATE_M, final_error
 from rclpy.serialization import deserialize_message
 from ros_harness import campaign, claim_domains, processes
 from std_msgs.msg import Float64MultiArray
 
-from sens_core.payload import UncertainPayload
+from sens_core.payload import PARAM_NAMES, UncertainPayload, read_payload_file
 from sens_core.trajectory import Trajectory
 from sens_experiments.campaign import CASES, simulate_run
 from sens_ros.messages import effort_command_stamp
@@ -25,11 +28,18 @@ RUNS = 2
 
 def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
     (domain,) = claim_domains(1)
+    nominal = UncertainPayload().nominal.copy()
+    nominal[0] *= 1.5  # a heavier box, known to ±5 %
+    named = lambda v: {n: float(x) for n, x in zip(PARAM_NAMES, v, strict=True)}  # noqa: E731
+    box = tmp_path / "box.yaml"
+    box.write_text(yaml.safe_dump({"payload": named(nominal), "delta": named(0.05 * abs(nominal))}))
     out = tmp_path / "campaign"
     campaign(
         domain,
         log_dir / "campaign.log",
         "--ros",
+        "--payload-file",
+        str(box),
         "--cases",
         "init_i",
         "--runs",
@@ -42,10 +52,12 @@ def test_ros_campaign_reproduces_the_in_process_runs(tmp_path, log_dir):
     assert summary["path"] == "ros" and not summary["interrupted"]
     (case,) = summary["cases"]
     traj = Trajectory.load(out / "init_i.traj.json")
-    samples = UncertainPayload().sample(RUNS, np.random.default_rng(0))
+    assert UncertainPayload.from_record(traj.info["payload"]).nominal.tolist() == nominal.tolist()
+    samples = read_payload_file(box).sample(RUNS, np.random.default_rng(0))
     assert sorted(e["sample"] for e in case["errors"]) == list(range(RUNS))
     for e in case["errors"]:
-        local = simulate_run(CASES["init_i"], traj, e["sample"], samples[e["sample"]])
+        p = samples[e["sample"]]
+        local = simulate_run(CASES["init_i"], traj, e["sample"], p, nominal=nominal)
         assert np.abs(np.subtract(e["position"], local.position_error)).max() <= 1e-6
         assert np.abs(np.subtract(e["velocity"], local.velocity_error)).max() <= 1e-6
         assert np.linalg.norm(e["position"]) > 1e-5  # a perturbed payload: a real error

@@ -7,7 +7,6 @@ import pytest
 
 from panda_sim.mujoco_model import PandaSim
 from panda_sim.stepping import (
-    STEP_NS,
     Lockstep,
     LockstepPlant,
     LoopStats,
@@ -17,6 +16,7 @@ from panda_sim.stepping import (
     select_payload,
 )
 from sens_core.payload import NOMINAL, InvalidPayload, UncertainPayload
+from sens_core.robot import CONTROL_PERIOD_NS as STEP_NS
 from sens_core.robot import READY_JOINTS
 
 

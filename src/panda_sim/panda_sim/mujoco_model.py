@@ -8,7 +8,7 @@ and one `MjData` for a run; `set_payload` only rewrites the payload body's inert
 
 Semi-implicit Euler (`mjINT_EULER` with zero damping) is
 
-    v+ = v + h * qacc(q, v, tau),    q+ = q + h * v+,    h = TIMESTEP.
+    v+ = v + h * qacc(q, v, tau),    q+ = q + h * v+,    h = CONTROL_PERIOD_S.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import pinocchio as pin
 from sens_core.payload import COM, INERTIA, MASS, NOMINAL, check_physical, inertia_matrix
 from sens_core.robot import CONTROL_PERIOD_S, GRAVITY, Robot
 
-TIMESTEP = CONTROL_PERIOD_S  # one step per command
 PAYLOAD_BODY = "payload"
 
 
@@ -33,7 +32,7 @@ def build_spec(robot: Robot | None = None) -> mujoco.MjSpec:
     # rewritten afterwards. Keep every URDF link as its own body.
     spec.compiler.fusestatic = False
 
-    spec.option.timestep = TIMESTEP
+    spec.option.timestep = CONTROL_PERIOD_S  # one step per command
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
     spec.option.gravity = GRAVITY
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT

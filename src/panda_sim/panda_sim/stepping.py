@@ -1,9 +1,9 @@
 """How the simulator node advances time, and which payload it carries (ROS-free, testable).
 
 * `Lockstep`: the sim publishes a state, waits for ONE torque command stamped with that
-  state's stamp (`messages.effort_command`), applies it for exactly one `TIMESTEP`, publishes
-  the next state. Commands for any other state (earlier ones, from before a reset, unstamped
-  noise) are ignored. A state nobody answers is offered again every `republish_s` of wall
+  state's stamp (`messages.effort_command`), applies it for exactly one control period,
+  publishes the next state. Commands for any other state (earlier ones, from before a reset,
+  unstamped noise) are ignored. A state nobody answers is offered again every `republish_s` of wall
   time (a controller that starts late, or whose command was lost, answers it again).
   Deterministic: the n-th step is driven by the command for state n, whatever else arrives.
 * `Realtime`: the sim steps at 1 kHz of wall time with the latest command, held until the
@@ -21,10 +21,10 @@ import numpy as np
 
 from sens_core.limits import N_SAMPLES, check_integer, check_payload
 from sens_core.payload import UncertainPayload, check_physical
+from sens_core.robot import CONTROL_PERIOD_NS, CONTROL_PERIOD_S
 
-from .mujoco_model import TIMESTEP, PandaSim
+from .mujoco_model import PandaSim
 
-STEP_NS = round(TIMESTEP * 1e9)
 DEFAULT_CAMPAIGN_SIZE = 30  # runs per case in the paper; `sample` indexes draws of this many
 
 
@@ -87,7 +87,7 @@ class SimRun:
         self.steps += 1
 
     def state(self) -> Reading:
-        return Reading(self.sim.q, self.sim.v, self.effort.copy(), self.steps * STEP_NS)
+        return Reading(self.sim.q, self.sim.v, self.effort.copy(), self.steps * CONTROL_PERIOD_NS)
 
 
 class Lockstep:
@@ -108,7 +108,7 @@ class Lockstep:
         """Apply a command answering the current state (stamp_ns its stamp): exactly one
         step, True: offer now. Any other command (unstamped, for an earlier state, for a
         state before a reset, noise) is ignored: False."""
-        if stamp_ns != self.run.steps * STEP_NS:
+        if stamp_ns != self.run.steps * CONTROL_PERIOD_NS:
             self.ignored += 1
             return False
         self.run.step(tau)
@@ -153,7 +153,7 @@ class LockstepPlant:
         if tau is None:
             return reason
         with self.lock:
-            if self._read != (self._generation, self.run.steps * STEP_NS):
+            if self._read != (self._generation, self.run.steps * CONTROL_PERIOD_NS):
                 return "command ignored: not for the sim's current state (answered, or reset)"
             self.run.step(tau)
         return None
@@ -203,13 +203,13 @@ class Realtime:
     def next_due_s(self, now_s: float) -> float:
         """Wall time the next step is due."""
         self._anchor(now_s)
-        return self._origin_s + (self.run.steps + 1 - self._origin_steps) * TIMESTEP
+        return self._origin_s + (self.run.steps + 1 - self._origin_steps) * CONTROL_PERIOD_S
 
     def advance(self, now_s: float) -> tuple[int, int, bool]:
         """Step as many times as wall time asks; (steps taken, steps dropped by overrun,
         whether a command came since the previous steps)."""
         self._anchor(now_s)
-        elapsed = (now_s - self._origin_s) / TIMESTEP + 1e-9  # exactly on a deadline: due
+        elapsed = (now_s - self._origin_s) / CONTROL_PERIOD_S + 1e-9  # exactly on a deadline: due
         due = int(elapsed) + self._origin_steps - self.run.steps
         dropped = 0
         if due > self.max_catch_up:  # far behind: do not fast-forward, re-anchor the clock
@@ -229,8 +229,8 @@ class LoopStats:
     `stepped(now_s, steps, fresh)` after each published step (`steps` > 1: a real-time
     catch-up; `fresh` False: the torque was the previous step's, no new command came).
     Periods between published steps go into a histogram of 10 µs bins (up to 50 ms; the
-    maximum is kept exactly). Late: a period over LATE_PERIODS x TIMESTEP, or a step taken in
-    a catch-up. Re-offers: lockstep states offered again, within a run of steps, because no
+    maximum is kept exactly). Late: a period over LATE_PERIODS control periods, or a step
+    taken in a catch-up. Re-offers: lockstep states offered again, within a run of steps, because no
     command answered them within the re-offer period.
     """
 
@@ -257,7 +257,7 @@ class LoopStats:
             period = now_s - self._last_s
             self.histogram[min(int(period / self.BIN_S), self.BINS)] += 1
             self.max_period_s = max(self.max_period_s, period)
-            self.late += period > self.LATE_PERIODS * TIMESTEP
+            self.late += period > self.LATE_PERIODS * CONTROL_PERIOD_S
         self._last_s = now_s
         self.reoffers += self._pending_reoffers
         self._pending_reoffers = 0

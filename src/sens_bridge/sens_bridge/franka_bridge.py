@@ -233,7 +233,6 @@ class FakeBackend:
     in `calls`.
     """
 
-    STEP_S = CONTROL_PERIOD_S
     MAX_CATCH_UP = 10
     ARMATURE = 0.1  # kg·m² per joint (MuJoCo Menagerie's Panda); the planner's model has none
 
@@ -319,7 +318,7 @@ class FakeBackend:
         """Take the 1 ms steps due by the clock (at most MAX_CATCH_UP; beyond, time re-anchors)."""
         now = self.clock()
         origin_s, origin_steps = self._origin
-        due = int((now - origin_s) / self.STEP_S + 1e-9) + origin_steps - self.steps
+        due = int((now - origin_s) / CONTROL_PERIOD_S + 1e-9) + origin_steps - self.steps
         if due > self.MAX_CATCH_UP:
             due = self.MAX_CATCH_UP
             self._origin = (now, self.steps + due)

@@ -5,7 +5,7 @@ torque; stamp = robot time, so consecutive states are 1 ms apart) for every new 
 and takes FULL joint torques on `effort_commands` (std_msgs/Float64MultiArray, N·m), as the
 sim does. The loop: read the robot (an FR3's read waits for its next 1 ms cycle), publish a
 new state, then serve callbacks until the command answering it came (at most ANSWER_WAIT_S)
-or, after an old state, for POLL_PERIOD_S. At exit it logs the loop's timing under torque
+or, after an old state, for CONTROL_PERIOD_S. At exit it logs the loop's timing under torque
 control (`stepping.LoopStats`: rate, period p50/p99, cycles without a fresh command). The work
 (gravity subtraction, clamp, watchdog, backends) is `franka_bridge.py`.
 
@@ -50,7 +50,6 @@ from .franka_bridge import (
     stop_and_report,
 )
 
-POLL_PERIOD_S = CONTROL_PERIOD_S  # the robot's cycle
 ANSWER_SHARE = 0.8  # of the robot's cycle: the command must be out before the next state
 
 PARAMETERS = {  # name: (default, description)
@@ -91,7 +90,7 @@ class FrankaBridgeNode(Node):
         )
         self.last_stamp: int | None = None
         self.answered = False  # the latest state's command came
-        self.cycle_s, self._new_state_s = POLL_PERIOD_S, None  # robot cycle, averaged (wall)
+        self.cycle_s, self._new_state_s = CONTROL_PERIOD_S, None  # robot cycle, averaged (wall)
         self.stats = LoopStats()  # of the states published under torque control
         self.state_pub = self.create_publisher(JointState, "joint_states", REALTIME_HISTORY_QOS)
         self.outbox = Outbox()  # a send Fast DDS blocks holds no GIL (outbox.py)
@@ -124,7 +123,7 @@ class FrankaBridgeNode(Node):
 
     def serve(self, executor, published: bool) -> None:
         """Callbacks until the published state's command came, or for one poll period."""
-        wait = ANSWER_SHARE * max(self.cycle_s, POLL_PERIOD_S) if published else POLL_PERIOD_S
+        wait = ANSWER_SHARE * max(self.cycle_s, CONTROL_PERIOD_S) if published else CONTROL_PERIOD_S
         deadline = time.monotonic() + wait
         while self.fault is None and not (published and self.answered):
             left = deadline - time.monotonic()

@@ -57,8 +57,6 @@ NODES = {
 }
 ROBOT_NODE = {"sim": "sim", "real": "bridge", "fake": "bridge"}  # plant: role
 ROBOT_PRIORITY = 50  # SCHED_FIFO of the controller that drives a robot (--priority)
-PLAN_SERVICE = "/sens_planner/plan"
-EXECUTE_ACTION = "/sens_controller/execute"
 JOINT_STATES = "/joint_states"
 PARAMS_IN_SHARE = Path("share") / "sens_bringup" / "config" / "sensplan.yaml"
 PARAMS_IN_SOURCE = Path(__file__).resolve().parents[1] / "config" / "sensplan.yaml"
@@ -209,12 +207,23 @@ def node_nice(role: str, plant: str) -> int:
 
 def node_overrides(role: str, args) -> list[str]:
     """node_parameters as `-p name:=value` arguments."""
-    text = {True: "true", False: "false"}
     return [
         arg
         for name, value in node_parameters(role, args).items()
-        for arg in ("-p", f"{name}:={text.get(value, value)}")
+        for arg in ("-p", f"{name}:={parameter_text(value)}")
     ]
+
+
+def parameter_text(value) -> str:
+    """A value as ROS's `-p` parser reads it back: YAML booleans, floats with their point
+    (an array of doubles stays one), lists in brackets."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(parameter_text(v) for v in value) + "]"
+    return str(value)
 
 
 def hosts_plant(plant: str, split: bool = False, mode: str = "lockstep") -> bool:
@@ -248,26 +257,19 @@ def wait_ready(
 ) -> tuple[list[str], list[str]]:
     """(what is still missing, ROS node names) once the planner service, the action server,
     /joint_states and the `nodes` are all discoverable, or on timeout or stop."""
-    import rclpy  # here: the environment is set, and the supervision above stays ROS-free
-    from rclpy.action import ActionClient
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
+    # ROS here: the environment is set, and the supervision above stays ROS-free
     from std_srvs.srv import Trigger
 
-    from sens_msgs.action import ExecuteTrajectory
     from sens_msgs.srv import PlanTrajectory
+    from sens_ros.stack_client import EXECUTE_ACTION, PLAN_SERVICE, StackClient
 
-    context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("sens_bringup", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    action = ActionClient(node, ExecuteTrajectory, EXECUTE_ACTION)
+    client = StackClient("sens_bringup")
+    node, executor = client.node, client.executor
     try:
         plan = node.create_client(PlanTrajectory, PLAN_SERVICE)
         checks = {
             PLAN_SERVICE: plan.service_is_ready,
-            EXECUTE_ACTION: action.server_is_ready,
+            EXECUTE_ACTION: client.action.server_is_ready,
             JOINT_STATES: lambda: node.count_publishers(JOINT_STATES) > 0,
         }
         deadline = time.monotonic() + timeout_s
@@ -289,10 +291,7 @@ def wait_ready(
                 executor.spin_until_future_complete(future, timeout_sec=5.0)
         return missing, names
     finally:
-        action.destroy()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        client.close()
 
 
 def compile_arm(robot: str, stop: threading.Event, stop_timeout: float) -> int | None:

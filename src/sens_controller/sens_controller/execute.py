@@ -16,21 +16,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 
-import rclpy
 from action_msgs.msg import GoalStatus
 from rcl_interfaces.srv import GetParameters
-from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import parameter_value_to_python
-from rclpy.signals import SignalHandlerOptions
 
-from sens_core.environment import configure, dds_on_loopback
+from sens_core.environment import configure
 from sens_core.limits import WAIT_S, InvalidInput, argument
 from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
 from sens_ros.messages import trajectory_to_msg
+from sens_ros.stack_client import NoAnswer, StackClient
 
 CONTROLLER = "/sens_controller"
 RESULT_MARGIN_S = 30.0  # beyond the trajectory's duration, before giving up on the result
@@ -45,54 +41,28 @@ class Refused(Exception):
     """Bad input: exit code 2."""
 
 
-class ExecuteClient:
-    """One client node: the controller's robot parameter and its execute action."""
+class ExecuteClient(StackClient):
+    """The controller's robot parameter and its execute action."""
 
     def __init__(self):
-        self.context = rclpy.Context()
-        dds_on_loopback()  # before this context starts DDS
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("sens_execute", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.action = ActionClient(self.node, ExecuteTrajectory, f"{CONTROLLER}/execute")
-
-    def close(self) -> None:
-        self.action.destroy()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-    def _wait(self, done, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while not done():
-            if time.monotonic() > deadline:
-                raise Refused(f"no {what} within {timeout:g} s")
-            self.executor.spin_once(timeout_sec=0.02)
+        super().__init__("sens_execute")
 
     def controller_robot(self, timeout: float) -> str:
         client = self.node.create_client(GetParameters, f"{CONTROLLER}/get_parameters")
-        self._wait(client.service_is_ready, timeout, f"controller ({CONTROLLER})")
+        self.spin_until(client.service_is_ready, timeout, f"controller ({CONTROLLER})")
         future = client.call_async(GetParameters.Request(names=["robot"]))
-        self._wait(future.done, timeout, "answer to the robot parameter")
-        (value,) = future.result().values
+        (value,) = self.answer(future, timeout, "answer to the robot parameter").values
         return parameter_value_to_python(value)
 
     def run(self, traj: Trajectory, timeout: float, progress) -> tuple[str, object]:
         """(status name, ExecuteTrajectory.Result) of the trajectory's run."""
-        self._wait(self.action.server_is_ready, timeout, "execute action server")
-        goal = ExecuteTrajectory.Goal(trajectory=trajectory_to_msg(traj))
-        sent = self.action.send_goal_async(goal, feedback_callback=progress)
-        self._wait(sent.done, timeout, "goal response")
-        handle = sent.result()
+        handle = self.send_goal(trajectory_to_msg(traj), timeout, progress)
         if not handle.accepted:
             return "rejected", ExecuteTrajectory.Result(
                 message="goal rejected by the controller (its log says why)"
             )
-        future = handle.get_result_async()
-        self._wait(future.done, traj.duration + RESULT_MARGIN_S, "result")
-        response = future.result()
-        return STATUS.get(response.status, f"status {response.status}"), response.result
+        status, result = self.goal_result(handle, traj.duration + RESULT_MARGIN_S)
+        return STATUS.get(status, f"status {status}"), result
 
 
 def main(argv=None) -> int:
@@ -123,7 +93,7 @@ def main(argv=None) -> int:
 
         status, result = client.run(traj, args.timeout, progress)
         sys.stderr.write("\n")
-    except (InvalidInput, Refused) as err:
+    except (InvalidInput, Refused, NoAnswer) as err:
         print(f"sens-execute: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

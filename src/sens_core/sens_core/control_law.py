@@ -111,7 +111,7 @@ class ControlLaw:
         the planner's): q_k = q_k-1 + dt·q̇_k, so q̇_k is the velocity of the half step
         before, and so is the velocity feedback, ṡ = J_s q̇ - dt/2·J̇_s q̇ = (s_k - s_k-1)/dt
         + O(dt²), against ṡ_d half a step earlier (`Trajectory.at`). Taken at t_k, both
-        O(dt) offsets biased the tracking to 2.5e-5 m on Traj1 at 1 kHz; now 4e-7 m.
+        would be O(dt) offsets (a 2.5e-5 m tracking bias on Traj1 at 1 kHz, against 4e-7).
         """
         dyn = self.dynamics
         K_s, D_s, K_I, k_d = gains[0:6], gains[6:12], gains[12:18], gains[18]

@@ -12,9 +12,9 @@ here get `child_env()`, and the Makefile exports the same.
   each, 2 threads vs 1): Traj1 INIT+OPT took 13.6-37.6 s (median 22) vs 13.1-20.3 s
   (median 18.6), a 400x400 matmul 0.04-0.53 s vs 0.07-0.12 s; small linear algebra
   (10x10 eigh and solve) and the 1 kHz rollout (compiled C, no BLAS) did not change
-  (0.04-0.11 s either way). Not the "~100x" an older note claimed, but up to 2x on a busy
-  machine, so the limit stays. numpy has loaded OpenBLAS by the time `main()` runs, so
-  `configure()` limits the loaded BLAS libraries with threadpoolctl, and sets
+  (0.04-0.11 s either way). Up to 2x on a busy machine, so the limit stays. numpy has
+  loaded OpenBLAS by the time `main()` runs, so `configure()` limits the loaded BLAS
+  libraries with threadpoolctl, and sets
   `OPENBLAS_NUM_THREADS=1` (unless set) for the processes this one spawns.
 * Batch work yields to real-time loops: planning (`sens-plan`, and the planner node when
   sens-bringup starts it beside a robot) and compiling (`sens-compile`) run at nice

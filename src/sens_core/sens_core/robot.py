@@ -30,8 +30,9 @@ DEFAULT_ROBOT = "panda"
 GRAVITY = np.array([0.0, 0.0, -9.81])
 # The Franka control interface's cycle (1 kHz): the control law's period, the simulator's
 # step and the bridge's cycle, for every arm of the registry.
-CONTROL_PERIOD_S = 1e-3
+NS_PER_S = 1_000_000_000
 CONTROL_PERIOD_NS = 1_000_000
+CONTROL_PERIOD_S = CONTROL_PERIOD_NS / NS_PER_S
 _ENTRY_KEYS = {
     "urdf", "base_frame", "ee_frame", "flange_frame", "ready_joints", "reach_m",
     "shoulder_m", "bridge_backend",

@@ -28,7 +28,7 @@ import pinocchio as pin
 from . import limits
 from .bezier import PiecewiseBezier, stack
 from .control_law import TASK_DIM
-from .robot import DEFAULT_ROBOT, Robot, robot_names
+from .robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 
 FORMAT = "sensplan-trajectory"
 FORMAT_VERSION = 1
@@ -191,7 +191,7 @@ class Trajectory:
         until = self.duration if until is None else until
         return self.at(dt * np.arange(int(round(until / dt)) + 1), dt)
 
-    def max_tilt(self, dt: float = 1e-3) -> float:
+    def max_tilt(self, dt: float = CONTROL_PERIOD_S) -> float:
         """Largest tilt (rad) of the reference's EE z-axis from its start direction."""
         times = np.arange(int(round(self.duration / dt)) + 1) * dt
         phi = self.spline.evaluate(self.coeffs, times)[:, 3:6].T

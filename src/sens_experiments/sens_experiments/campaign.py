@@ -34,7 +34,14 @@ from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
 from sens_core.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
 from sens_core.payload import UncertainPayload, read_payload_file
-from sens_core.robot import CONTROL_PERIOD_NS, DEFAULT_ROBOT, Robot, robot_names, shared_robot
+from sens_core.robot import (
+    CONTROL_PERIOD_NS,
+    CONTROL_PERIOD_S,
+    DEFAULT_ROBOT,
+    Robot,
+    robot_names,
+    shared_robot,
+)
 from sens_core.trajectory import PRESETS, Trajectory, TrajectorySpec
 from sens_core.tubes import first_order_errors
 from sens_planner.planner import (
@@ -53,7 +60,6 @@ from .progress import progress
 from .report import PAIRS, write_report
 from .tubes import coverage, predicted_tubes
 
-STEP_NS = CONTROL_PERIOD_NS
 SAVE_EVERY = 5  # every 5th step (5 ms) of a run is kept for the figures and the tube check
 
 
@@ -191,18 +197,22 @@ def plan_case(
     return result.trajectory, predicted_tubes(ev, spec), line
 
 
-def plan_case_ros(client, case: Case, spec: TrajectorySpec, q0, solver: str, log):
-    """plan_case through the planner service; the tubes are evaluated here from the answer."""
+def plan_case_ros(
+    client, case: Case, spec: TrajectorySpec, q0, solver: str, log, payload: UncertainPayload
+):
+    """plan_case through the planner service, whose stack plans for `payload` (its
+    payload_file); the tubes are evaluated here from the answer."""
     objective = case.objective or EXPECTED
     traj, response = client.plan(spec, q0, case.method, case.integral, solver, objective)
     traj.method = case.method
+    traj.info["payload"] = payload.to_record()  # what the message does not carry
     log(
         _plan_line(
             case, response.expected_error_init, response.expected_error_opt, response.solve_seconds
         )
         + " (service)"
     )
-    planner = _planner(case.integral, objective, traj.robot)
+    planner = _planner(case.integral, objective, traj.robot, payload)
     return traj, predicted_tubes(planner.evaluate(traj), traj.spec)
 
 
@@ -252,13 +262,13 @@ def simulate_run(
     controller.reset()
     sim.set_payload(payload)
     sim.reset(traj.start_joints)
-    controller.update(-STEP_NS, sim.q, sim.v)  # the state at rest before the start
+    controller.update(-CONTROL_PERIOD_NS, sim.q, sim.v)  # the state at rest before the start
     run = controller.start(traj)
     qs, vs, taus, refs, ees = [], [], [], [], []
     k = 0
     while run.status == RUNNING:
         q, v = sim.q, sim.v
-        tau, ref, ee = controller.update(k * STEP_NS, q, v)
+        tau, ref, ee = controller.update(k * CONTROL_PERIOD_NS, q, v)
         for rows, row in ((qs, q), (vs, v), (taus, tau), (refs, ref), (ees, ee)):
             rows.append(row)
         sim.step(tau)
@@ -270,7 +280,7 @@ def simulate_run(
         qs.append(sim.q)
         vs.append(sim.v)
         meta = case.metadata(traj, payload, sample, seed)
-        t = np.arange(len(qs)) * STEP_NS * 1e-9
+        t = np.arange(len(qs)) * CONTROL_PERIOD_S
         qs = np.array(qs)
         write_run(bag, t, qs, np.array(vs), taus, np.array(refs), ees, meta, markers=markers)
     return RunResult.of(
@@ -369,8 +379,10 @@ def run_campaign(args, log=print) -> dict:
     cases = resolve_cases(args.cases, args.objective)
     payload = UncertainPayload()
     if args.payload_file is not None:
-        if args.ros or args.franky_sim:  # their sim draws and controller nominal: not yet
-            raise ValueError("--payload-file is taken by the in-process campaign only, so far")
+        if args.franky_sim:  # its bridge's setLoad and draws: not yet
+            raise ValueError("--payload-file is not taken with --franky-sim yet")
+        if args.attach:  # that stack's planner and controller have a nominal of their own
+            raise ValueError("--payload-file starts its own stack: drop --attach")
         payload = read_payload_file(args.payload_file, args.robot)
     units, q0 = _specs(args)  # unit u: one target's campaign, in its own folder
     samples = payload.sample(args.runs, np.random.default_rng(args.seed))
@@ -395,12 +407,14 @@ def run_campaign(args, log=print) -> dict:
             from .ros_campaign import CampaignClient, node_stack  # rclpy only on this path
 
             if not args.attach:
-                resources.enter_context(node_stack(log, args.robot))
+                resources.enter_context(node_stack(log, args.robot, args.payload_file, payload))
             client = CampaignClient()
             resources.callback(client.close)
             client.configure(cases[0].integral, cases[0].extra_time)  # the sim stops now
             for u, c in keys:
-                plans[u, c.name] = plan_case_ros(client, c, units[u][1], q0, args.solver, log)
+                plans[u, c.name] = plan_case_ros(
+                    client, c, units[u][1], q0, args.solver, log, payload
+                )
         else:
             pool = resources.enter_context(open_pool(args.workers, args.ray))
             futures = {

@@ -20,18 +20,15 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.serialization import deserialize_message
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sens_bringup import bringup
-from sens_core.environment import child_env, dds_on_loopback
+from sens_core.environment import child_env
+from sens_core.payload import UncertainPayload
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT
 from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.action import ExecuteTrajectory
@@ -39,6 +36,7 @@ from sens_msgs.srv import PlanTrajectory, SetPayload
 from sens_ros.messages import effort_command_stamp, trajectory_from_msg, trajectory_to_msg
 from sens_ros.recorder import TopicRecorder, header_stamp_ns
 from sens_ros.recording import RUN_TOPICS, START_KEY, BagWriter, write_scene
+from sens_ros.stack_client import EXECUTE_ACTION, PLAN_SERVICE, NoAnswer, StackClient
 
 from .campaign import RunFailed
 
@@ -66,9 +64,15 @@ class StackError(RuntimeError):
 
 
 @contextmanager
-def node_stack(log, robot: str = DEFAULT_ROBOT, ready_timeout: float = 60.0):
+def node_stack(
+    log,
+    robot: str = DEFAULT_ROBOT,
+    payload_file: Path | None = None,
+    payload: UncertainPayload | None = None,
+    ready_timeout: float = 60.0,
+):
     """sim (lockstep) + controller + planner of `robot` as processes, as `sens-bringup`
-    starts them."""
+    starts them; with `payload_file` (read already: `payload`) as its --payload-file."""
     search = bringup.prefixes()
     args = Namespace(
         robot=robot,
@@ -76,6 +80,8 @@ def node_stack(log, robot: str = DEFAULT_ROBOT, ready_timeout: float = 60.0):
         mode="lockstep",
         split=False,
         params=bringup.default_params(search),
+        payload_file=None if payload_file is None else Path(payload_file).resolve(),
+        payload=None if payload_file is None else payload,
     )
     children = bringup.stack(args, search)
     for child in children:  # per-goal INFO lines would bury the progress
@@ -95,46 +101,37 @@ def node_stack(log, robot: str = DEFAULT_ROBOT, ready_timeout: float = 60.0):
         supervisor.stop()
 
 
-class CampaignClient:
+class CampaignClient(StackClient):
     """The campaign's ROS side: service, action and parameter clients and the recorder."""
 
     HOLD_WHEN_IDLE = False  # the lockstep sim stands still between runs
     PATH = "ros"  # the bags' `path`
 
     def __init__(self, ready_timeout: float = 30.0):
-        self.context = rclpy.Context()
-        dds_on_loopback()  # before this context starts DDS
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         # No parameter services: nobody sets this process's parameters.
-        quiet = dict(context=self.context, start_parameter_services=False)
-        self.node = rclpy.create_node("sens_campaign", **quiet)
+        super().__init__("sens_campaign", start_parameter_services=False)
         self.recorder = TopicRecorder(
             None,
             RUN_TOPICS.items(),
             "sens_campaign_recorder",
             keep=(EE_TOPIC, COMMAND_TOPIC, STATE_TOPIC),
             clock_topic=STATE_TOPIC,  # log time: the plant's, as the states' stamps
-            **quiet,
+            context=self.context,
+            start_parameter_services=False,
         )
-        self.recorder.pause()
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)  # the recorder takes its messages itself
+        self.recorder.pause()  # not on the executor: the recorder takes its messages itself
         node = self.node
-        self.plan_client = node.create_client(PlanTrajectory, bringup.PLAN_SERVICE)
+        self.plan_client = node.create_client(PlanTrajectory, PLAN_SERVICE)
         self.payload_client = node.create_client(SetPayload, f"{SIM}/set_payload")
         self.sim_params = node.create_client(GetParameters, f"{SIM}/get_parameters")
         self.controller_params = node.create_client(SetParameters, f"{CONTROLLER}/set_parameters")
-        self.action = ActionClient(node, ExecuteTrajectory, bringup.EXECUTE_ACTION)
         self._configured: tuple[bool, float] | None = None  # (integral, extra_time) last set
         self._decoded: dict[str, list] = {EE_TOPIC: [], COMMAND_TOPIC: []}  # of the run
         self._wait_ready(ready_timeout)
 
     def close(self) -> None:
-        self.action.destroy()
-        self.executor.shutdown()
         self.recorder.destroy_node()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        super().close()
 
     # ---- plumbing --------------------------------------------------------------------------
     def _required(self) -> list:
@@ -148,7 +145,7 @@ class CampaignClient:
             if time.monotonic() > deadline:
                 missing = [c.srv_name for c in clients if not c.service_is_ready()]
                 if not self.action.server_is_ready():
-                    missing.append(bringup.EXECUTE_ACTION)
+                    missing.append(EXECUTE_ACTION)
                 raise StackError(f"no {', '.join(missing)} after {timeout:.0f} s (sens-bringup?)")
             self.executor.spin_once(timeout_sec=0.05)
         self._check_plant()
@@ -160,15 +157,10 @@ class CampaignClient:
 
     def _wait(self, future, timeout: float, what: str, between=None):
         """The future's result; `between()` runs while it is not done."""
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline:
-                future.cancel()
-                raise StackError(f"{what}: no answer after {timeout:.0f} s")
-            if between is not None:
-                between()
-            self.executor.spin_once(timeout_sec=0.05)
-        return future.result()
+        try:
+            return self.answer(future, timeout, what, between)
+        except NoAnswer as err:
+            raise StackError(str(err)) from None
 
     def _get(self, client, names: list[str]) -> list:
         response = self._wait(

@@ -23,7 +23,7 @@ from sens_core import limits
 from sens_core.bezier import PiecewiseBezier
 from sens_core.control_law import TASK_DIM
 from sens_core.payload import default_delta
-from sens_core.robot import DEFAULT_ROBOT, robot_names, shared_robot
+from sens_core.robot import DEFAULT_ROBOT, NS_PER_S, robot_names, shared_robot
 from sens_core.trajectory import TBAR_FINAL, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.msg import BezierTrajectory, PayloadParameters, Tube
 
@@ -223,12 +223,23 @@ def effort_command_stamp(msg: Float64MultiArray) -> int | None:
         return None
 
 
+# ---- stamps ------------------------------------------------------------------------------------
+def set_stamp(header, stamp_ns: int) -> None:
+    """A std_msgs/Header's stamp set to `stamp_ns` (ns)."""
+    header.stamp.sec, header.stamp.nanosec = divmod(int(stamp_ns), NS_PER_S)
+
+
+def stamp_of(header) -> int:
+    """A std_msgs/Header's stamp in ns."""
+    return header.stamp.sec * NS_PER_S + header.stamp.nanosec
+
+
 # ---- joint states ------------------------------------------------------------------------------
 def joint_state(msg: JointState, stamp_ns: int, q, v, effort) -> JointState:
     """`msg` (names set once) refilled with one state: stamp (ns), rad, rad/s, N·m. Arrays go
     in as array('d'), which the generated setters take as they are (a list is checked value
     by value: most of a 1 kHz publish's time)."""
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    set_stamp(msg.header, stamp_ns)
     msg.position = array.array("d", q)
     msg.velocity = array.array("d", v)
     msg.effort = array.array("d", effort)

@@ -18,6 +18,8 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.type_support import check_is_valid_msg_type
 
+from sens_core.robot import NS_PER_S
+
 from .qos import HISTORY_QOS
 from .recording import LIVE_OFFER, BagError, BagWriter, type_name
 
@@ -30,7 +32,7 @@ def header_stamp_ns(data: bytes) -> int:
     the 4-byte CDR encapsulation, int32 sec and uint32 nanosec, in the byte order it names."""
     order = "<" if data[1] & 1 else ">"
     sec, nanosec = struct.unpack_from(f"{order}iI", data, 4)
-    return sec * 1_000_000_000 + nanosec
+    return sec * NS_PER_S + nanosec
 
 
 class TopicRecorder(Node):

@@ -63,9 +63,9 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from sens_core.robot import DEFAULT_ROBOT, description_with_meshes, shared_robot
+from sens_core.robot import DEFAULT_ROBOT, NS_PER_S, description_with_meshes, shared_robot
 
-from .messages import effort_command, effort_command_stamp
+from .messages import effort_command, effort_command_stamp, set_stamp, stamp_of
 from .scene import PLAN_MARKERS_TOPIC, TF_PERIOD_NS, TfTree
 
 CHUNK_SIZE = 128 * 1024  # bytes, about 0.3 s of a 1 kHz run: what a crash can lose
@@ -225,7 +225,7 @@ def _qos_dict(profile: QoSProfile) -> dict:
     """One offered QoS profile as rosbag2 (metadata version 9) writes it."""
 
     def duration(d) -> dict:
-        sec, nsec = divmod(d.nanoseconds, 1_000_000_000)
+        sec, nsec = divmod(d.nanoseconds, NS_PER_S)
         return {"sec": sec, "nsec": nsec}
 
     return {
@@ -492,7 +492,7 @@ def write_run(
         for k, stamp in enumerate(stamps.tolist()):
             state = JointState(name=names, position=q[k].tolist(), velocity=v[k].tolist())
             state.effort = effort[min(k, len(effort) - 1)].tolist()
-            state.header.stamp.sec, state.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+            set_stamp(state.header, stamp)
             bag.write("/joint_states", state, stamp)
             if k < len(tau):  # stamped with its state, as the controller sends it
                 bag.write("/effort_commands", effort_command(tau[k], stamp), stamp)
@@ -580,7 +580,7 @@ def _stack(rows) -> np.ndarray | list[np.ndarray]:
 
 
 def _joint_state_columns(msgs) -> dict:
-    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs]
+    stamps = [stamp_of(m.header) for m in msgs]
     columns = {"stamp_ns": np.array(stamps, np.int64), "names": list(msgs[0].name)}
     for key in ("position", "velocity", "effort"):
         columns[key] = _stack([getattr(m, key) for m in msgs])

@@ -21,6 +21,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from sens_core.robot import Robot
 
+from .messages import set_stamp
+
 TF_PERIOD_NS = 10_000_000  # /tf at 100 Hz, what RViz and Foxglove expect of a robot
 PLAN_MARKERS_TOPIC = "/sens_planner/plan_markers"
 TUBE_MAGNIFICATION = 50.0  # marker ellipsoid diameter = 2 x this x tube radius
@@ -29,10 +31,6 @@ PATH_WIDTH_M = 0.004
 TARGET_DIAMETER_M = 0.015
 # namespaces of plan_markers: the ellipsoid at t̄ is alone in its own
 PATH_NS, TARGET_NS, TUBE_NS, TUBE_TBAR_NS = "path", "target", "tube", "tube_tbar"
-
-
-def _stamp(header, stamp_ns: int) -> None:
-    header.stamp.sec, header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
 
 
 class TfTree:
@@ -69,7 +67,7 @@ class TfTree:
         for parent, child, placement in self.transforms(q, fixed):
             tf = TransformStamped(child_frame_id=child)
             tf.header.frame_id = parent
-            _stamp(tf.header, stamp_ns)
+            set_stamp(tf.header, stamp_ns)
             x, y, z = placement.translation.tolist()
             tf.transform.translation.x, tf.transform.translation.y = x, y
             tf.transform.translation.z = z

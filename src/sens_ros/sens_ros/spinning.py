@@ -75,10 +75,8 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
     except ExternalShutdownException:
         pass
     finally:
-        # rclpy's order: the executor (its callbacks off every entity while they live), the
-        # nodes, the context. Before, the EventsExecutor's destructor did it after all were
-        # gone, and 2 in ~20 hosted FR3 bring-ups ended in `malloc_consolidate(): unaligned
-        # fastbin chunk detected` on the way out (the cause not proven).
+        # rclpy's order: the executor first (its callbacks off every entity while the
+        # entities live), then the nodes, then the context (docs/real-robot.md, exit crash).
         if executor is not None:
             executor.shutdown()
         if node is not None:
