@@ -16,6 +16,8 @@ import json
 import math
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -25,7 +27,7 @@ import pytest
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
 
 from action_msgs.msg import GoalStatus  # noqa: E402
-from ros_harness import DISCOVERY_S, Client, claim_domains, processes  # noqa: E402
+from ros_harness import DISCOVERY_S, Client, claim_domains, node_env, processes  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
@@ -42,7 +44,7 @@ DT = 1e-3
 STEP_NS = 1_000_000
 
 
-_DOMAINS = claim_domains(5)
+_DOMAINS = claim_domains(6)
 PARAMS = Path(__file__).resolve().parents[1] / "src/sens_bringup/config/sensplan.yaml"
 
 
@@ -197,6 +199,41 @@ def test_a_restarted_node_rejoins_the_lockstep_loop(dynamics, log_dir, victim):
     assert result.position_error_norm <= 1e-3
 
 
+# The names of the threads of a controller's process with its node, and once the node is
+# destroyed and rclpy shut down.
+_LEFT_BEHIND = """
+import json, os, rclpy
+from sens_controller.controller_node import ControllerNode
+tasks = "/proc/self/task"
+names = lambda: [open(f"{tasks}/{t}/comm").read().strip() for t in os.listdir(tasks)]
+rclpy.init()
+node = ControllerNode()
+with_node = names()
+node.destroy_node()
+rclpy.try_shutdown()
+print(json.dumps([with_node, names()]))
+"""
+PARTICIPANT_THREADS = ("dds.udp.", "dds.ev.", "dds.asyn.")  # Fast DDS names them so
+
+
+def test_a_destroyed_controller_leaves_no_dds_participant_to_the_exit_handlers():
+    """Its DDS participant (Fast DDS's receive, event and send threads) goes with the node.
+    One left to the exit handlers was torn down among them and corrupted the heap:
+    `malloc_consolidate(): unaligned fastbin chunk detected` at exit."""
+    out = subprocess.run(
+        [sys.executable, "-c", _LEFT_BEHIND],
+        env=node_env(_DOMAINS[5]),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    with_node, after = json.loads(out.stdout.splitlines()[-1])
+    participant = lambda names: [n for n in names if n.startswith(PARTICIPANT_THREADS)]  # noqa: E731
+    assert participant(with_node)
+    assert not participant(after), after
+
+
 # ---- (c) the sim alone, driven by this test --------------------------------------------------
 @pytest.mark.timeout(40)
 def test_sim_lockstep_one_step_per_command(robot, log_dir):
@@ -333,16 +370,16 @@ def test_invalid_goals_are_rejected(controller, dynamics, tmp_path):
         fake.offer()
     empty = ExecuteTrajectory.Goal(trajectory_file=str(tmp_path / "missing.json"))
     future = client.action.send_goal_async(empty)
-    assert not client.future(future, 5.0, "goal response").accepted
+    assert not client.answer(future, 5.0, "goal response").accepted
     # A valid goal from a file is accepted (then canceled).
     path = _traj1(dynamics).save(tmp_path / "traj1.json")
     future = client.action.send_goal_async(ExecuteTrajectory.Goal(trajectory_file=str(path)))
-    handle = client.future(future, 5.0, "goal response")
+    handle = client.answer(future, 5.0, "goal response")
     assert handle.accepted
     for _ in range(5):
         assert fake.offer() is not None
     assert not client.send(good).accepted  # busy: one trajectory at a time
-    client.future(handle.cancel_goal_async(), 5.0, "cancel response")
+    client.answer(handle.cancel_goal_async(), 5.0, "cancel response")
     status, result = client.result(handle, 5.0, drive=fake.offer)
     assert status == GoalStatus.STATUS_CANCELED and "canceled" in result.message
 
@@ -390,7 +427,7 @@ def test_hostile_goals_are_rejected_and_the_node_serves_on(controller, dynamics,
         goals[name] = ExecuteTrajectory.Goal(trajectory=msg)
     for name, goal in goals.items():
         t0 = time.monotonic()
-        handle = client.future(client.action.send_goal_async(goal), 5.0, f"response to {name}")
+        handle = client.answer(client.action.send_goal_async(goal), 5.0, f"response to {name}")
         assert not handle.accepted, name
         assert time.monotonic() - t0 < 2.0, name
         assert fake.offer() is not None, f"no answer after the {name} goal"
@@ -402,7 +439,7 @@ def test_hostile_goals_are_rejected_and_the_node_serves_on(controller, dynamics,
     assert handle.accepted
     for _ in range(5):
         assert fake.offer() is not None
-    client.future(handle.cancel_goal_async(), 5.0, "cancel response")
+    client.answer(handle.cancel_goal_async(), 5.0, "cancel response")
     status, _ = client.result(handle, 5.0, drive=fake.offer)
     assert status == GoalStatus.STATUS_CANCELED
 
@@ -476,7 +513,7 @@ def test_a_stopped_controller_answers_its_running_goal(dynamics, log_dir):
             for _ in range(5):
                 fake.offer()
             procs[0].send_signal(signal.SIGINT)
-            response = client.future(result_future, 10.0, "the result of the stopped goal")
+            response = client.answer(result_future, 10.0, "the result of the stopped goal")
             status, result = response.status, response.result
         finally:
             client.close()

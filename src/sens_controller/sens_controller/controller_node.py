@@ -52,7 +52,7 @@ from sens_core.payload import NOMINAL
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
-from sens_ros.messages import effort_command, joint_state, trajectory_from_msg
+from sens_ros.messages import effort_command, joint_state, stamp_of, trajectory_from_msg
 from sens_ros.outbox import Outbox
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS, REALTIME_HISTORY_QOS
 from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
@@ -223,6 +223,10 @@ class ControllerNode(Node):
             self.robot_loop.stop()  # zero torque, then stop, whatever ended the node
         if self.outbox is not None:
             self.outbox.close(warn=self.get_logger().warning)  # before its publishers go
+        # Node.destroy_node leaves waitables alone, and the action server held the node,
+        # so the process's DDS participant outlived it; Fast DDS then tore it down among the
+        # exit handlers and corrupted the heap (docs/real-robot.md, the exit crash).
+        self.action.destroy()
         return super().destroy_node()
 
     def on_set_parameters(self, parameters) -> SetParametersResult:
@@ -261,7 +265,7 @@ class ControllerNode(Node):
             self._send(self.ee_pub, self._ee_msg)
 
     def on_joint_state(self, msg: JointState) -> None:
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp_ns = stamp_of(msg.header)
         q, v = self._ordered(msg)
         out = self._update(stamp_ns, q, v)
         if out is None:
