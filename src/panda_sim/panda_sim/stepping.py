@@ -171,16 +171,52 @@ class LockstepPlant:
         """Nothing to stop: without commands the sim stands still."""
 
 
+class StepSchedule:
+    """The 1 ms steps a simulated plant owes the wall clock: counted from an anchor (the
+    first look at the clock after a restart); more than `max_catch_up` behind, it takes that
+    many and re-anchors rather than fast-forward."""
+
+    def __init__(self, max_catch_up: int = 10):
+        self.max_catch_up = max_catch_up
+        self._origin: tuple[float, int] | None = None  # (wall s, steps) counted from
+
+    def restart(self) -> None:
+        """Anchor at the next look at the clock."""
+        self._origin = None
+
+    def start(self, now_s: float, steps: int) -> None:
+        """Anchor now: step `steps` + 1 is due a period after `now_s`."""
+        self._origin = (now_s, steps)
+
+    def _anchored(self, now_s: float, steps: int) -> tuple[float, int]:
+        if self._origin is None:
+            self._origin = (now_s, steps)
+        return self._origin
+
+    def next_due_s(self, now_s: float, steps: int) -> float:
+        """Wall time step `steps` + 1 is due."""
+        origin_s, origin_steps = self._anchored(now_s, steps)
+        return origin_s + (steps + 1 - origin_steps) * CONTROL_PERIOD_S
+
+    def due(self, now_s: float, steps: int) -> tuple[int, int]:
+        """(steps to take now, steps dropped by an overrun), `steps` taken so far."""
+        origin_s, origin_steps = self._anchored(now_s, steps)
+        elapsed = (now_s - origin_s) / CONTROL_PERIOD_S + 1e-9  # exactly on a deadline: due
+        due = int(elapsed) + origin_steps - steps
+        if due <= self.max_catch_up:
+            return max(due, 0), 0
+        self._origin = (now_s, steps + self.max_catch_up)
+        return self.max_catch_up, due - self.max_catch_up
+
+
 class Realtime:
     """Steps due at wall time t: the sim follows the wall clock at 1 kHz, bounded catch-up."""
 
     def __init__(self, run: SimRun, max_catch_up: int = 10):
         self.run = run
-        self.max_catch_up = max_catch_up
+        self.schedule = StepSchedule(max_catch_up)
         self.tau = np.zeros(run.sim.robot.nq)  # held until the next command
         self.fresh = False  # a command came since the last step
-        self._origin_s: float | None = None
-        self._origin_steps = 0
 
     def offered(self, now_s: float) -> Reading:
         return self.run.state()
@@ -193,34 +229,21 @@ class Realtime:
 
     def restart(self) -> None:
         """Re-anchor the schedule (after a reset)."""
-        self._origin_s = None
-
-    def _anchor(self, now_s: float) -> None:
-        """The schedule starts at the first look at the clock (after a restart)."""
-        if self._origin_s is None:
-            self._origin_s, self._origin_steps = now_s, self.run.steps
+        self.schedule.restart()
 
     def next_due_s(self, now_s: float) -> float:
         """Wall time the next step is due."""
-        self._anchor(now_s)
-        return self._origin_s + (self.run.steps + 1 - self._origin_steps) * CONTROL_PERIOD_S
+        return self.schedule.next_due_s(now_s, self.run.steps)
 
     def advance(self, now_s: float) -> tuple[int, int, bool]:
         """Step as many times as wall time asks; (steps taken, steps dropped by overrun,
         whether a command came since the previous steps)."""
-        self._anchor(now_s)
-        elapsed = (now_s - self._origin_s) / CONTROL_PERIOD_S + 1e-9  # exactly on a deadline: due
-        due = int(elapsed) + self._origin_steps - self.run.steps
-        dropped = 0
-        if due > self.max_catch_up:  # far behind: do not fast-forward, re-anchor the clock
-            dropped = due - self.max_catch_up
-            due = self.max_catch_up
-            self._origin_s, self._origin_steps = now_s, self.run.steps + due
+        due, dropped = self.schedule.due(now_s, self.run.steps)
         fresh = self.fresh
-        for _ in range(max(due, 0)):
+        for _ in range(due):
             self.run.step(self.tau)
             self.fresh = False
-        return max(due, 0), dropped, fresh
+        return due, dropped, fresh
 
 
 class LoopStats:

@@ -36,10 +36,10 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
-from panda_sim.stepping import Reading, parse_command
+from panda_sim.stepping import Reading, StepSchedule, parse_command
 from sens_core.dynamics import Dynamics
 from sens_core.payload import COM, MASS, NOMINAL, check_physical, inertia_matrix
-from sens_core.robot import CONTROL_PERIOD_NS, CONTROL_PERIOD_S, Robot
+from sens_core.robot import CONTROL_PERIOD_NS, Robot
 
 DEFAULT_COMMAND_TIMEOUT_S = 0.05
 REFUSAL = (
@@ -233,7 +233,6 @@ class FakeBackend:
     in `calls`.
     """
 
-    MAX_CATCH_UP = 10
     ARMATURE = 0.1  # kg·m² per joint (MuJoCo Menagerie's Panda); the planner's model has none
 
     def __init__(
@@ -254,7 +253,7 @@ class FakeBackend:
         self.tau = np.zeros(7)
         self.steps = 0
         self.effort = np.zeros(7)
-        self._origin: tuple[float, int] | None = None
+        self.schedule = StepSchedule()  # 1 ms steps by the clock, from connect on
         self._model = self._data = None
 
     def connect(self) -> None:
@@ -266,7 +265,7 @@ class FakeBackend:
         for name in self.sim.robot.joint_names:  # the motors' reflected inertia, as on a Panda
             self.sim.model.dof_armature[self.sim.model.joint(name).dofadr[0]] = self.ARMATURE
         self.sim.reset(self.initial_joints)
-        self._origin = (self.clock(), 0)
+        self.schedule.start(self.clock(), self.steps)
         self._load_model(0.0, [0.0, 0.0, 0.0], [0.0] * 9)  # no load until one is set
 
     def set_load(self, mass, com, inertia) -> None:
@@ -315,15 +314,10 @@ class FakeBackend:
         return Reading(self.sim.q, self.sim.v, self.effort.copy(), self.steps * CONTROL_PERIOD_NS)
 
     def _advance(self) -> None:
-        """Take the 1 ms steps due by the clock (at most MAX_CATCH_UP; beyond, time re-anchors)."""
-        now = self.clock()
-        origin_s, origin_steps = self._origin
-        due = int((now - origin_s) / CONTROL_PERIOD_S + 1e-9) + origin_steps - self.steps
-        if due > self.MAX_CATCH_UP:
-            due = self.MAX_CATCH_UP
-            self._origin = (now, self.steps + due)
+        """Take the 1 ms steps the clock is owed (`StepSchedule`)."""
+        due, _ = self.schedule.due(self.clock(), self.steps)
         tau_max = self.robot.tau_max
-        for _ in range(max(due, 0)):
+        for _ in range(due):
             if self.controlling:
                 self.effort = np.clip(self.tau + self.gravity(self.sim.q), -tau_max, tau_max)
                 self.sim.step(self.effort)
