@@ -55,6 +55,7 @@ from sens_planner.planner import (
 from sens_ros.recording import run_metadata, write_run
 from sens_ros.scene import plan_markers
 
+from .errors import RunFailed
 from .executors import open_pool
 from .progress import progress
 from .report import PAIRS, write_report
@@ -116,10 +117,6 @@ def resolve_cases(names: list[str], objective: str = EXPECTED) -> list[Case]:
         replace(c, objective=objective) if c.method == "opt" and c.objective is None else c
         for c in cases
     ]
-
-
-class RunFailed(RuntimeError):
-    """One run did not complete (aborted, or its recording lost messages)."""
 
 
 @dataclass

@@ -38,7 +38,7 @@ from sens_ros.recorder import TopicRecorder, header_stamp_ns
 from sens_ros.recording import RUN_TOPICS, START_KEY, BagWriter, write_scene
 from sens_ros.stack_client import EXECUTE_ACTION, PLAN_SERVICE, NoAnswer, StackClient
 
-from .campaign import RunFailed
+from .errors import RunFailed
 
 CONTROLLER = "/sens_controller"
 SIM = "/panda_sim"
