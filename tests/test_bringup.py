@@ -179,7 +179,7 @@ def _python(code: str) -> list[str]:
 
 
 @pytest.mark.timeout(30)
-def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
+def test_supervisor_reports_the_first_exit_and_kills_the_stubborn(capfd):
     children = [
         # Its own SIGINT handler, as every node has: a shell's background job (`cmd &`)
         # inherits SIGINT ignored, and so would a child relying on the default.
@@ -190,10 +190,14 @@ def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
                 " time.sleep(60)"
             ),
         ),
+        # A node stuck where SIGINT cannot end it (spin_node only notes the signal): before
+        # the SIGKILL it prints where it hangs.
         bringup.Child(
             "stubborn",
             _python(
-                "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); time.sleep(60)"
+                "import time; from sens_ros.spinning import spin_node\n"
+                "def hung_here():\n    time.sleep(60)\n"
+                "spin_node(hung_here)"
             ),
         ),
         bringup.Child("failing", _python("import time, sys; time.sleep(0.5); sys.exit(3)")),
@@ -211,6 +215,7 @@ def test_supervisor_reports_the_first_exit_and_kills_the_stubborn():
         codes = supervisor.stop()
     assert codes == {"sleeper": -signal.SIGINT, "stubborn": -signal.SIGKILL, "failing": 3}
     assert supervisor.killed == ["stubborn"]
+    assert "in hung_here" in capfd.readouterr().err
 
 
 def test_child_environment_stays_on_loopback():

@@ -84,6 +84,9 @@ def _child_setup(parent_pid: int, nice: int) -> None:
         os.nice(nice)
 
 
+STACKS_S = 1.0  # for a hung child to print its stacks before SIGKILL
+
+
 class Supervisor:
     """Start child processes, report the first that ends, stop them all (SIGINT, then SIGKILL)."""
 
@@ -113,7 +116,8 @@ class Supervisor:
         return None
 
     def stop(self) -> dict[str, int]:
-        """SIGINT to every running child, SIGKILL to those still running after stop_timeout;
+        """SIGINT to every running child, SIGKILL to those still running after stop_timeout
+        (SIGUSR1 first: a node prints every thread's stack, where it hung, to its log);
         returns each child's exit code (negative: the signal that ended it)."""
         started = [c for c in self.children if c.process is not None]
         running = [c for c in started if c.process.poll() is None]
@@ -125,8 +129,12 @@ class Supervisor:
             try:
                 child.process.wait(timeout=max(deadline - time.monotonic(), 0.0))
             except subprocess.TimeoutExpired:
-                child.process.kill()
-                child.process.wait()
+                child.process.send_signal(signal.SIGUSR1)  # spin_node's faulthandler
+                try:
+                    child.process.wait(timeout=STACKS_S)
+                except subprocess.TimeoutExpired:
+                    child.process.kill()
+                    child.process.wait()
                 self.killed.append(child.name)
         return {c.name: c.process.returncode for c in started}
 

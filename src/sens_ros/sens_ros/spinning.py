@@ -14,6 +14,7 @@ to a tenth of a millisecond here: each wake-up through the executor comes 0.1-0.
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import itertools
 import signal
@@ -52,6 +53,9 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
     `hosted_nodes`, e.g. a sim whose plant its loop steps) spin on the same executor.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # SIGUSR1: every thread's Python stack to stderr, from C without the GIL (bringup sends
+    # it to a node that does not stop in time, before SIGKILL).
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored
         signal.signal(sig, lambda *_: stop.append(True))
