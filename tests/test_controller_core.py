@@ -20,7 +20,7 @@ from sens_controller.execution import (
     TorqueController,
 )
 from sens_core.control_law import Gains
-from sens_core.payload import NOMINAL
+from sens_core.payload import NOMINAL, UncertainPayload
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 
@@ -207,6 +207,25 @@ def _shifted(traj: Trajectory, dx: float) -> Trajectory:
     return Trajectory(
         traj.spline, points.reshape(-1), traj.start_joints, traj.reference_orientation, traj.spec
     )
+
+
+def test_a_trajectory_planned_for_another_nominal_payload_is_refused(dynamics):
+    # A plan is robust around the p_c it was planned for: run with another p_c in the law,
+    # it is robust around the wrong point. Unstated (older files): taken.
+    core = TorqueController(dynamics=dynamics)
+    core.update(0, READY_JOINTS, np.zeros(7))
+    traj = _trajectory(dynamics)
+    assert traj.planned_nominal is None and core.check(traj) is None
+    traj.info["payload"] = UncertainPayload().to_record()
+    assert core.check(traj) is None
+    heavier = UncertainPayload(NOMINAL * np.r_[1.5, [1] * 9])
+    traj.info["payload"] = heavier.to_record()
+    reason = core.check(traj)
+    assert "planned for the nominal payload [3 " in reason and "p_c is [2 " in reason
+    with pytest.raises(ValueError, match="payload_nominal"):
+        core.start(traj)
+    core.configure(ControllerConfig(payload_nominal=heavier.nominal))
+    assert core.check(traj) is None
 
 
 def test_a_curve_that_does_not_start_at_the_hand_is_refused(dynamics):

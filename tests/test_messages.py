@@ -1,11 +1,12 @@
 """sens_ros.messages: Trajectory <-> BezierTrajectory, payload <-> PayloadParameters."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from sens_core.payload import NOMINAL, default_delta
+from sens_core.payload import NOMINAL, UncertainPayload, default_delta
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_msgs.msg import BezierTrajectory
@@ -105,6 +106,20 @@ def test_nan_control_point_and_bad_quaternion_are_refused(traj1):
     msg.reference_orientation.w = 2.0
     with pytest.raises(ValueError, match="unit quaternion"):
         trajectory_from_msg(msg)
+
+
+def test_a_trajectory_message_carries_the_nominal_payload_it_was_planned_for(traj1):
+    traj = replace(traj1, info={})
+    assert len(trajectory_to_msg(traj).payload_nominal) == 0  # not stated
+    assert trajectory_from_msg(trajectory_to_msg(traj)).planned_nominal is None
+    heavier = NOMINAL * np.r_[1.5, [1] * 9]
+    traj.info["payload"] = UncertainPayload(heavier).to_record()
+    msg = trajectory_to_msg(traj)
+    assert np.array_equal(trajectory_from_msg(msg).planned_nominal, heavier)
+    for bad, reason in (([1.0] * 9, "10"), ([math.nan, *heavier[1:]], "finite")):
+        msg.payload_nominal = bad
+        with pytest.raises(ValueError, match=reason):
+            trajectory_from_msg(msg)
 
 
 def test_payload_round_trip():

@@ -1,6 +1,7 @@
 """Payload layout, the brief's nominal and uncertainty, physical checks and ellipsoid sampling."""
 
 import json
+import os
 import re
 
 import numpy as np
@@ -193,6 +194,15 @@ def test_a_bad_payload_file_is_refused_naming_the_file_and_why(text, reason, tmp
     assert str(err.value).startswith(f"{path}: ")
     with pytest.raises(InvalidPayload, match="No such file"):
         read_payload_file(tmp_path / "missing.yaml")
+    # A request can name a file: no endless stream, no FIFO nobody writes, no binary.
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    (tmp_path / "binary.yaml").write_bytes(b"\xff\xfe" * 8)
+    for where, why in (("/dev/zero", "not a regular file"), (fifo, "not a regular file")):
+        with pytest.raises(InvalidPayload, match=why):
+            read_payload_file(where)
+    with pytest.raises(InvalidPayload, match="not text"):
+        read_payload_file(tmp_path / "binary.yaml")
 
 
 def test_a_payload_record_gives_back_the_payload(rng):

@@ -113,12 +113,15 @@ def test_plan_then_execute_lands_on_target(log_dir):
 @pytest.mark.timeout(120)
 def test_a_stopped_planner_answers_its_running_solve(log_dir, tmp_path):
     """SIGINT mid-solve (bringup stopping the stack): the client gets an answer, not a hang.
-    Started with a payload file, it plans the requests that name no payload for the file's."""
+    Started with a payload file, it plans the requests that name no payload for the file's,
+    and a request's own file for that file's."""
     box = UncertainPayload()
     nominal = box.nominal * np.r_[1.5, np.ones(N_PARAMS - 1)]
     named = lambda v: {n: float(x) for n, x in zip(PARAM_NAMES, v, strict=True)}  # noqa: E731
     f = tmp_path / "box.yaml"
     f.write_text(yaml.safe_dump({"payload": named(nominal), "covariance": (box.W / 4).tolist()}))
+    requested = tmp_path / "lighter.yaml"
+    requested.write_text(yaml.safe_dump({"payload": named(box.nominal * 0.8)}))
     planner = ("sens_planner.planner_node", ["-p", f"payload_file:={f}", "-p", "workers:=0"])
     with processes(STOP_DOMAIN, log_dir, planner) as procs:
         client = Client(STOP_DOMAIN, record_commands=False)
@@ -127,13 +130,33 @@ def test_a_stopped_planner_answers_its_running_solve(log_dir, tmp_path):
             client.spin_until(service.service_is_ready, 30.0, "the plan service")
             init = client.call(PlanTrajectory, "/sens_planner/plan", plan_request(TARGET))
             assert init.success, init.message
+            request = plan_request(TARGET)
+            request.payload_file = str(requested)
+            own_file = client.call(PlanTrajectory, "/sens_planner/plan", request)
+            assert own_file.success, own_file.message
             expected = {}
-            for name, payload in (("file", read_payload_file(f)), ("box", box)):
+            for name, payload in (
+                ("file", read_payload_file(f)),
+                ("box", box),
+                ("requested", read_payload_file(requested)),
+            ):
                 own = Planner(PlannerConfig("panda", Gains.paper(), payload, workers=0))
                 spec = TrajectorySpec(own.start_pose(READY_JOINTS)[0], TARGET)
                 expected[name] = own.plan(spec, READY_JOINTS, "init").init_evaluation.mean_error
             assert init.expected_error_init == pytest.approx(expected["file"], rel=1e-9)
             assert abs(expected["file"] / expected["box"] - 1) > 0.05
+            assert own_file.expected_error_init == pytest.approx(expected["requested"], rel=1e-9)
+            # Each answer's trajectory names the nominal it was planned for.
+            assert list(init.trajectory.payload_nominal) == nominal.tolist()
+            assert list(own_file.trajectory.payload_nominal) == (box.nominal * 0.8).tolist()
+            # A file that is not there, or a file and fields at once: refused, said why.
+            request.payload_file = str(tmp_path / "none.yaml")
+            missing = client.call(PlanTrajectory, "/sens_planner/plan", request)
+            assert not missing.success and "none.yaml" in missing.message
+            request.payload_file = str(requested)
+            request.payload = PayloadParameters(values=box.nominal.tolist())
+            both = client.call(PlanTrajectory, "/sens_planner/plan", request)
+            assert not both.success and "not both" in both.message
             progress = []
             client.node.create_subscription(
                 PlanProgress, "/sens_planner/progress", progress.append, 10

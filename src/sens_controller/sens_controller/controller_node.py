@@ -45,11 +45,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sens_bridge.franka_bridge import DEFAULT_COMMAND_TIMEOUT_S
-from sens_core.control_law import NULL_SPACE_DAMPING, Gains
+from sens_core.control_law import NULL_SPACE_DAMPING, PAPER_D_S, PAPER_K_I, PAPER_K_S, Gains
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
 from sens_core.payload import NOMINAL
-from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
+from sens_core.robot import DEFAULT_ROBOT, Robot, robot_names
 from sens_core.trajectory import Trajectory
 from sens_msgs.action import ExecuteTrajectory
 from sens_ros.messages import effort_command, joint_state, stamp_of, trajectory_from_msg
@@ -65,24 +65,15 @@ NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running
 SPIN_PAUSE_S = 0.002  # hardware: between the executor's passes (goal ticks every 10 ms)
 SIM = "sim"  # `hardware`: the lockstep MuJoCo sim hosted in this process (panda_sim)
 
-PARAMETERS = {  # name: (default, description)
+PARAMETERS = {  # name: (default, description); the law's settings are ControllerConfig's
     "robot": (DEFAULT_ROBOT, f"the arm, fixed at start: one of {list(robot_names())}"),
-    "K_s": (480.0, "task stiffness, diagonal of K_s, 1/s^2"),
-    "D_s": (60.0, "task damping, diagonal of D_s, 1/s"),
-    "K_I": (60.0, "integral gain, diagonal of K_I, 1/s^3 (used when integral_action)"),
+    "K_s": (PAPER_K_S, "task stiffness, diagonal of K_s, 1/s^2"),
+    "D_s": (PAPER_D_S, "task damping, diagonal of D_s, 1/s"),
+    "K_I": (PAPER_K_I, "integral gain, diagonal of K_I, 1/s^3 (used when integral_action)"),
     "integral_action": (False, "use the integral action (7)"),
     "k_d": (NULL_SPACE_DAMPING, "null-space damping gain k_d, 1/s"),
     "payload_nominal": (NOMINAL.tolist(), "nominal payload p_c the law uses (payload.py layout)"),
-    "control_period": (CONTROL_PERIOD_S, "control period of the law's integral, s"),
-    "stale_timeout": (0.005, "largest stamp gap between joint states before aborting, s"),
-    "hold_damping": (5.0, "damping of the hold u = g(q) + K(q_h - q) - D*v, N*m*s/rad"),
-    "hold_stiffness": (50.0, "joint stiffness K of the hold, towards where it began, N*m/rad"),
-    "extra_time": (0.0, "time tracked after t_f before the goal reports, s"),
-    "start_tolerance": (0.02, "largest |start joints - current joints| accepted, rad"),
-    "hold_when_idle": (True, "hold the arm while no trajectory runs (off: a lockstep sim waits)"),
-    "start_position_tolerance": (0.01, "largest |r_d(0) - r_e| of a goal's curve at its start, m"),
-    "start_orientation_tolerance": (0.05, "largest |phi_d(0) - phi_e| at the start, rad"),
-    "max_tracking_error": (0.05, "|r_d - r_e| that aborts a running goal (and refuses a plan), m"),
+    **ControllerConfig.settings(),
     "hardware": ("", 'the plant in this process: "fr3", "panda_py", "fake", "sim"; "": topics'),
     "robot_ip": ("", "address of the robot's control unit (hardware fr3, panda_py)"),
     "enable_torque_control": (False, "hardware: must be true to command torques"),
@@ -99,21 +90,8 @@ def config_from(values: dict) -> ControllerConfig:
         K_I=values["K_I"] if values["integral_action"] else 0.0,
         k_d=values["k_d"],
     )
-    rest = (
-        "control_period",
-        "stale_timeout",
-        "hold_damping",
-        "hold_stiffness",
-        "extra_time",
-        "start_tolerance",
-        "hold_when_idle",
-        "start_position_tolerance",
-        "start_orientation_tolerance",
-        "max_tracking_error",
-    )
-    return ControllerConfig(
-        gains, np.asarray(values["payload_nominal"]), **{k: values[k] for k in rest}
-    )
+    settings = {name: values[name] for name in ControllerConfig.settings()}
+    return ControllerConfig(gains, np.asarray(values["payload_nominal"]), **settings)
 
 
 class ControllerNode(Node):

@@ -28,7 +28,7 @@ answered (idle, hold_when_idle off) is answered once a run has started. Stamps t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import casadi as cs
 import numpy as np
@@ -43,22 +43,54 @@ from sens_core.trajectory import Trajectory
 
 RUNNING, SUCCEEDED, ABORTED, CANCELED = "running", "succeeded", "aborted", "canceled"
 _ON_GRID_S = 1e-9  # a reference time this close to k·control_period uses the precomputed row
+NOMINAL_RTOL = 1e-9  # a plan's p_c and the law's are the same numbers, up to their printing
+
+
+def _values(p) -> str:
+    return "[" + " ".join(f"{x:.6g}" for x in np.asarray(p, float)) + "]"
+
+
+def setting(default, description: str):
+    """A ControllerConfig field: its default and its description, which the controller node
+    declares its parameter with (one statement of each)."""
+    return field(default=default, metadata={"description": description})
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
     gains: Gains = field(default_factory=Gains.paper)
     payload_nominal: np.ndarray = field(default_factory=NOMINAL.copy)
-    control_period: float = CONTROL_PERIOD_S  # s
-    stale_timeout: float = 0.005  # s of stamp gap
-    hold_damping: float = 5.0  # N·m·s/rad
-    hold_stiffness: float = 50.0  # N·m/rad, towards the joints where the hold began
-    extra_time: float = 0.0  # s tracked after t_f before the run reports
-    start_tolerance: float = 0.02  # rad, |q_start - q| per joint
-    hold_when_idle: bool = True  # answer states with the damping hold while no run is running
-    start_position_tolerance: float = 0.01  # m, |r_d(0) - r_e(q)| at the start
-    start_orientation_tolerance: float = 0.05  # rad, |φ_d(0) - φ_e(q)| at the start
-    max_tracking_error: float = 0.05  # m, |r_d - r_e| beyond which a run aborts
+    control_period: float = setting(CONTROL_PERIOD_S, "control period of the law's integral, s")
+    stale_timeout: float = setting(
+        0.005, "largest stamp gap between joint states before aborting, s"
+    )
+    hold_damping: float = setting(5.0, "damping of the hold u = g(q) + K(q_h - q) - D*v, N*m*s/rad")
+    hold_stiffness: float = setting(
+        50.0, "joint stiffness K of the hold, towards where it began, N*m/rad"
+    )
+    extra_time: float = setting(0.0, "time tracked after t_f before the goal reports, s")
+    start_tolerance: float = setting(0.02, "largest |start joints - current joints| accepted, rad")
+    hold_when_idle: bool = setting(
+        True, "hold the arm while no trajectory runs (off: a lockstep sim waits)"
+    )
+    start_position_tolerance: float = setting(
+        0.01, "largest |r_d(0) - r_e| of a goal's curve at its start, m"
+    )
+    start_orientation_tolerance: float = setting(
+        0.05, "largest |phi_d(0) - phi_e| at the start, rad"
+    )
+    max_tracking_error: float = setting(
+        0.05, "|r_d - r_e| that aborts a running goal (and refuses a plan), m"
+    )
+
+    @classmethod
+    def settings(cls) -> dict[str, tuple[object, str]]:
+        """name: (default, description) of every field but the gains and p_c."""
+        return {
+            f.name: (f.default, f.metadata["description"])
+            for f in fields(cls)
+            if "description" in f.metadata
+        }
 
     def __post_init__(self):
         object.__setattr__(self, "payload_nominal", check_physical(self.payload_nominal))
@@ -171,7 +203,8 @@ class TorqueController:
     def check_start(self, traj: Trajectory, q: np.ndarray) -> str | None:
         """Why `traj` cannot start from joints q, or None: its start joints, and the start of
         the curve itself, s_d(0), against the EE pose at q (position and rotation vector
-        relative to the trajectory's R_ref); a trajectory planned for another arm first."""
+        relative to the trajectory's R_ref); a trajectory planned for another arm, or for
+        another nominal payload than this controller's p_c, first."""
         robot = self.dynamics.robot.name
         if traj.robot != robot:
             return (
@@ -179,6 +212,15 @@ class TorqueController:
                 f"{robot!r}: plan it for {robot!r}"
             )
         cfg = self.config
+        planned = traj.planned_nominal
+        if planned is not None and not np.allclose(
+            planned, cfg.payload_nominal, rtol=NOMINAL_RTOL, atol=0.0
+        ):
+            return (
+                f"trajectory was planned for the nominal payload {_values(planned)}, this "
+                f"controller's p_c is {_values(cfg.payload_nominal)}: plan for it, or give "
+                "the controller that nominal (payload_nominal, sens-bringup --payload-file)"
+            )
         start = np.asarray(traj.start_joints, dtype=float).reshape(-1)
         if start.shape != (self.nq,) or not np.all(np.isfinite(start)):
             return f"start joints must be {self.nq} finite values"

@@ -29,6 +29,8 @@ REF_DIM = 3 * TASK_DIM  # s_d, ṡ_d, s̈_d
 # up to 0.9 rad over Traj1 even at the nominal payload and, for some payloads of the
 # ellipsoid, grows until joint 3 hits its limit; at 30 the worst of 30 draws stays at 0.7 rad.
 NULL_SPACE_DAMPING = 30.0
+# The paper's task gains (Sec. V): diagonals of K_s, D_s and, with integral action, K_I.
+PAPER_K_S, PAPER_D_S, PAPER_K_I = 480.0, 60.0, 60.0
 
 
 def _diag6(value) -> np.ndarray:
@@ -45,8 +47,8 @@ class Gains:
     The paper's values; k_d is not given there. K_I = 0 switches the integral action off.
     """
 
-    K_s: np.ndarray = field(default_factory=lambda: np.full(TASK_DIM, 480.0))
-    D_s: np.ndarray = field(default_factory=lambda: np.full(TASK_DIM, 60.0))
+    K_s: np.ndarray = field(default_factory=lambda: np.full(TASK_DIM, PAPER_K_S))
+    D_s: np.ndarray = field(default_factory=lambda: np.full(TASK_DIM, PAPER_D_S))
     K_I: np.ndarray = field(default_factory=lambda: np.zeros(TASK_DIM))
     k_d: float = NULL_SPACE_DAMPING
 
@@ -59,7 +61,7 @@ class Gains:
     @classmethod
     def paper(cls, integral: bool = False, k_d: float = NULL_SPACE_DAMPING) -> Gains:
         """K_s = 480 I6, D_s = 60 I6, and K_I = 60 I6 when `integral`."""
-        return cls(K_I=np.full(TASK_DIM, 60.0 if integral else 0.0), k_d=k_d)
+        return cls(K_I=np.full(TASK_DIM, PAPER_K_I if integral else 0.0), k_d=k_d)
 
     @property
     def integral(self) -> bool:

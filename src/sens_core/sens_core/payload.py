@@ -12,9 +12,12 @@ placement is given.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+
+from .files import read_regular_file
 
 PARAM_NAMES = ("m", "rcx", "rcy", "rcz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
 N_PARAMS = len(PARAM_NAMES)
@@ -198,6 +201,7 @@ def _shape_matrix(W) -> np.ndarray:
 # probability, W = χ²₁₀(CONFIDENCE) Σ (the payload's estimate taken as Gaussian).
 CONFIDENCE = 0.95
 _FILE_KEYS = {"robot", "payload", "delta", "covariance", "std", "identified_from"}
+MAX_FILE_BYTES = 1 << 20  # a payload file is a few hundred bytes (and its bags' names)
 
 
 def read_payload_file(path, robot: str | None = None) -> UncertainPayload:
@@ -218,8 +222,9 @@ def read_payload_file(path, robot: str | None = None) -> UncertainPayload:
         return InvalidPayload(f"{path}: {why}")
 
     try:
-        with open(path) as f:
-            text = yaml.safe_load(f)
+        text = yaml.safe_load(read_regular_file(Path(path), MAX_FILE_BYTES))
+    except UnicodeDecodeError:
+        raise fail("not text (UTF-8)") from None
     except OSError as err:
         raise fail(err.strerror or str(err)) from None
     except yaml.YAMLError as err:

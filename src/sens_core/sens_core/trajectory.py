@@ -16,8 +16,6 @@ conditions:
 from __future__ import annotations
 
 import json
-import os
-import stat
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,6 +26,7 @@ import pinocchio as pin
 from . import limits
 from .bezier import PiecewiseBezier, stack
 from .control_law import TASK_DIM
+from .files import read_regular_file
 from .robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 
 FORMAT = "sensplan-trajectory"
@@ -178,6 +177,15 @@ class Trajectory:
     def duration(self) -> float:
         return self.spline.t_final
 
+    @property
+    def planned_nominal(self) -> np.ndarray | None:
+        """p_c of the payload it was planned for (from the planner's record, or a message's
+        payload_nominal), or None when not stated (older files)."""
+        record = self.info.get("payload")
+        nominal = record.get("nominal") if isinstance(record, dict) else None
+        nominal = self.info.get("payload_nominal") if nominal is None else nominal
+        return None if nominal is None else np.asarray(nominal, dtype=float)
+
     def sample(self, times: np.ndarray) -> np.ndarray:
         """(len(times), 18): [s_d, ṡ_d, s̈_d] at times; held at rest at s_d(t_f) after t_f."""
         times = np.asarray(times, dtype=float)
@@ -277,7 +285,7 @@ class Trajectory:
         """Read a trajectory file: a regular file of at most MAX_FILE_BYTES (FIFOs, devices
         and directories are refused before anything is read), then `from_dict`."""
         try:
-            text = _read_regular_file(Path(path), MAX_FILE_BYTES)
+            text = read_regular_file(Path(path), MAX_FILE_BYTES)
             data = json.loads(text)
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
             raise limits.InvalidInput(f"cannot read trajectory {path}: {err}") from err
@@ -336,25 +344,6 @@ FILE_SCHEMA = {
     },
 }
 _FILE_VALIDATOR = jsonschema.Draft202012Validator(FILE_SCHEMA)
-
-
-def _read_regular_file(path: Path, max_bytes: int) -> str:
-    """The text of a regular file of at most max_bytes; OSError otherwise. Opened without
-    blocking, so a FIFO nobody writes to cannot stall the caller."""
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise OSError(f"not a regular file (mode {stat.filemode(info.st_mode)})")
-        if info.st_size > max_bytes:
-            raise OSError(f"{info.st_size} bytes, larger than the {max_bytes} allowed")
-        with os.fdopen(fd, "rb", closefd=False) as f:
-            data = f.read(max_bytes + 1)
-    finally:
-        os.close(fd)
-    if len(data) > max_bytes:
-        raise OSError(f"larger than the {max_bytes} bytes allowed")
-    return data.decode("utf-8")
 
 
 def _plain(value):

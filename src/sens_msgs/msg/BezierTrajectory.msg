@@ -30,3 +30,6 @@ uint8 tbar_kind
 float64 tbar
 # True if the tracking controller uses integral action.
 bool integral_action
+# Nominal payload p_c the trajectory was planned for (PayloadParameters' layout, 10 values);
+# empty: not stated. A controller whose own p_c differs refuses the trajectory.
+float64[] payload_nominal

@@ -256,11 +256,10 @@ def print_table(r: dict) -> None:
         print(f"WARNING: {speed_warning(r['speed_peak'])}")
     print(f"wrote {r['trajectory_file']}")
     if r["payload_file"]:
-        # The law runs at p_c: the controller must hold the same nominal as the plan.
-        nominal = ", ".join(f"{x:.6g}" for x in r["payload_nominal"])
+        # The law runs at p_c: a controller with another nominal refuses the plan.
         print(
-            f"planned for the payload of {r['payload_file']}: run it with the controller's "
-            f"payload_nominal:=[{nominal}]"
+            f"planned for the payload of {r['payload_file']}: run it on a stack started with "
+            f"sens-bringup --payload-file {r['payload_file']} (the controller's p_c)"
         )
 
 

@@ -115,6 +115,18 @@ class PlannerNode(Node):
             self._planners[key] = Planner(config)
         return self._planners[key]
 
+    def _payload(self, request) -> UncertainPayload:
+        """The request's payload: its fields, its file, or the node's."""
+        fields = np.any(request.payload.values) or np.any(request.payload.delta)
+        if fields and request.payload_file:
+            raise ValueError("a request gives payload or payload_file, not both")
+        if fields:
+            nominal, delta = payload_from_msg(request.payload, self.robot.ee_frame)
+            return UncertainPayload(nominal=nominal, delta=delta)
+        if request.payload_file:
+            return read_payload_file(Path(request.payload_file), self.robot.name)
+        return self.payload
+
     def _on_plan(self, request, response):
         with self._count_lock:
             self._in_progress += 1
@@ -126,11 +138,7 @@ class PlannerNode(Node):
 
     def _solve(self, request, response):
         kind = plan_request_kind(request)
-        if np.any(request.payload.values) or np.any(request.payload.delta):
-            nominal, delta = payload_from_msg(request.payload, self.robot.ee_frame)
-            payload = UncertainPayload(nominal=nominal, delta=delta)
-        else:
-            payload = self.payload
+        payload = self._payload(request)
         objective = request.objective or self._param("objective")  # Planner checks it
         planner = self._planner(request.integral, payload, objective)
         q0 = request.start_joints if len(request.start_joints) else self.robot.ready_joints

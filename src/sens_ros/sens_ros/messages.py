@@ -57,6 +57,8 @@ def trajectory_to_msg(traj: Trajectory, stamp=None) -> BezierTrajectory:
     msg.tbar_kind = _TBAR_TO_MSG[traj.spec.tbar_kind]
     msg.tbar = float(traj.spec.tbar)
     msg.integral_action = bool(traj.integral)
+    nominal = traj.planned_nominal
+    msg.payload_nominal = [] if nominal is None else nominal.tolist()
     return msg
 
 
@@ -120,8 +122,20 @@ def trajectory_from_msg(
         segments=spline.n_segments,
         degree=spline.degree,
     )
+    info = {}
+    if len(msg.payload_nominal):
+        nominal, _ = limits.check_payload(msg.payload_nominal)
+        info["payload_nominal"] = nominal.tolist()
     return Trajectory(
-        spline, coeffs, start, R_ref, spec, bool(msg.integral_action), "message", robot=arm.name
+        spline,
+        coeffs,
+        start,
+        R_ref,
+        spec,
+        bool(msg.integral_action),
+        "message",
+        info=info,
+        robot=arm.name,
     )
 
 
