@@ -35,7 +35,6 @@ sens_controller:          # controller_node: law (6)-(7) with the paper's gains
     integral_action: false
     k_d: 30.0             # null-space damping, 1/s (not given in the paper)
     payload_nominal: [2.0, 0.0, 0.0, 0.025, 0.0074, -1.0e-07, 0.0001, 0.0114, -5.0e-06, 0.0075]
-    control_period: 0.001 # s
     stale_timeout: 0.005  # s, largest gap between joint-state stamps before aborting a goal
     hold_damping: 5.0     # N*m*s/rad, hold u = g(q, p_c) + hold_stiffness*(q_h - q) - hold_damping*v
     hold_stiffness: 50.0  # N*m/rad, towards q_h: the joints where the hold began

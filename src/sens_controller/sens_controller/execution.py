@@ -3,7 +3,7 @@
 One command per joint state. While a trajectory runs, the reference time is the state's stamp
 minus the stamp of the first state after the trajectory started, and the torque is the one
 control law (6)-(7), `ControlLaw(dynamics).function`, at the nominal payload p_c; z integrates
-with the law's z_next at `control_period` (the planner's discretisation). After t_f +
+with the law's z_next at the 1 kHz control period (the planner's discretisation). After t_f +
 extra_time the run succeeds. Without a running trajectory (idle, after a run, a cancel or a
 fault) the arm is held where the hold began: gravity compensation, a joint spring and
 damping, u = g(q, p_c) + hold_stiffness·(q_h - q) - hold_damping·q̇, q_h the joints of the
@@ -42,7 +42,7 @@ from sens_core.robot import CONTROL_PERIOD_S
 from sens_core.trajectory import Trajectory
 
 RUNNING, SUCCEEDED, ABORTED, CANCELED = "running", "succeeded", "aborted", "canceled"
-_ON_GRID_S = 1e-9  # a reference time this close to k·control_period uses the precomputed row
+_ON_GRID_S = 1e-9  # a reference time this close to k·period uses the precomputed row
 NOMINAL_RTOL = 1e-9  # a plan's p_c and the law's are the same numbers, up to their printing
 
 
@@ -60,7 +60,6 @@ def setting(default, description: str):
 class ControllerConfig:
     gains: Gains = field(default_factory=Gains.paper)
     payload_nominal: np.ndarray = field(default_factory=NOMINAL.copy)
-    control_period: float = setting(CONTROL_PERIOD_S, "control period of the law's integral, s")
     stale_timeout: float = setting(
         0.005, "largest stamp gap between joint states before aborting, s"
     )
@@ -94,9 +93,8 @@ class ControllerConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "payload_nominal", check_physical(self.payload_nominal))
-        for name in ("control_period", "stale_timeout"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0 s")
+        if not self.stale_timeout > 0:
+            raise ValueError("stale_timeout must be > 0 s")
         for name in ("hold_damping", "hold_stiffness", "extra_time", "start_tolerance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")
@@ -152,7 +150,7 @@ class TorqueController:
     def __init__(self, config: ControllerConfig | None = None, dynamics: Dynamics | None = None):
         self.config = config or ControllerConfig()
         self.dynamics = dynamics or Dynamics()
-        self.loop = loop = ClosedLoop(self.dynamics, self.config.control_period)
+        self.loop = loop = ClosedLoop(self.dynamics, CONTROL_PERIOD_S)
         self.step = loop.compiled_controller_step  # the one control law (6)-(7), compiled
         self._q, self._v, self._z, self._ref = self.step.inputs[:4]  # written per state
         self.nq = loop.nq
@@ -184,7 +182,7 @@ class TorqueController:
         # Constant inputs of the law (R_ref is the run's: set at its first state).
         self.step.set(5, config.payload_nominal)
         self.step.set(6, config.gains.vector())
-        self.step.set(7, config.control_period)
+        self.step.set(7, CONTROL_PERIOD_S)
 
     def reset(self) -> None:
         """Forget the run and the last state: the next state starts an independent history."""
@@ -252,7 +250,7 @@ class TorqueController:
         of trajectory (compiled C; the ctypes call releases the GIL).
         """
         cfg = self.config
-        refs = traj.references(cfg.control_period)
+        refs = traj.references(CONTROL_PERIOD_S)
         x0 = np.r_[q, v, np.zeros(TASK_DIM)]
         gains = cfg.gains.vector()
         ro = self.loop.simulate(
@@ -289,7 +287,7 @@ class TorqueController:
     def prepare(self, traj: Trajectory) -> Run:
         """The run of `traj`, its references sampled (milliseconds of work; no state of the
         controller is touched, so another thread can do it while the loop runs)."""
-        return Run(traj, self.config.control_period, traj.duration + self.config.extra_time)
+        return Run(traj, CONTROL_PERIOD_S, traj.duration + self.config.extra_time)
 
     def start(self, traj: Trajectory | Run) -> Run:
         """Begin `traj` (or its prepared run) at the next joint state; ValueError with the
@@ -370,13 +368,12 @@ class TorqueController:
     def _reference(self, run: Run, t: float) -> np.ndarray:
         if t > run.traj.duration:
             return run.held
-        k = round(t / self.config.control_period)
-        if k < len(run.refs) and abs(t - k * self.config.control_period) < _ON_GRID_S:
+        k = round(t / CONTROL_PERIOD_S)
+        if k < len(run.refs) and abs(t - k * CONTROL_PERIOD_S) < _ON_GRID_S:
             return run.refs[k]
-        return run.traj.at([t], self.config.control_period)[0]
+        return run.traj.at([t], CONTROL_PERIOD_S)[0]
 
     def _track(self, run: Run, stamp_ns: int, q: np.ndarray, v: np.ndarray):
-        cfg = self.config
         if run.t0_ns is None:  # the first state of the run: t = 0
             reason = self.check_start(run.traj, q)
             if reason is not None:
@@ -399,7 +396,7 @@ class TorqueController:
             tbar = run.traj.spec.tbar
             if abs(t - tbar) < run.nearest_tbar[0]:
                 run.nearest_tbar = (abs(t - tbar), X, t)
-            if t >= run.end_time - 0.5 * cfg.control_period:
+            if t >= run.end_time - 0.5 * CONTROL_PERIOD_S:
                 run.finish(SUCCEEDED, self._outcome(run))
         return np.clip(tau, -self.tau_max, self.tau_max), np.r_[t, ref], np.r_[t, X]
 
@@ -424,7 +421,7 @@ class TorqueController:
         tbar = run.traj.spec.tbar
         # v_e of a state is the velocity of the half step before it (semi-implicit Euler),
         # what the law tracks: compare it with ṡ_d half a step earlier, as `Trajectory.at`.
-        desired = run.traj.at([tbar], self.config.control_period)[0]
+        desired = run.traj.at([tbar], CONTROL_PERIOD_S)[0]
         dr, dv = X[:3] - desired[:3], X[3:] - desired[TASK_DIM : TASK_DIM + 3]
         return Outcome(
             True,

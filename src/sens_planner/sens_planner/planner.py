@@ -48,7 +48,7 @@ from sens_core.control_law import REF_DIM, TASK_DIM, Gains
 from sens_core.dynamics import Dynamics
 from sens_core.payload import N_PARAMS, UncertainPayload
 from sens_core.processes import exit_with_parent
-from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot
+from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_core.trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
 from sens_core.tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
 
@@ -59,7 +59,6 @@ SOLVERS = {
     "cobyla": nlopt.LN_COBYLA,
 }
 WORST_CASE, EXPECTED = "worst-case", "expected"
-OBJECTIVES = (EXPECTED, WORST_CASE)
 
 
 # Where random targets are drawn (m, base frame): in front of the robot, table height and up.
@@ -78,12 +77,6 @@ def _algorithm(solver: str) -> int:
     return SOLVERS[solver]
 
 
-def _objective(objective: str) -> str:
-    if objective not in OBJECTIVES:
-        raise PlanningError(f"unknown objective {objective!r}; choose from {', '.join(OBJECTIVES)}")
-    return objective
-
-
 def norm_rows(spec: TrajectorySpec) -> slice:
     """Rows of X = [r_e, v_e] whose sensitivity the norm (14) measures at t̄.
 
@@ -93,24 +86,75 @@ def norm_rows(spec: TrajectorySpec) -> slice:
     return slice(0, 3) if spec.tbar_kind == TBAR_FINAL else slice(0, 6)
 
 
-def objective_weights(spec: TrajectorySpec, objective: str, time_scale: float) -> np.ndarray:
-    """Weights of the rows `norm_rows(spec)` of ᵡΠ(t̄) in the objective.
+class Objective:
+    """What OPT minimises of the sensitivity at t̄, ᵡΠ(t̄)'s rows `norm_rows`: its name (the
+    one requests, files and the CLI use), the rows' weights, its value for a weighted
+    sensitivity X, and the directions of its gradient (every objective here is a sum of
+    terms vᵀ X W Xᵀ v, scaled)."""
 
-    The expected error at t_w is E(‖Δr‖² + τ²‖Δv‖²): velocity rows weighted by τ (s). The
-    paper's worst case takes position and velocity as they are.
-    """
-    n = norm_rows(spec).stop
-    w = np.ones(n)
-    if objective == EXPECTED and n > 3:
+    name: str
+
+    def weights(self, spec: TrajectorySpec, time_scale: float) -> np.ndarray:
+        return np.ones(norm_rows(spec).stop)
+
+    def value(self, X: np.ndarray, W: np.ndarray) -> float:
+        raise NotImplementedError
+
+    def of(self, evaluation: Evaluation) -> float:
+        """Its value at t̄ of an evaluated trajectory."""
+        raise NotImplementedError
+
+    def gradient_terms(self, X: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, float]:
+        """(the v of its terms as rows, their scale)."""
+        raise NotImplementedError
+
+
+class WorstCase(Objective):
+    """The paper's norm (14): λmax of X W Xᵀ, position and velocity as they are."""
+
+    name = WORST_CASE
+
+    def value(self, X, W):
+        return float(sensitivity_norm(X, W))
+
+    def of(self, evaluation):
+        return evaluation.norm
+
+    def gradient_terms(self, X, W):
+        _, vecs = np.linalg.eigh(X @ W @ X.T)
+        return vecs[:, -1:].T, 1.0  # λmax's eigenvector
+
+
+class Expected(Objective):
+    """The first-order expected squared error over the ellipsoid, tr(X W Xᵀ)/(n + 2); at t_w
+    E(‖Δr‖² + τ²‖Δv‖²): the velocity rows weighted by τ (s)."""
+
+    name = EXPECTED
+
+    def weights(self, spec, time_scale):
+        w = super().weights(spec, time_scale)
         w[3:] = time_scale
-    return w
+        return w
+
+    def value(self, X, W):
+        return float(expected_squared_error(X, W))
+
+    def of(self, evaluation):
+        return evaluation.expected
+
+    def gradient_terms(self, X, W):
+        return np.eye(X.shape[0]), 1.0 / (N_PARAMS + 2)  # e_i
 
 
-def objective_value(S: np.ndarray, W: np.ndarray, objective: str) -> float:
-    """The objective of a (weighted) sensitivity S (rows x 10)."""
-    if objective == WORST_CASE:
-        return float(sensitivity_norm(S, W))
-    return float(expected_squared_error(S, W))
+_OBJECTIVES = {o.name: o for o in (Expected(), WorstCase())}
+OBJECTIVES = tuple(_OBJECTIVES)  # their names, the default first
+
+
+def objective_named(name: str) -> Objective:
+    """The objective of a name, or PlanningError naming the known ones."""
+    if name not in _OBJECTIVES:
+        raise PlanningError(f"unknown objective {name!r}; choose from {', '.join(OBJECTIVES)}")
+    return _OBJECTIVES[name]
 
 
 class PlanningError(ValueError):
@@ -131,7 +175,6 @@ class PlannerConfig:
     robot: str = DEFAULT_ROBOT  # the arm (robot.py)
     gains: Gains = field(default_factory=Gains.paper)
     payload: UncertainPayload = field(default_factory=UncertainPayload)
-    exec_dt: float = CONTROL_PERIOD_S
     plan_dt: float = 5e-3
     objective: str = EXPECTED
     velocity_time_scale: float = 3.0  # s: τ of the expected objective at t_w (docs/planning.md)
@@ -194,7 +237,7 @@ class Evaluation:
         )
 
     def cost(self, objective: str) -> float:
-        return self.norm if objective == WORST_CASE else self.expected
+        return objective_named(objective).of(self)
 
 
 def speed_warning(peak: float) -> str:
@@ -230,12 +273,12 @@ class Planner:
 
     def __init__(self, config: PlannerConfig | None = None, dynamics: Dynamics | None = None):
         self.config = config or PlannerConfig()
-        _objective(self.config.objective)
+        objective_named(self.config.objective)
         self.dynamics = dynamics or Dynamics(
             Robot(self.config.robot), payload_placement=self.config.payload.placement
         )
         self.robot = self.dynamics.robot
-        self.exec_loop = ClosedLoop(self.dynamics, self.config.exec_dt)
+        self.exec_loop = ClosedLoop(self.dynamics)  # the controller's 1 kHz
         self.plan_loop = self.exec_loop.at_step(self.config.plan_dt)  # the same Functions
         self._workers: _Workers | None = None
 
@@ -364,7 +407,7 @@ class Planner:
         speed_margin = np.min(1 - self.config.speed_margin - np.abs(v) / robot.v_max)
         rows = norm_rows(spec)
         S = ro.XPi[k_bar]
-        weights = objective_weights(spec, EXPECTED, self.config.velocity_time_scale)
+        weights = _OBJECTIVES[EXPECTED].weights(spec, self.config.velocity_time_scale)
         tilt = traj.max_tilt(ro.t[1] - ro.t[0])
         return Evaluation(
             rollout=ro,
@@ -563,17 +606,15 @@ class Planner:
         S = self._static_offsets(np.array(q_bar), R_ref)
         W = cfg.payload.W
         finite = np.all(np.isfinite(S), axis=(1, 2))  # a nominal run that diverged: no
+        objective = objective_named(cfg.objective)
         static = np.array(
-            [
-                objective_value(s, W, cfg.objective) if f else np.inf
-                for s, f in zip(S, finite, strict=True)
-            ]
+            [objective.value(s, W) if f else np.inf for s, f in zip(S, finite, strict=True)]
         )
         best = list(np.argsort(static)[: cfg.search_rollouts])
         ranked = [candidates[i] for i in (best if 0 in best else [0, *best])]
         # Stage 2: the objective on the sensitivity rollout, feasible candidates only.
         scored = []
-        weights = objective_weights(spec, cfg.objective, cfg.velocity_time_scale)
+        weights = objective.weights(spec, cfg.velocity_time_scale)
         for traj in ranked:
             try:
                 ev = self._evaluate_on(traj, loop)
@@ -581,7 +622,7 @@ class Planner:
                 continue
             S_bar = weights[:, None] * ev.rollout.XPi[ev.tbar_index, norm_rows(spec)]
             if traj is init or ev.constraints_ok:
-                scored.append((objective_value(S_bar, W, cfg.objective), traj))
+                scored.append((objective.value(S_bar, W), traj))
         init_value = next((v for v, t in scored if t is init), None)
         if init_value is None:  # INIT diverges at plan_dt: nothing to rank against
             return [(init, 1.0)]
@@ -841,8 +882,8 @@ class _OptProblem:
             "opt_cost_gradient", [z, v_sym, b_sym], [cs.gradient(value, z)]
         )
         self.W = cfg.payload.W
-        self.objective = cfg.objective
-        self.weights = objective_weights(spec, cfg.objective, cfg.velocity_time_scale)
+        self.objective = objective_named(cfg.objective)
+        self.weights = self.objective.weights(spec, cfg.velocity_time_scale)
         self._cache: dict = {}
         self.cost_start = self._value(self._eval(np.zeros(self.n_z))[0])
 
@@ -858,7 +899,7 @@ class _OptProblem:
         return self._cache[key]
 
     def _value(self, XPi: np.ndarray) -> float:
-        return objective_value(self.weights[:, None] * XPi, self.W, self.objective)
+        return self.objective.value(self.weights[:, None] * XPi, self.W)
 
     def cost(self, z: np.ndarray, with_grad: bool):
         """The objective at t̄ relative to the start's, and its gradient.
@@ -873,13 +914,7 @@ class _OptProblem:
         cost = self._value(XPi) / self.cost_start
         if not with_grad:
             return cost, None
-        if self.objective == WORST_CASE:
-            lam, vecs = np.linalg.eigh(X @ self.W @ X.T)
-            rows = vecs[:, -1:].T  # v
-            scale = 1.0
-        else:
-            rows = np.eye(X.shape[0])  # e_i
-            scale = 1.0 / (N_PARAMS + 2)
+        rows, scale = self.objective.gradient_terms(X, self.W)
         grad = np.zeros(self.n_z)
         for v in rows:
             b = 2.0 * scale * self.W @ X.T @ v / self.cost_start
