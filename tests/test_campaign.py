@@ -141,11 +141,10 @@ def test_a_campaign_with_a_payload_file_plans_and_controls_for_its_nominal(
     (case,) = summary["cases"]
     for axis, fraction in zip("xyz", case["tube_coverage_xyz"], strict=True):
         assert abs(table[axis]["inside"] - fraction) < 0.01
-    # franky-sim does not take a payload file yet, nor an attached stack its own: refused.
-    for refused in (["--franky-sim", "--robot", "fr3"], ["--ros", "--attach"]):
-        capsys.readouterr()
-        assert campaign_main([*argv, "--payload-file", str(f), *refused]) == 2
-        assert "--payload-file" in capsys.readouterr().err
+    # An attached stack has a nominal of its own: refused, not ignored.
+    capsys.readouterr()
+    assert campaign_main([*argv, "--payload-file", str(f), "--ros", "--attach"]) == 2
+    assert "--payload-file" in capsys.readouterr().err
 
 
 def test_random_targets_give_one_campaign_each_and_an_aggregate(tmp_path):

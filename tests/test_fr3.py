@@ -28,6 +28,7 @@ import types
 
 import numpy as np
 import pytest
+import yaml
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy starts any DDS
 
@@ -55,6 +56,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from sens_bridge.fr3_sim import start_franky_sim  # noqa: E402
 from sens_bridge.franka_bridge import STOPPED, BridgeConfig, FR3Backend, TorqueBridge  # noqa: E402
 from sens_core.dynamics import Dynamics  # noqa: E402
+from sens_core.payload import N_PARAMS, PARAM_NAMES, UncertainPayload, read_payload_file  # noqa: E402
 from sens_core.robot import Robot  # noqa: E402
 from sens_core.trajectory import Trajectory, TrajectorySpec  # noqa: E402
 from sens_ros.messages import trajectory_to_msg  # noqa: E402
@@ -304,12 +306,19 @@ def test_sens_campaign_runs_on_franky_sim(tmp_path, log_dir):
     """`sens-campaign --robot fr3 --franky-sim`: Traj1's INIT planned here, run through the
     controller and the bridge on a franky-sim with the drawn payload in its hand, recorded;
     summary, report and bag say so. franky-sim has friction our model has not: the error is
-    millimetres (2.4 mm on average in the bench), not the MuJoCo sim's 0.6."""
+    millimetres (2.4 mm on average in the bench), not the MuJoCo sim's 0.6. With a payload
+    file (a box 10 % heavier): planned for it, drawn in it, and the controller's p_c is its
+    nominal (or the controller would refuse the plan)."""
     pytest.importorskip("pylibfranka", reason="pylibfranka (pip install pylibfranka) missing")
     pytest.importorskip("franky_sim", reason="franky-sim (pip install franky-sim) missing")
     out = tmp_path / "campaign"
+    nominal = UncertainPayload().nominal * np.r_[1.1, np.ones(N_PARAMS - 1)]
+    box = tmp_path / "box.yaml"
+    box.write_text(
+        yaml.safe_dump({"payload": dict(zip(PARAM_NAMES, nominal.tolist(), strict=True))})
+    )
     args = ["--robot", "fr3", "--franky-sim", "--cases", "init", "--runs", "1", "--out", str(out)]
-    campaign(_DOMAINS[2], log_dir / "campaign.log", *args, timeout=360)
+    campaign(_DOMAINS[2], log_dir / "campaign.log", *args, "--payload-file", str(box), timeout=360)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["path"] == "franky-sim" and summary["failed"] == []
     (case,) = summary["cases"]
@@ -320,6 +329,10 @@ def test_sens_campaign_runs_on_franky_sim(tmp_path, log_dir):
     bag = out / "init" / "run_000.mcap"
     meta = sensplan(bag)
     assert meta["robot"] == "fr3" and meta["path"] == "franky-sim"
+    traj = Trajectory.load(out / "init.traj.json")
+    assert traj.planned_nominal.tolist() == nominal.tolist()
+    drawn = np.array(meta["payload"].split(), float)
+    assert np.allclose(drawn, read_payload_file(box, "fr3").sample(1, np.random.default_rng(0))[0])
     # One clock for every topic, franky-sim's robot time (each simulator starts near 0), not
     # the epoch: states logged at their stamps, the rest at the latest state's the recorder
     # took (the controller's rows may come a few steps before or after the states they

@@ -376,8 +376,6 @@ def run_campaign(args, log=print) -> dict:
     cases = resolve_cases(args.cases, args.objective)
     payload = UncertainPayload()
     if args.payload_file is not None:
-        if args.franky_sim:  # its bridge's setLoad and draws: not yet
-            raise ValueError("--payload-file is not taken with --franky-sim yet")
         if args.attach:  # that stack's planner and controller have a nominal of their own
             raise ValueError("--payload-file starts its own stack: drop --attach")
         payload = read_payload_file(args.payload_file, args.robot)
@@ -429,7 +427,7 @@ def run_campaign(args, log=print) -> dict:
         if args.franky_sim:
             from .fr3_campaign import Fr3Client  # rclpy only on this path
 
-            client = Fr3Client(Path(args.out), log)
+            client = Fr3Client(Path(args.out), log, payload=payload if args.payload_file else None)
             resources.callback(client.close)
             log(f"running {len(jobs)} runs through the nodes on franky-sim (real time) ...")
             results, failures, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)

@@ -24,8 +24,10 @@ from std_msgs.msg import Float64MultiArray
 from sens_bridge.fr3_sim import start_franky_sim
 from sens_bringup import bringup
 from sens_core.environment import child_env
+from sens_core.payload import UncertainPayload
 
-from .ros_campaign import COMMAND_TOPIC, CampaignClient, StackError
+from .errors import RunFailed
+from .ros_campaign import COMMAND_TOPIC, CampaignClient
 
 ROBOT = "fr3"
 SHARED_PC = ["-p", "stale_timeout:=0.02"]
@@ -36,8 +38,11 @@ READY_TIMEOUT_S = 60.0
 SETTLE_S = 0.5  # after the result, what is still on its way
 
 
-def _controller(host: str, integral: bool, extra_time: float) -> bringup.Child:
-    """The controller owning franky-sim's FR3 at `host`, as sens-bringup starts it."""
+def _controller(
+    host: str, integral: bool, extra_time: float, payload: UncertainPayload | None = None
+) -> bringup.Child:
+    """The controller owning franky-sim's FR3 at `host`, as sens-bringup starts it (with
+    `payload`'s nominal as its p_c and setLoad, as `--payload-file` gives it)."""
     search = bringup.prefixes()
     args = Namespace(
         robot=ROBOT,
@@ -48,6 +53,7 @@ def _controller(host: str, integral: bool, extra_time: float) -> bringup.Child:
         split=False,
         priority=bringup.ROBOT_PRIORITY,
         params=bringup.default_params(search),
+        payload=payload,
     )
     (child,) = bringup.stack(args, search, roles=["controller"])
     case = [f"integral_action:={str(integral).lower()}", f"extra_time:={extra_time!r}"]
@@ -61,8 +67,15 @@ class Fr3Client(CampaignClient):
     HOLD_WHEN_IDLE = True  # a real-time arm falls when nobody holds it
     PATH = "franky-sim"
 
-    def __init__(self, log_dir: Path, log=print, ready_timeout: float = READY_TIMEOUT_S):
+    def __init__(
+        self,
+        log_dir: Path,
+        log=print,
+        ready_timeout: float = READY_TIMEOUT_S,
+        payload: UncertainPayload | None = None,
+    ):
         self.log_dir, self.log = log_dir, log
+        self.payload = payload  # its nominal: the controllers' p_c (None: the paper's)
         self.plant: list = []  # this run's simulator process and controller supervisor
         self._case = (False, 0.0)  # (integral, extra_time) the next controller starts with
         self.ready_timeout = ready_timeout
@@ -94,7 +107,7 @@ class Fr3Client(CampaignClient):
         values = [f"{v:.20f}" for v in np.asarray(payload, float)]
         sim, host = start_franky_sim(self.log_dir, ["--payload", *values])
         self.plant = [sim, None]  # stopped by close() whatever fails from here on
-        controller = bringup.Supervisor([_controller(host, *self._case)], child_env())
+        controller = bringup.Supervisor([_controller(host, *self._case, self.payload)], child_env())
         self.plant[1] = controller
         controller.start()
         self.commands, deadline = 0, time.monotonic() + self.ready_timeout
@@ -104,7 +117,8 @@ class Fr3Client(CampaignClient):
                 what = (
                     "the controller ended" if ended else "the simulator ended" if sim.poll() else ""
                 )
-                raise StackError(
+                # This run's own plant: the run failed, the next starts a new one.
+                raise RunFailed(
                     f"sample {sample}: {what or 'the arm is not held'} after "
                     f"{self.ready_timeout:.0f} s ({self.commands} commands; logs in "
                     f"{self.log_dir})"
