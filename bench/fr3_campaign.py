@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 RESULTS = Path(__file__).resolve().parent / "results" / "fr3_campaign.json"
 BIN = Path(sys.executable).parent
 
@@ -47,11 +49,38 @@ def main() -> int:
         if done.returncode != 0:
             return done.returncode
         summary = json.loads((out / "summary.json").read_text())
-    summary["seconds"] = time.monotonic() - start
+        summary["seconds"] = time.monotonic() - start
+        summary["cycles"] = answered_cycles(sorted(out.glob("*/run_*.mcap")))
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(json.dumps(summary, indent=1) + "\n")
-    print(f"{summary['seconds']:.0f} s; wrote {RESULTS}")
+    c = summary["cycles"]
+    print(
+        f"{summary['seconds']:.0f} s; {len(summary['failed'])} runs failed; robot states "
+        f"without a command {c['unanswered_share']:.2%} ({c['unanswered']}/{c['states']}), "
+        f"worst run {c['unanswered_share_max']:.2%}; wrote {RESULTS}"
+    )
     return 0
+
+
+def answered_cycles(bags: list[Path]) -> dict:
+    """Of the robot's states recorded during the runs, how many no command answered (each
+    command carries the stamp of its state): the cycles the robot ran on an old torque."""
+    from sens_ros.recording import read_run
+
+    shares, states, unanswered = [], 0, 0
+    for bag in bags:
+        topics = read_run(bag)["topics"]
+        stamps = topics["/joint_states"]["stamp_ns"]
+        missing = int(np.sum(~np.isin(stamps, topics["/effort_commands"]["stamp_ns"])))
+        states, unanswered = states + len(stamps), unanswered + missing
+        shares.append(missing / max(len(stamps), 1))
+    return {
+        "runs": len(bags),
+        "states": states,
+        "unanswered": unanswered,
+        "unanswered_share": unanswered / max(states, 1),
+        "unanswered_share_max": max(shares, default=0.0),
+    }
 
 
 if __name__ == "__main__":
