@@ -224,7 +224,10 @@ def test_a_trajectory_planned_for_another_nominal_payload_is_refused(dynamics):
     assert "planned for the nominal payload [3 " in reason and "p_c is [2 " in reason
     with pytest.raises(ValueError, match="payload_nominal"):
         core.start(traj)
+    traj.info["payload"] = {"nominal": heavier.nominal[:9].tolist()}  # a file's, cut short
+    assert "planned for the nominal payload" in core.check(traj)
     core.configure(ControllerConfig(payload_nominal=heavier.nominal))
+    traj.info["payload"] = heavier.to_record()
     assert core.check(traj) is None
 
 

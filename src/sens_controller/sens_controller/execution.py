@@ -211,8 +211,9 @@ class TorqueController:
             )
         cfg = self.config
         planned = traj.planned_nominal
-        if planned is not None and not np.allclose(
-            planned, cfg.payload_nominal, rtol=NOMINAL_RTOL, atol=0.0
+        if planned is not None and (
+            planned.shape != cfg.payload_nominal.shape
+            or not np.allclose(planned, cfg.payload_nominal, rtol=NOMINAL_RTOL, atol=0.0)
         ):
             return (
                 f"trajectory was planned for the nominal payload {_values(planned)}, this "
