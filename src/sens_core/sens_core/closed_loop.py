@@ -31,7 +31,7 @@ from functools import wraps
 import casadi as cs
 import numpy as np
 
-from .compiled import Accumulator, Batch, Call, compiled
+from .compiled import CASADI_LOCK, Accumulator, Batch, Call, compiled
 from .control_law import N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
 from .dynamics import Dynamics
 from .payload import N_PARAMS
@@ -138,13 +138,35 @@ def _pipelined(n_chunks: int, nominal, jacobians, recursion) -> None:
 
 def _built_once(build):
     """A property built on first use and kept by this loop and its `at_step` copies: the step
-    Functions take dt as an input, and building the sensitivity step takes ~1 s."""
+    Functions take dt as an input, and building the sensitivity step takes ~1 s. Symbolic
+    pieces build under `CASADI_LOCK` (one at a time in a process)."""
 
     name = build.__name__
 
     @wraps(build)
     def get(self):
-        with self._build_lock:  # one lock per piece: pieces build side by side (`compile`)
+        with CASADI_LOCK:
+            if name not in self._built:
+                self._built[name] = build(self)
+            return self._built[name]
+
+    return property(get)
+
+
+COMPILED: list[str] = []  # the loop's pieces that are C code, by name (`ClosedLoop.compile`)
+
+
+def _compiled_once(build):
+    """`_built_once` for a piece that is compiled C code (gcc, seconds to a minute the first
+    time on a machine): `ClosedLoop.compile` builds them all, side by side. Its own lock, not
+    CASADI_LOCK, so gcc runs for one piece while another's graph is built; the order is
+    always the piece's lock, then CASADI_LOCK (a symbolic piece never needs a compiled one)."""
+    COMPILED.append(build.__name__)
+    name = build.__name__
+
+    @wraps(build)
+    def get(self):
+        with self._build_lock:
             lock = self._piece_locks.setdefault(name, threading.Lock())
         with lock:
             if name not in self._built:
@@ -154,7 +176,6 @@ def _built_once(build):
     return property(get)
 
 
-COMPILED: list[str] = []  # the loop's pieces that are C code, by name (`ClosedLoop.compile`)
 # Where gcc's time goes on a cold cache (the FR3, idle, -O1): sensitivity_step with its
 # reverse ~115 s, the Jacobians' batch ~50 s, direction_step with its reverse ~22 s, every
 # other piece under 5 s. Started first, every arm's at once, so no core ends waiting on one.
@@ -168,13 +189,6 @@ def compile_loops(loops: list[ClosedLoop], threads: int = 2) -> None:
     with ThreadPoolExecutor(threads) as pool:
         for done in [pool.submit(getattr, loop, name) for name in order for loop in loops]:
             done.result()
-
-
-def _compiled_once(build):
-    """`_built_once` for a piece that is compiled C code (gcc, seconds to a minute the first
-    time on a machine): `ClosedLoop.compile` builds them all."""
-    COMPILED.append(build.__name__)
-    return _built_once(build)
 
 
 class ClosedLoop:
@@ -191,7 +205,7 @@ class ClosedLoop:
         # What this loop builds (Functions, C loops, rollouts), shared with its `at_step` copies.
         self._built: dict[str, object] = {}
         self._rollouts: dict[tuple, cs.Function] = {}
-        self._build_lock = threading.RLock()
+        self._build_lock = threading.Lock()  # guards _piece_locks
         self._piece_locks: dict[str, threading.Lock] = {}
 
     def at_step(self, dt: float) -> ClosedLoop:
@@ -417,13 +431,14 @@ class ClosedLoop:
         -> (x_N, pi_N), the state and directional sensitivity after the last step, or
         (nx, n_steps) of both after every step."""
         key = (n_steps, "direction", every_step)
-        with self._build_lock:
+        body = self.compiled_direction_step  # before CASADI_LOCK: the locks' order
+        with CASADI_LOCK:
             if key not in self._rollouts:
-                self._rollouts[key] = self._build_direction_rollout(n_steps, every_step)
+                self._rollouts[key] = self._build_direction_rollout(body, n_steps, every_step)
             return self._rollouts[key]
 
-    def _build_direction_rollout(self, n_steps: int, every_step: bool) -> cs.Function:
-        body = self.compiled_direction_step
+    @staticmethod
+    def _build_direction_rollout(body, n_steps: int, every_step: bool) -> cs.Function:
         accum = body.mapaccum(f"direction_step_x{n_steps}", n_steps, 2)
         ins = [cs.MX.sym(body.name_in(i), body.sparsity_in(i)) for i in range(body.n_in())]
         refs = cs.MX.sym("refs", REF_DIM, n_steps)
@@ -466,18 +481,19 @@ class ClosedLoop:
 
     def rollout_function(self, n_steps: int, sensitivity: bool = True) -> cs.Function:
         key = (n_steps, sensitivity)
-        with self._build_lock:
+        body = self.compiled_sensitivity_step if sensitivity else self.compiled_step
+        with CASADI_LOCK:  # (after the compiled piece's lock: the locks' order)
             if key not in self._rollouts:  # building a long mapaccum takes ~0.1 s: keep it
-                self._rollouts[key] = self._build_rollout(n_steps, sensitivity)
+                self._rollouts[key] = self._build_rollout(body, n_steps, sensitivity)
             return self._rollouts[key]
 
-    def _build_rollout(self, n_steps: int, sensitivity: bool) -> cs.Function:
+    @staticmethod
+    def _build_rollout(body, n_steps: int, sensitivity: bool) -> cs.Function:
         """N steps of the compiled step (mapaccum); refs is an (18, N) input, the rest fixed.
 
         Inputs: x0[, Pi0], refs, R_ref[, p], p_c, gains. Outputs: the step's outputs over
         the N steps, stacked horizontally (states after each step).
         """
-        body = self.compiled_sensitivity_step if sensitivity else self.compiled_step
         n_accum = 2 if sensitivity else 1
         accum = body.mapaccum(f"{body.name()}_x{n_steps}", n_steps, n_accum)
         ins = [cs.MX.sym(body.name_in(i), body.sparsity_in(i)) for i in range(body.n_in())]

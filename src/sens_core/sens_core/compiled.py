@@ -30,6 +30,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from functools import cache
 from pathlib import Path
@@ -38,6 +39,11 @@ import casadi as cs
 import numpy as np
 
 CFLAGS = ("-O1", "-march=native")
+# CasADi's symbolics are not thread-safe (casadi#1355) and its calls can release the GIL,
+# while `closed_loop.compile_loops` builds pieces on two threads: their graphs' construction,
+# serialization, code generation and loading hold this lock. gcc, a child process, runs
+# without it, so pieces still compile side by side.
+CASADI_LOCK = threading.RLock()
 _GUARD = str(Path(__file__).with_name("compile_guard.py"))
 
 
@@ -106,7 +112,9 @@ def compiled(
     With `reverse`, its reverse-mode derivative is compiled into the library too, and
     CasADi uses it whenever a gradient flows through the loaded function.
     """
-    return cs.external(function.name(), str(_library(function, reverse, flags, quiet)))
+    library = _library(function, reverse, flags, quiet)
+    with CASADI_LOCK:
+        return cs.external(function.name(), str(library))
 
 
 class Call:
@@ -469,7 +477,9 @@ def _library(
         salt += _ACCUMULATE_C
     if batch_lanes:
         salt += f" batch={batch_lanes} " + _BATCH_SALT
-    key = hashlib.sha256((function.serialize() + salt).encode()).hexdigest()[:16]
+    with CASADI_LOCK:
+        serialized = function.serialize()
+    key = hashlib.sha256((serialized + salt).encode()).hexdigest()[:16]
     name = function.name()
     folder = cache_dir()
     library = folder / f"{name}-{key}.so"
@@ -511,11 +521,12 @@ def _build(function, reverse, flags, quiet, accumulate, batch_lanes, library: Pa
     partial = folder / f".{library.name}.{os.getpid()}.tmp"
     with tempfile.TemporaryDirectory() as tmp:
         source = Path(tmp) / f"{name}.c"
-        generator = cs.CodeGenerator(source.name, {"with_header": False})
-        generator.add(function)
-        if reverse:
-            generator.add(function.reverse(1))
-        generator.generate(str(source.parent) + os.sep)
+        with CASADI_LOCK:
+            generator = cs.CodeGenerator(source.name, {"with_header": False})
+            generator.add(function)
+            if reverse:
+                generator.add(function.reverse(1))
+            generator.generate(str(source.parent) + os.sep)
         if accumulate:
             with open(source, "a") as out:
                 out.write(_ACCUMULATE_C.replace("NAME", name))
