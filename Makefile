@@ -65,11 +65,12 @@ compile: setup
 # Both cores; one file per worker, so a module's fixtures (a Ray instance, a node stack) start once.
 XDIST := -n 2 --dist loadfile
 
-# The real-time tests (franky-sim, the bridge and the controller at 1 kHz of wall time) first
-# and alone: beside the other worker's node stacks they miss their deadlines. Then the rest.
+# The whole suite at once on three workers (tests/conftest.py groups them): the 1 kHz tier
+# (franky-sim, a robot in the controller) on one worker, one test at a time; as it mostly
+# waits on wall time, two more keep both cores busy (6 min 42 s against 8 min 4 s for the
+# tier alone, then the rest on two workers: measured 2026-12-22, idle, warm cache).
 test: lint compile
-	$(BIN)/python -m pytest -m fr3
-	$(BIN)/python -m pytest $(XDIST) -m "not fr3"
+	$(BIN)/python -m pytest -n 3 --dist loadgroup
 
 # The core only (tests/conftest.py TIERS): no node processes, franky-sim, Ray, colcon, or
 # whole campaigns; a strict subset of `make test`.

@@ -7,6 +7,7 @@ the recording round trip); `make test` runs everything.
 """
 
 import gc
+import os
 from fnmatch import fnmatch
 from pathlib import Path
 
@@ -18,6 +19,8 @@ from sens_core.dynamics import Dynamics
 from sens_core.payload import UncertainPayload
 from sens_core.robot import Robot
 
+# DDS stays on loopback for a bare `pytest` too (the Makefile exports it; CI calls make).
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 HERE = Path(__file__).parent
 # marker: (why, the test ids it takes: "file.py::test_name[params]", `*` any characters).
 TIERS = {
@@ -30,7 +33,7 @@ TIERS = {
         ],
     ),
     "fr3": (
-        "1 kHz of wall time, run alone: the FR3 against franky-sim, a robot in the controller",
+        "1 kHz of wall time, one at a time: the FR3 against franky-sim, a robot in the controller",
         ["test_fr3.py::*", "test_bridge.py::test_realtime_*"],
     ),
     "ray": ("starts a local Ray instance", ["test_executors.py::*"]),
@@ -65,6 +68,10 @@ def pytest_collection_modifyitems(config, items):
             if matched:
                 item.add_marker(marker)
                 used |= matched
+        # xdist's `loadgroup`: a file's tests on one worker (its module fixtures start once),
+        # and the 1 kHz tier's on one worker, one test at a time.
+        group = "fr3" if item.get_closest_marker("fr3") else item.path.name
+        item.add_marker(pytest.mark.xdist_group(group))
     # A pattern that takes no test (a renamed one) would silently move it to the fast tier.
     if {item.path.name for item in items} >= {f.name for f in HERE.glob("test_*.py")}:
         stale = [p for _, patterns in TIERS.values() for p in patterns if p not in used]

@@ -28,7 +28,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from sens_core.processes import stop  # noqa: E402
 from sens_ros.stack_client import StackClient  # noqa: E402
 
-DISCOVERY_S = 20.0  # bound on start-up + discovery (imports and CasADi builds included)
+DISCOVERY_S = 60.0  # bound on start-up + discovery (imports, CasADi builds; a loaded machine)
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 SENS_CAMPAIGN = Path(sys.prefix) / "bin" / "sens-campaign"
 
@@ -148,7 +148,7 @@ class Client(StackClient):
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.01)
 
-    def call(self, srv_type, name: str, request, timeout: float = DISCOVERY_S, answer_s=5.0):
+    def call(self, srv_type, name: str, request, timeout: float = DISCOVERY_S, answer_s=30.0):
         client = self.node.create_client(srv_type, name)
         self.spin_until(client.service_is_ready, timeout, f"service {name}")
         return self.answer(client.call_async(request), answer_s, f"response of {name}")

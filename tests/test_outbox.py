@@ -49,7 +49,7 @@ def test_every_message_arrives_in_order_though_the_loop_refills_it(node):
     assert stamps == [1_000_000 * k for k in range(n)]
     assert all(list(m.position) == [k] * 7 and list(m.effort) == [0.5 * k] * 7 for k, m in
                enumerate(got))  # fmt: skip
-    assert box.counts() == {"sent": n, "dropped": 0, "failed": 0, "queued": 0}
+    assert box.counts() == {"sent": n, "dropped": 0, "failed": 0, "unsent": 0, "queued": 0}
 
 
 # rcl_publish_serialized_message(publisher, message, allocation) -> rcl_ret_t
@@ -88,15 +88,20 @@ def test_a_blocked_send_never_blocks_the_caller(node):
     got = [(p, rclpy.serialization.deserialize_message(b, JointState)) for p, b in sent]
     assert [m.header.stamp.nanosec for _, m in got] == list(range(100))
     assert [p for p, _ in got] == [pubs[k % 2].handle.pointer for k in range(100)]
-    assert box.counts() == {"sent": 99, "dropped": 151, "failed": 1, "queued": 0}
+    assert box.counts() == {"sent": 99, "dropped": 151, "failed": 1, "unsent": 0, "queued": 0}
     assert not box.publish(pubs[0], msg)  # closed: dropped, never queued
 
 
-def test_close_gives_up_on_a_send_that_never_returns():
-    forever = threading.Event()
-    publish = PUBLISH(lambda *_: forever.wait() and 0)
+def test_close_gives_up_on_a_send_that_never_returns_and_sends_nothing_after():
+    """What waits behind a send that does not return in time is dropped: once close has
+    returned, the sender touches no publisher again (the node destroys them next)."""
+    forever, calls = threading.Event(), []
+    publish = PUBLISH(lambda *_: calls.append(1) or forever.wait() and 0)
     box = Outbox(publish_address=ctypes.cast(publish, ctypes.c_void_p).value)
-    box._sender.push(1, b"x")
+    for _ in range(5):
+        box._sender.push(1, b"x")
     assert not box.close(timeout=0.2)
-    forever.set()
+    forever.set()  # the send in flight returns; the four behind it are never sent
     assert box.close(timeout=10)
+    assert calls == [1]
+    assert box.counts() == {"sent": 1, "dropped": 0, "failed": 0, "unsent": 4, "queued": 0}

@@ -178,7 +178,7 @@ def main(args=None) -> int:
     finally:
         if node is not None:
             node.stop_robot()  # zero torque, then stop, whatever ended the loop
-            node.outbox.close(warn=node.get_logger().warning)  # before its publisher goes
+            node.outbox.close_before_destroying(node.get_logger())
             executor.shutdown()
             node.destroy_node()
         rclpy.try_shutdown()

@@ -200,7 +200,7 @@ class ControllerNode(Node):
         if self.robot_loop is not None:
             self.robot_loop.stop()  # zero torque, then stop, whatever ended the node
         if self.outbox is not None:
-            self.outbox.close(warn=self.get_logger().warning)  # before its publishers go
+            self.outbox.close_before_destroying(self.get_logger())
         # Node.destroy_node leaves waitables alone, and the action server held the node,
         # so the process's DDS participant outlived it; Fast DDS then tore it down among the
         # exit handlers and corrupted the heap (docs/real-robot.md, the exit crash).

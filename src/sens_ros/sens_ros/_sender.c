@@ -40,8 +40,8 @@ typedef struct {
   pthread_mutex_t lock;
   pthread_cond_t ready;
   pthread_t thread;
-  int started, stopping, joined;
-  unsigned long long sent, dropped, failed;
+  int started, stopping, abandoned, joined;
+  unsigned long long sent, dropped, failed, unsent;
 } Sender;
 
 static void *run(void *arg) {
@@ -49,6 +49,10 @@ static void *run(void *arg) {
   pthread_mutex_lock(&s->lock);
   for (;;) {
     while (s->head == s->tail && !s->stopping) pthread_cond_wait(&s->ready, &s->lock);
+    if (s->abandoned) { /* close gave up: after it returns, no publisher may be touched */
+      for (; s->head != s->tail; s->head++, s->unsent++) free(s->ring[s->head % s->capacity].data);
+      break;
+    }
     if (s->head == s->tail) break; /* closed, and everything queued went out */
     item it = s->ring[s->head % s->capacity];
     pthread_mutex_unlock(&s->lock);
@@ -129,14 +133,7 @@ static PyObject *Sender_push(Sender *s, PyObject *const *args, Py_ssize_t nargs)
   return PyBool_FromLong(queued);
 }
 
-/* Stop taking messages, let the thread send what is queued, and join it within `timeout`
- * seconds (0: it was joined; the GIL is released meanwhile, the thread never needs it). */
-static int stop_and_join(Sender *s, double timeout) {
-  if (!s->started || s->joined) return 0;
-  pthread_mutex_lock(&s->lock);
-  s->stopping = 1;
-  pthread_cond_signal(&s->ready);
-  pthread_mutex_unlock(&s->lock);
+static int timed_join(Sender *s, double timeout) {
   struct timespec until;
   clock_gettime(CLOCK_REALTIME, &until);
   long long ns = until.tv_nsec + (long long)(timeout * 1e9);
@@ -150,7 +147,24 @@ static int stop_and_join(Sender *s, double timeout) {
   return err;
 }
 
-/* close(timeout) -> bool: the queue sent and the thread ended within `timeout` seconds. */
+/* Stop taking messages and let the thread send what is queued, within `timeout` seconds;
+ * then drop what is left (the thread starts no other send) and wait up to `timeout` more for
+ * the send in flight. 0: the thread ended (the GIL is released meanwhile; it never needs it). */
+static int stop_and_join(Sender *s, double timeout) {
+  if (!s->started || s->joined) return 0;
+  pthread_mutex_lock(&s->lock);
+  s->stopping = 1;
+  pthread_cond_signal(&s->ready);
+  pthread_mutex_unlock(&s->lock);
+  if (timed_join(s, timeout) == 0) return 0;
+  pthread_mutex_lock(&s->lock);
+  s->abandoned = 1;
+  pthread_mutex_unlock(&s->lock);
+  return timed_join(s, timeout);
+}
+
+/* close(timeout) -> bool: the thread ended (stop_and_join); what it could not send in
+ * `timeout` is dropped and counted as unsent. False: a send never returned. */
 static PyObject *Sender_close(Sender *s, PyObject *arg) {
   double timeout = PyFloat_AsDouble(arg);
   if (PyErr_Occurred()) return NULL;
@@ -160,14 +174,15 @@ static PyObject *Sender_close(Sender *s, PyObject *arg) {
 
 static PyObject *Sender_counts(Sender *s, PyObject *unused) {
   pthread_mutex_lock(&s->lock);
-  PyObject *counts = Py_BuildValue("{sKsKsKsn}", "sent", s->sent, "dropped", s->dropped,
-                                   "failed", s->failed, "queued", (Py_ssize_t)(s->tail - s->head));
+  PyObject *counts = Py_BuildValue("{sKsKsKsKsn}", "sent", s->sent, "dropped", s->dropped,
+                                   "failed", s->failed, "unsent", s->unsent, "queued",
+                                   (Py_ssize_t)(s->tail - s->head));
   pthread_mutex_unlock(&s->lock);
   return counts;
 }
 
 static void Sender_dealloc(Sender *s) {
-  /* A thread that is still sending after a second keeps the sender: it is never freed. */
+  /* A thread still in a send after two seconds keeps the sender: it is never freed. */
   if (stop_and_join(s, 1.0) != 0) return;
   if (s->started) {
     pthread_cond_destroy(&s->ready);
@@ -181,9 +196,11 @@ static PyMethodDef Sender_methods[] = {
     {"push", (PyCFunction)(void (*)(void))Sender_push, METH_FASTCALL,
      "push(publisher_address, data) -> bool: queue a serialized message (False: full, dropped)"},
     {"close", (PyCFunction)Sender_close, METH_O,
-     "close(timeout) -> bool: send what is queued and end the thread (False: still sending)"},
+     "close(timeout) -> bool: send what is queued in timeout, drop the rest, end the thread "
+     "(False: a send never returned)"},
     {"counts", (PyCFunction)Sender_counts, METH_NOARGS,
-     "counts() -> dict: messages sent, dropped (queue full), failed (rcl refused), queued"},
+     "counts() -> dict: messages sent, dropped (queue full), failed (rcl refused), unsent "
+     "(dropped at close), queued"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -18,6 +18,7 @@ never waited for.
 from __future__ import annotations
 
 import ctypes
+import os
 from pathlib import Path
 
 from rclpy.serialization import serialize_message
@@ -51,19 +52,31 @@ class Outbox:
         return self._sender.push(publisher.handle.pointer, serialize_message(msg))
 
     def counts(self) -> dict:
-        """Messages sent, dropped (the queue full), failed (rcl refused them), still queued."""
+        """Messages sent, dropped (the queue full), failed (rcl refused them), unsent (still
+        queued when close gave up on them), still queued."""
         return self._sender.counts()
 
     def close(self, timeout: float = 1.0, warn=None) -> bool:
-        """Send what is queued and end the thread, within `timeout`; before the publishers
-        are destroyed. False: a send is still blocked (the sender is then never freed).
-        What was not sent is told to `warn` (a logger's warning)."""
+        """Send what is queued and end the thread; before the publishers are destroyed. What
+        is not sent within `timeout` is dropped, and the send in flight is waited for up to
+        `timeout` more: after a True, no publisher is touched again. False: that send never
+        returned, and it still uses its publisher (the sender is then never freed). What was
+        not sent is told to `warn` (a logger's warning)."""
         closed = self._sender.close(timeout)
         counts = self.counts()
-        if warn is not None and (not closed or counts["dropped"] or counts["failed"]):
+        if warn is not None and (counts["unsent"] or counts["dropped"] or counts["failed"]):
             warn(
                 f"outbox: {counts['dropped']} messages dropped (queue full), "
-                f"{counts['failed']} refused by rcl"
-                + ("" if closed else f", {counts['queued']} unsent behind a blocked send")
+                f"{counts['failed']} refused by rcl, {counts['unsent']} unsent at close"
+                + ("" if closed else ", a send that never returned")
             )
         return closed
+
+    def close_before_destroying(self, logger) -> None:
+        """`close`, with what was not sent told to logger; for a node about to destroy its
+        publishers, its robot already stopped. If a send never returned, it still uses its
+        publisher: destroying that, or the DDS participant among the exit handlers, would
+        crash the process in that send. The process then leaves at once (exit code 1)."""
+        if not self.close(warn=logger.warning):
+            logger.error("a DDS send never returned: leaving without destroying the node")
+            os._exit(1)
