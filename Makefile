@@ -65,12 +65,12 @@ compile: setup
 # Both cores; one file per worker, so a module's fixtures (a Ray instance, a node stack) start once.
 XDIST := -n 2 --dist loadfile
 
-# The whole suite at once on three workers (tests/conftest.py groups them): the 1 kHz tier
-# (franky-sim, a robot in the controller) on one worker, one test at a time; as it mostly
-# waits on wall time, two more keep both cores busy (6 min 42 s against 8 min 4 s for the
-# tier alone, then the rest on two workers: measured 2026-12-22, idle, warm cache).
+# The whole suite at once on three workers (tests/conftest.py groups and orders them): the
+# 1 kHz tier (franky-sim, a robot in the controller) on one worker, one test at a time; as it
+# mostly waits on wall time, two more keep both cores busy (about 7 min against 8 min 4 s for
+# the tier alone, then the rest on two workers: measured 2026-12-22, idle, warm cache).
 test: lint compile
-	$(BIN)/python -m pytest -n 3 --dist loadgroup
+	$(BIN)/python -m pytest -n 3 --dist loadgroup --no-loadscope-reorder
 
 # The core only (tests/conftest.py TIERS): no node processes, franky-sim, Ray, colcon, or
 # whole campaigns; a strict subset of `make test`.

@@ -52,11 +52,21 @@ TIERS = {
         ],
     ),
 }  # fmt: skip
+# The groups of tests that take longest (make test, 2026-12-22), started first on the three
+# workers (`make test` keeps this order: --no-loadscope-reorder), so the run does not end
+# waiting on one of them; the 1 kHz tier first of all, as it waits on wall time.
+LONGEST_FIRST = [
+    "fr3", "test_campaign.py", "test_bringup.py", "test_executors.py", "test_planner_node.py",
+    "test_fuzz.py", "test_nodes.py", "test_ros_campaign.py", "test_objective.py",
+]  # fmt: skip
 
 
 def pytest_configure(config):
     for marker, (why, _) in TIERS.items():
         config.addinivalue_line("markers", f"{marker}: {why}")
+
+
+_GROUP = pytest.StashKey[str]()
 
 
 def pytest_collection_modifyitems(config, items):
@@ -72,6 +82,9 @@ def pytest_collection_modifyitems(config, items):
         # and the 1 kHz tier's on one worker, one test at a time.
         group = "fr3" if item.get_closest_marker("fr3") else item.path.name
         item.add_marker(pytest.mark.xdist_group(group))
+        item.stash[_GROUP] = group
+    rank = {group: k for k, group in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.stash[_GROUP], len(rank)))  # stable: in-file order
     # A pattern that takes no test (a renamed one) would silently move it to the fast tier.
     if {item.path.name for item in items} >= {f.name for f in HERE.glob("test_*.py")}:
         stale = [p for _, patterns in TIERS.values() for p in patterns if p not in used]
