@@ -11,14 +11,9 @@ from sens_core.payload import N_PARAMS, UncertainPayload
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import TrajectorySpec
 from sens_core.tubes import expected_squared_error, mean_error, tube_radii
-from sens_planner.planner import (
-    EXPECTED,
-    WORST_CASE,
-    Planner,
-    PlannerConfig,
-    _OptProblem,
-    stacked_tube_radii,
-)
+from sens_planner.local_opt import OptProblem, stacked_tube_radii
+from sens_planner.objectives import EXPECTED, WORST_CASE
+from sens_planner.planner import Planner, PlannerConfig
 
 # A small search keeps the tests short: the bench measures the default one.
 SEARCH = dict(search_orientations=64, search_rollouts=4, max_iterations=8, workers=0)
@@ -53,7 +48,7 @@ def test_expected_objective_is_the_monte_carlo_mean_of_the_linear_map(rng):
 def test_opt_cost_gradient_equals_central_differences(objective, preset, rng):
     planner = Planner(PlannerConfig(objective=objective, **SEARCH))
     init = planner.init(_spec(planner, preset), READY_JOINTS)
-    problem = _OptProblem(planner, init)
+    problem = OptProblem(planner, init)
     z = 0.05 * rng.normal(size=problem.n_z) * problem.z_bound
     _, grad = problem.cost(z, True)
     for _ in range(3):
@@ -70,7 +65,7 @@ def test_opt_constraint_gradients_equal_central_differences(max_tilt, rng, monke
     monkeypatch.setattr("sens_planner.planner.ACTIVE_MARGIN", np.inf)
     planner = Planner(PlannerConfig(**SEARCH))
     init = planner.init(_spec(planner, max_tilt=max_tilt), READY_JOINTS)
-    problem = _OptProblem(planner, init)
+    problem = OptProblem(planner, init)
     z = 0.05 * rng.normal(size=problem.n_z) * problem.z_bound
     for constraint in (problem.tube_constraint, problem.nominal_constraint):
         value, grad = constraint(z, True)

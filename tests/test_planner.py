@@ -12,7 +12,9 @@ from sens_core.payload import NOMINAL, PARAM_NAMES
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import PRESETS, TBAR_WAYPOINT, Trajectory, TrajectorySpec
 from sens_core.tubes import sensitivity_norm, tube_radii
-from sens_planner.planner import EXPECTED, WORST_CASE, Planner, PlannerConfig, PlanningError
+from sens_planner.errors import PlanningError
+from sens_planner.objectives import EXPECTED, WORST_CASE
+from sens_planner.planner import Planner, PlannerConfig
 
 
 @pytest.fixture(scope="module")

@@ -44,14 +44,9 @@ from sens_core.robot import (
 )
 from sens_core.trajectory import PRESETS, Trajectory, TrajectorySpec
 from sens_core.tubes import first_order_errors
-from sens_planner.planner import (
-    EXPECTED,
-    OBJECTIVES,
-    WORST_CASE,
-    Planner,
-    PlannerConfig,
-    PlanningError,
-)
+from sens_planner.errors import PlanningError
+from sens_planner.objectives import EXPECTED, OBJECTIVES, WORST_CASE
+from sens_planner.planner import Planner, PlannerConfig
 from sens_ros.recording import run_metadata, write_run
 from sens_ros.scene import plan_markers
 

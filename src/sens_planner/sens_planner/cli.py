@@ -19,15 +19,9 @@ from sens_core.payload import InvalidPayload, UncertainPayload, read_payload_fil
 from sens_core.robot import DEFAULT_ROBOT, robot_names
 from sens_core.trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
-from .planner import (
-    OBJECTIVES,
-    SOLVERS,
-    Planner,
-    PlannerConfig,
-    PlanningError,
-    Progress,
-    speed_warning,
-)
+from .errors import PlanningError
+from .objectives import OBJECTIVES
+from .planner import SOLVERS, Planner, PlannerConfig, Progress, speed_warning
 
 
 class UsageError(Exception):

@@ -27,12 +27,8 @@ re-evaluated on the 1 kHz loop that the controller runs.
 
 from __future__ import annotations
 
-import multiprocessing
-import queue
-import signal
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -42,15 +38,18 @@ import numpy as np
 from scipy.stats import qmc
 
 from sens_core import limits
-from sens_core.bezier import affine_parametrization
 from sens_core.closed_loop import ClosedLoop, Rollout
-from sens_core.control_law import REF_DIM, TASK_DIM, Gains
+from sens_core.control_law import TASK_DIM, Gains
 from sens_core.dynamics import Dynamics
 from sens_core.payload import N_PARAMS, UncertainPayload
-from sens_core.processes import exit_with_parent
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_core.trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
 from sens_core.tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
+
+from .errors import PlanningError
+from .local_opt import OptProblem
+from .objectives import EXPECTED, norm_rows, objective_named
+from .workers import Workers, scaled_progress
 
 SOLVERS = {
     "gradient": nlopt.LD_SLSQP,
@@ -58,12 +57,10 @@ SOLVERS = {
     "ccsaq": nlopt.LD_CCSAQ,
     "cobyla": nlopt.LN_COBYLA,
 }
-WORST_CASE, EXPECTED = "worst-case", "expected"
 
 
 # Where random targets are drawn (m, base frame): in front of the robot, table height and up.
 RANDOM_TARGET_BOX = ([0.30, -0.35, 0.20], [0.60, 0.35, 0.55])
-ACTIVE_MARGIN = 0.05  # constraints this far (fraction of the limit) from active are screened
 # A waypoint plan (t_w) converges more slowly than a final-time one: its local OPT gets this
 # many times max_iterations (Traj3's cost: 0.90 of INIT's after 30 iterations, 0.70 after 60;
 # Traj1's: 0.50 after 20, 0.48 after 30).
@@ -75,90 +72,6 @@ def _algorithm(solver: str) -> int:
     if solver not in SOLVERS:
         raise PlanningError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
     return SOLVERS[solver]
-
-
-def norm_rows(spec: TrajectorySpec) -> slice:
-    """Rows of X = [r_e, v_e] whose sensitivity the norm (14) measures at t̄.
-
-    As in the paper's Sect. IV: the EE position for t̄ = t_f (Traj1, Traj2: at rest on the
-    target), position and linear velocity for t̄ = t_w (Traj3: passing with a velocity).
-    """
-    return slice(0, 3) if spec.tbar_kind == TBAR_FINAL else slice(0, 6)
-
-
-class Objective:
-    """What OPT minimises of the sensitivity at t̄, ᵡΠ(t̄)'s rows `norm_rows`: its name (the
-    one requests, files and the CLI use), the rows' weights, its value for a weighted
-    sensitivity X, and the directions of its gradient (every objective here is a sum of
-    terms vᵀ X W Xᵀ v, scaled)."""
-
-    name: str
-
-    def weights(self, spec: TrajectorySpec, time_scale: float) -> np.ndarray:
-        return np.ones(norm_rows(spec).stop)
-
-    def value(self, X: np.ndarray, W: np.ndarray) -> float:
-        raise NotImplementedError
-
-    def of(self, evaluation: Evaluation) -> float:
-        """Its value at t̄ of an evaluated trajectory."""
-        raise NotImplementedError
-
-    def gradient_terms(self, X: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, float]:
-        """(the v of its terms as rows, their scale)."""
-        raise NotImplementedError
-
-
-class WorstCase(Objective):
-    """The paper's norm (14): λmax of X W Xᵀ, position and velocity as they are."""
-
-    name = WORST_CASE
-
-    def value(self, X, W):
-        return float(sensitivity_norm(X, W))
-
-    def of(self, evaluation):
-        return evaluation.norm
-
-    def gradient_terms(self, X, W):
-        _, vecs = np.linalg.eigh(X @ W @ X.T)
-        return vecs[:, -1:].T, 1.0  # λmax's eigenvector
-
-
-class Expected(Objective):
-    """The first-order expected squared error over the ellipsoid, tr(X W Xᵀ)/(n + 2); at t_w
-    E(‖Δr‖² + τ²‖Δv‖²): the velocity rows weighted by τ (s)."""
-
-    name = EXPECTED
-
-    def weights(self, spec, time_scale):
-        w = super().weights(spec, time_scale)
-        w[3:] = time_scale
-        return w
-
-    def value(self, X, W):
-        return float(expected_squared_error(X, W))
-
-    def of(self, evaluation):
-        return evaluation.expected
-
-    def gradient_terms(self, X, W):
-        return np.eye(X.shape[0]), 1.0 / (N_PARAMS + 2)  # e_i
-
-
-_OBJECTIVES = {o.name: o for o in (Expected(), WorstCase())}
-OBJECTIVES = tuple(_OBJECTIVES)  # their names, the default first
-
-
-def objective_named(name: str) -> Objective:
-    """The objective of a name, or PlanningError naming the known ones."""
-    if name not in _OBJECTIVES:
-        raise PlanningError(f"unknown objective {name!r}; choose from {', '.join(OBJECTIVES)}")
-    return _OBJECTIVES[name]
-
-
-class PlanningError(ValueError):
-    """A request the planner cannot satisfy (unreachable, infeasible limits, ...)."""
 
 
 @dataclass(frozen=True)
@@ -280,7 +193,7 @@ class Planner:
         self.robot = self.dynamics.robot
         self.exec_loop = ClosedLoop(self.dynamics)  # the controller's 1 kHz
         self.plan_loop = self.exec_loop.at_step(self.config.plan_dt)  # the same Functions
-        self._workers: _Workers | None = None
+        self._workers: Workers | None = None
 
     def warm_up(self) -> None:
         """Load the compiled code now (seconds, otherwise in the first plan, where a stop
@@ -290,6 +203,11 @@ class Planner:
         self._evaluate_on(traj, self.plan_loop)
         if self.config.workers > 0 and self.config.search_starts > 1:
             self._worker_pool()
+
+    def warm_up_local_opt(self) -> None:
+        """Load local OPT's compiled code now: one problem's graph, built on the warm-up
+        reference and dropped (a worker process, while its parent screens the candidates)."""
+        OptProblem(self, self._warm_up_reference())
 
     def _warm_up_reference(self) -> Trajectory:
         """Traj1's INIT from the ready pose: what loading the compiled code runs once."""
@@ -407,7 +325,7 @@ class Planner:
         speed_margin = np.min(1 - self.config.speed_margin - np.abs(v) / robot.v_max)
         rows = norm_rows(spec)
         S = ro.XPi[k_bar]
-        weights = _OBJECTIVES[EXPECTED].weights(spec, self.config.velocity_time_scale)
+        weights = objective_named(EXPECTED).weights(spec, self.config.velocity_time_scale)
         tilt = traj.max_tilt(ro.t[1] - ro.t[0])
         return Evaluation(
             rollout=ro,
@@ -506,7 +424,7 @@ class Planner:
                 if should_stop is not None and should_stop():
                     break
                 share = max(budget - (time.perf_counter() - start), 1e-3) / (len(starts) - k)
-                report = _scaled_progress(progress, scale, start)
+                report = scaled_progress(progress, scale, start)
                 results.append(self.optimize(traj, solver, report, should_stop, share))
         init_ev = init_ev or self.evaluate(init)
         best, best_ev = init, init_ev
@@ -663,9 +581,9 @@ class Planner:
         out = np.asarray(f(q.T, R_ref, p_c, K_s))  # (3, 10 n)
         return out.reshape(3, n, N_PARAMS).transpose(1, 0, 2)
 
-    def _worker_pool(self) -> _Workers:
+    def _worker_pool(self) -> Workers:
         if self._workers is None:
-            self._workers = _Workers(self.config)
+            self._workers = Workers(Planner, self.config)
         return self._workers
 
     # ---- local OPT -----------------------------------------------------------------------
@@ -685,7 +603,7 @@ class Planner:
         if not (np.isfinite(time_budget) and time_budget > 0):
             raise PlanningError(f"time budget must be a positive number of s, got {time_budget}")
         algorithm = _algorithm(solver)
-        problem = _OptProblem(self, init)
+        problem = OptProblem(self, init)
         z0 = np.zeros(problem.n_z)
         opt = nlopt.opt(algorithm, problem.n_z)
         start = time.perf_counter()
@@ -749,292 +667,3 @@ class Planner:
             },
             init.robot,
         )
-
-
-def _scaled_progress(progress, scale: float, start: float):
-    """progress of a local OPT whose start's objective is `scale` times INIT's: costs
-    reported relative to INIT, times from `start`."""
-    if progress is None:
-        return None
-    offset = time.perf_counter() - start
-
-    def report(p: Progress):
-        progress(Progress(p.iteration, p.cost * scale, p.worst_constraint, p.elapsed + offset))
-
-    return report
-
-
-def stacked_tube_radii(stacked, rows: int, W: np.ndarray):
-    """Tube radii (rows, N) of N horizontally stacked (rows x 10) sensitivities S_k, (15):
-    r_i² = (S W Sᵀ)_ii = Σ_j W_jj S_ij² + Σ_j S_ij Σ_k≠j W_jk S_ik (the second sum only for
-    an ellipsoid that is not the paper's axis-aligned box)."""
-    sq = cs.reshape(stacked**2, rows * N_PARAMS, -1)  # block k -> column k
-    r_sq = cs.DM(np.kron(np.diag(W)[None, :], np.eye(rows))) @ sq
-    off_diagonal = W - np.diag(np.diag(W))
-    if np.any(off_diagonal):
-        S = cs.reshape(stacked, rows * N_PARAMS, -1)  # vec(S_k) in column k
-        SW = cs.DM(np.kron(off_diagonal, np.eye(rows))) @ S  # vec(S_k W_off)
-        r_sq += cs.DM(np.kron(np.ones((1, N_PARAMS)), np.eye(rows))) @ (S * SW)
-    return cs.sqrt(r_sq + 1e-30)
-
-
-class _OptProblem:
-    """The CasADi graph of local OPT from one start: z -> (ᵡΠ_p(t̄), aggregated constraint).
-
-    The start is the min-snap reference of its spec (INIT, or a reoriented one of the search).
-    """
-
-    def __init__(self, planner: Planner, init: Trajectory):
-        cfg, robot = planner.config, planner.robot
-        loop = planner.plan_loop
-        self.planner = planner
-        spline, spec = init.spline, init.spec
-        M, b = spec.constraints(spline)
-        _, N = affine_parametrization(M, b)
-        # Decision variables w, whitened by the snap cost (17): with S = NᵀHN = V Λ Vᵀ and
-        # a = a_start + N V Λ^(-1/2) w, the snap cost is J_start + |w|² (the start is its
-        # minimum), so a unit step in w is the same snap increase in every direction, and the
-        # bound J ≤ max_snap_ratio · J_start is the ball |w|² ≤ (max_snap_ratio - 1) J_start.
-        H = spline.cost_matrix(4)
-        lam, V = np.linalg.eigh(N.T @ H @ N)
-        if lam[0] <= 1e-12 * lam[-1]:
-            raise PlanningError("the boundary conditions leave a snap-free direction: no OPT")
-        self.a_init = init.coeffs
-        self.N = N @ (V / np.sqrt(lam))
-        self.n_z = self.N.shape[1]
-        self._snap_init = float(init.coeffs @ H @ init.coeffs)
-        self._w_radius_sq = (cfg.max_snap_ratio - 1.0) * self._snap_init
-        self.z_bound = np.full(self.n_z, np.sqrt(self._w_radius_sq))
-        dt = loop.dt
-        times = dt * np.arange(int(round(spec.duration / dt)) + 1)
-        n_steps = times.size
-        k_bar = int(round(spec.tbar / dt))
-        basis = [cs.DM(spline.basis(times, k).T) for k in range(3)]  # (n_points, N)
-
-        z = cs.MX.sym("z", self.n_z)
-        a = cs.DM(self.a_init) + cs.DM(self.N) @ z
-        Ct = cs.reshape(a, TASK_DIM, spline.n_points)  # Cᵀ: column-major view of row-major C
-        refs = cs.vertcat(*[Ct @ B for B in basis])
-        assert refs.shape == (REF_DIM, n_steps)
-        x0 = np.r_[init.start_joints, np.zeros(loop.nx - robot.nq)]
-        p_c, gains = planner._law_inputs()
-        rollout = loop.rollout_function(n_steps, sensitivity=True)
-        xs, Pis, us, Thetas, _, XPis = rollout(
-            x0, np.zeros((loop.nx, N_PARAMS)), refs, init.reference_orientation, p_c, gains, dt
-        )
-        XPi_bar = XPis[norm_rows(spec), k_bar * N_PARAMS : (k_bar + 1) * N_PARAMS]
-        W = cfg.payload.W
-
-        def radii(stacked, rows):
-            return stacked_tube_radii(stacked, rows, W)
-
-        U = cs.DM(robot.tau_max)
-        r_u = radii(Thetas, robot.nq)
-        g_torque = cs.vertcat((us + r_u) / U - 1, (-us + r_u) / U - 1)
-        q = xs[: robot.nq, :]
-        r_q = radii(Pis[: robot.nq, :], robot.nq)  # rows 0..nq-1 of every block
-        span = cs.DM(robot.q_max - robot.q_min)
-        q_hi = cs.DM(robot.q_max - cfg.joint_margin)
-        q_lo = cs.DM(robot.q_min + cfg.joint_margin)
-        g_joint = cs.vertcat((q + r_q - q_hi) / span, (q_lo - q + r_q) / span)
-        tube = _smooth_max(cs.vertcat(cs.vec(g_torque), cs.vec(g_joint)), cfg.ks_rho)
-
-        # The nominal run's constraints (joint speeds, tilt) have their own gradient: the
-        # speed bound is the one active at most OPT points, and its reverse sweep goes through
-        # the direction step (pi = 0) instead of the full sensitivity step, ~1/5 the work.
-        zeros = np.zeros(loop.nx)
-        step_ins = (init.reference_orientation, p_c, gains, dt)
-
-        def nominal_constraint(states):
-            v = states[robot.nq : 2 * robot.nq, :]
-            V = cs.DM((1 - cfg.speed_margin) * robot.v_max)
-            G = [cs.vec(v / V - 1), cs.vec(-v / V - 1)]
-            if spec.max_tilt is not None and 0 < spec.max_tilt < np.pi:
-                # The reference's tilt on every sample; the loop tracks it to 1e-6 (docs/planning).
-                c_max = np.cos(spec.max_tilt)
-                G.append(cs.vec((c_max - tilt_cosine(refs[3:6, :], cs)) / (1 - c_max)))
-            return _smooth_max(cs.vertcat(*G), cfg.ks_rho)
-
-        direction_xs, _ = loop.direction_rollout_function(n_steps, every_step=True)(
-            x0, zeros, refs, *step_ins, np.zeros(N_PARAMS)
-        )
-        nominal = nominal_constraint(direction_xs)
-        self._nominal_gradient = cs.Function(
-            "opt_nominal_gradient", [z], [nominal, cs.gradient(nominal, z)]
-        )
-        self._forward = cs.Function("opt_forward", [z], [XPi_bar, tube, nominal_constraint(xs)])
-        self._tube_reverse = None  # built at the first tube gradient (often none is needed)
-        # Gradient of the cost: ∂λmax = 2 vᵀ ∂ᵡΠ(t̄) W ᵡΠᵀ v, with v and b = W ᵡΠᵀ v held
-        # fixed, is the gradient of vᵀ ᵡΠ(t̄) b = vᵀ (∂X/∂x) Π b: the adjoint on Π is rank
-        # one, so the one sensitivity column Π b (ClosedLoop.direction_step) carries it
-        # exactly, up to t̄ only. Its reverse sweep is a quarter of the operations of the
-        # full step's and stays in cache: ~9x faster (17 vs 150 ms on Traj1 at 5 ms).
-        v_sym = cs.MX.sym("v", XPi_bar.shape[0])
-        b_sym = cs.MX.sym("b", N_PARAMS)
-        x_bar, pi_bar = x0, zeros
-        if k_bar > 0:
-            x_bar, pi_bar = loop.direction_rollout_function(k_bar)(
-                x0, zeros, refs[:, :k_bar], *step_ins, b_sym
-            )
-        Xpi = loop.ee_direction(x_bar, pi_bar)[norm_rows(spec)]
-        value = cs.dot(v_sym, Xpi)
-        self._cost_gradient = cs.Function(
-            "opt_cost_gradient", [z, v_sym, b_sym], [cs.gradient(value, z)]
-        )
-        self.W = cfg.payload.W
-        self.objective = objective_named(cfg.objective)
-        self.weights = self.objective.weights(spec, cfg.velocity_time_scale)
-        self._cache: dict = {}
-        self.cost_start = self._value(self._eval(np.zeros(self.n_z))[0])
-
-    def coeffs(self, z: np.ndarray) -> np.ndarray:
-        return self.a_init + self.N @ z
-
-    def _eval(self, z: np.ndarray):
-        """(ᵡΠ(t̄), tube constraint, nominal constraint) at z, the last z's kept."""
-        key = z.tobytes()
-        if key not in self._cache:
-            XPi, tube, nominal = (np.asarray(o) for o in self._forward(z))
-            self._cache = {key: (XPi, tube.item(), nominal.item())}
-        return self._cache[key]
-
-    def _value(self, XPi: np.ndarray) -> float:
-        return self.objective.value(self.weights[:, None] * XPi, self.W)
-
-    def cost(self, z: np.ndarray, with_grad: bool):
-        """The objective at t̄ relative to the start's, and its gradient.
-
-        Both are sums of terms vᵀ X b with X = diag(weights) ᵡΠ(t̄): λmax = vᵀ X W Xᵀ v
-        (∂λ = 2 vᵀ ∂X W Xᵀ v, v its eigenvector), tr(X W Xᵀ) = Σ_i e_iᵀ X W Xᵀ e_i.
-        """
-        XPi = self._eval(z)[0]
-        if not np.all(np.isfinite(XPi)):  # the loop diverged: far outside the feasible set
-            return 1e6, (np.zeros(self.n_z) if with_grad else None)
-        X = self.weights[:, None] * XPi
-        cost = self._value(XPi) / self.cost_start
-        if not with_grad:
-            return cost, None
-        rows, scale = self.objective.gradient_terms(X, self.W)
-        grad = np.zeros(self.n_z)
-        for v in rows:
-            b = 2.0 * scale * self.W @ X.T @ v / self.cost_start
-            grad += np.asarray(self._cost_gradient(z, self.weights * v, b)).ravel()
-        return cost, grad
-
-    def smoothness(self, z: np.ndarray, with_grad: bool):
-        """|w|² / radius² - 1 (<= 0: snap cost within max_snap_ratio of INIT's), gradient."""
-        value = z @ z / self._w_radius_sq - 1.0
-        return value, (2 * z / self._w_radius_sq if with_grad else None)
-
-    def tube_constraint(self, z: np.ndarray, with_grad: bool):
-        """Smooth max of the normalized torque and joint tube constraints (<= 0 feasible),
-        and its gradient.
-
-        Far from active (below -ACTIVE_MARGIN) the gradient is reported as zero, which
-        drops the constraint from the solver's local model and saves a reverse sweep of the
-        full sensitivity rollout; once a step brings it near, its exact gradient is computed.
-        """
-        XPi, tube, nominal = self._eval(z)
-        if not with_grad:
-            return tube, None
-        if tube < -ACTIVE_MARGIN:
-            return tube, np.zeros(self.n_z)
-        if self._tube_reverse is None:
-            self._tube_reverse = self._forward.reverse(1)
-        seeds = (np.zeros_like(XPi), 1.0, 0.0)
-        grad = self._tube_reverse(z, XPi, tube, nominal, *seeds)
-        return tube, np.asarray(grad).ravel()
-
-    def nominal_constraint(self, z: np.ndarray, with_grad: bool):
-        """Smooth max of the nominal run's constraints (joint speeds, tilt), its gradient;
-        screened like the tubes'."""
-        nominal = self._eval(z)[2]
-        if not with_grad:
-            return nominal, None
-        if nominal < -ACTIVE_MARGIN:
-            return nominal, np.zeros(self.n_z)
-        grad = self._nominal_gradient(z)[1]
-        return nominal, np.asarray(grad).ravel()
-
-
-def _smooth_max(G, rho: float):
-    """Kreisselmeier–Steinhauser aggregate of the column G: ≥ max(G), within log(n)/rho."""
-    g_max = cs.mmax(G)
-    return g_max + cs.log(cs.sum1(cs.exp(rho * (G - g_max)))) / rho
-
-
-# ---- worker processes of the global search ---------------------------------------------------
-_worker_state: dict = {}
-
-
-def _worker_init(config: PlannerConfig, stop, progress) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
-    exit_with_parent()
-    planner = Planner(replace(config, workers=0))
-    # Load the compiled code now (~3 s), while the parent screens the candidates: one
-    # problem's graph, built on Traj1 from the ready pose and dropped.
-    _OptProblem(planner, planner._warm_up_reference())
-    _worker_state.update(planner=planner, stop=stop, progress=progress)
-
-
-def _worker_optimize(job: int, traj: Trajectory, solver: str, budget: float) -> Trajectory:
-    planner, stop, out = (_worker_state[k] for k in ("planner", "stop", "progress"))
-    return planner.optimize(traj, solver, lambda p: out.put((job, p)), stop.is_set, budget)
-
-
-class _Workers:
-    """Worker processes (spawned: no fork of a process with threads) that run local OPTs
-    for one PlannerConfig. A stop event and a progress queue reach them from the parent."""
-
-    def __init__(self, config: PlannerConfig):
-        ctx = multiprocessing.get_context("spawn")
-        self._stop, self._progress = ctx.Event(), ctx.Queue()
-        self._pool = ProcessPoolExecutor(
-            config.workers,
-            mp_context=ctx,
-            initializer=_worker_init,
-            initargs=(config, self._stop, self._progress),
-        )
-        for _ in range(config.workers):  # start loading the models now, not at the first OPT
-            self._pool.submit(int)
-
-    def optimize(self, starts, solver, progress, should_stop, budget, t0) -> list[Trajectory]:
-        self._stop.clear()
-        futures = [
-            self._pool.submit(_worker_optimize, k, traj, solver, budget)
-            for k, (traj, _) in enumerate(starts)
-        ]
-        reports = [_scaled_progress(progress, scale, t0) for _, scale in starts]
-        iterations = 0
-        while True:
-            running = not all(f.done() for f in futures)
-            if should_stop is not None and should_stop():
-                # Answer now with what has finished: a worker still loading its models would
-                # keep the caller waiting; the stop event ends the others' work.
-                self._stop.set()
-                for f in futures:
-                    f.cancel()
-                done = [f for f in futures if f.done() and not f.cancelled()]
-                return [f.result() for f in done if f.exception() is None]
-            try:
-                job, p = self._progress.get(timeout=0.05 if running else 0)
-            except queue.Empty:
-                if running:
-                    continue
-                break  # all done and every report read
-            iterations += 1
-            if reports[job] is not None:
-                reports[job](replace(p, iteration=iterations))
-        return [f.result() for f in futures]
-
-    def close(self) -> None:
-        """Stop the workers now. A worker still in `_worker_init` (3 s idle, over 10 s on a
-        loaded machine) is not waited for: shutdown(wait=True) would, and a planner node
-        told to stop was killed by bringup after 10 s for it."""
-        self._stop.set()
-        workers = list((self._pool._processes or {}).values())  # terminate_workers() in 3.14
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        for worker in workers:
-            worker.terminate()
-        for worker in workers:
-            worker.join(timeout=5.0)

@@ -1,0 +1,5 @@
+"""The planner's error type."""
+
+
+class PlanningError(ValueError):
+    """A request the planner cannot satisfy (unreachable, infeasible limits, ...)."""

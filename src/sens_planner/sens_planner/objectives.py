@@ -1,0 +1,101 @@
+"""What OPT minimises of the closed loop's sensitivity at t̄ (docs/planning.md, "Which
+objective"): each objective an object with its weights, value and gradient terms, looked up by
+the name that requests, files and the CLI use. Adding one is a class here and its entry in
+`_OBJECTIVES`."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sens_core.payload import N_PARAMS
+from sens_core.trajectory import TBAR_FINAL, TrajectorySpec
+from sens_core.tubes import expected_squared_error, sensitivity_norm
+
+from .errors import PlanningError
+
+if TYPE_CHECKING:
+    from .planner import Evaluation
+
+WORST_CASE, EXPECTED = "worst-case", "expected"
+
+
+def norm_rows(spec: TrajectorySpec) -> slice:
+    """Rows of X = [r_e, v_e] whose sensitivity the norm (14) measures at t̄.
+
+    As in the paper's Sect. IV: the EE position for t̄ = t_f (Traj1, Traj2: at rest on the
+    target), position and linear velocity for t̄ = t_w (Traj3: passing with a velocity).
+    """
+    return slice(0, 3) if spec.tbar_kind == TBAR_FINAL else slice(0, 6)
+
+
+class Objective:
+    """What OPT minimises of the sensitivity at t̄, ᵡΠ(t̄)'s rows `norm_rows`: its name (the
+    one requests, files and the CLI use), the rows' weights, its value for a weighted
+    sensitivity X, and the directions of its gradient (every objective here is a sum of
+    terms vᵀ X W Xᵀ v, scaled)."""
+
+    name: str
+
+    def weights(self, spec: TrajectorySpec, time_scale: float) -> np.ndarray:
+        return np.ones(norm_rows(spec).stop)
+
+    def value(self, X: np.ndarray, W: np.ndarray) -> float:
+        raise NotImplementedError
+
+    def of(self, evaluation: Evaluation) -> float:
+        """Its value at t̄ of an evaluated trajectory."""
+        raise NotImplementedError
+
+    def gradient_terms(self, X: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, float]:
+        """(the v of its terms as rows, their scale)."""
+        raise NotImplementedError
+
+
+class WorstCase(Objective):
+    """The paper's norm (14): λmax of X W Xᵀ, position and velocity as they are."""
+
+    name = WORST_CASE
+
+    def value(self, X, W):
+        return float(sensitivity_norm(X, W))
+
+    def of(self, evaluation):
+        return evaluation.norm
+
+    def gradient_terms(self, X, W):
+        _, vecs = np.linalg.eigh(X @ W @ X.T)
+        return vecs[:, -1:].T, 1.0  # λmax's eigenvector
+
+
+class Expected(Objective):
+    """The first-order expected squared error over the ellipsoid, tr(X W Xᵀ)/(n + 2); at t_w
+    E(‖Δr‖² + τ²‖Δv‖²): the velocity rows weighted by τ (s)."""
+
+    name = EXPECTED
+
+    def weights(self, spec, time_scale):
+        w = super().weights(spec, time_scale)
+        w[3:] = time_scale
+        return w
+
+    def value(self, X, W):
+        return float(expected_squared_error(X, W))
+
+    def of(self, evaluation):
+        return evaluation.expected
+
+    def gradient_terms(self, X, W):
+        return np.eye(X.shape[0]), 1.0 / (N_PARAMS + 2)  # e_i
+
+
+_OBJECTIVES = {o.name: o for o in (Expected(), WorstCase())}
+OBJECTIVES = tuple(_OBJECTIVES)  # their names, the default first
+
+
+def objective_named(name: str) -> Objective:
+    """The objective of a name, or PlanningError naming the known ones."""
+    if name not in _OBJECTIVES:
+        raise PlanningError(f"unknown objective {name!r}; choose from {', '.join(OBJECTIVES)}")
+    return _OBJECTIVES[name]
