@@ -18,7 +18,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from sens_experiments.render import HOLD_S
+from sens_experiments.render_input import HOLD_S
 from sens_ros.recording import read_run
 
 SENS_RENDER = Path(sys.prefix) / "bin" / "sens-render"

@@ -21,7 +21,7 @@ from sens_core.robot import Robot, link_geometry, package_file
 from sens_ros.scene import TUBE_MAGNIFICATION
 
 from .progress import progress
-from .render import HOLD_S, SIZE, TRACE_PERIOD_S, Plan, RenderError, Run, video_frames
+from .render_input import HOLD_S, SIZE, TRACE_PERIOD_S, Plan, RenderError, Run, video_frames
 
 ARM_RGBA = (0.92, 0.92, 0.95, 1.0)
 PATH_RGBA = (1.0, 0.6, 0.0, 1.0)
