@@ -36,7 +36,7 @@ TIERS = {
         "1 kHz of wall time, one at a time: the FR3 against franky-sim, a robot in the controller",
         ["test_fr3.py::*", "test_bridge.py::test_realtime_*"],
     ),
-    "ray": ("starts a local Ray instance", ["test_executors.py::*"]),
+    "ray": ("starts a local Ray instance", ["test_pools.py::*"]),
     "colcon": ("builds the workspace with colcon", ["test_colcon.py::*"]),
     "slow": (
         "whole campaigns, worker pools, renders, CLIs in subprocesses",

@@ -19,8 +19,8 @@ from sens_experiments.campaign import (
     simulate_run,
 )
 from sens_experiments.campaign import main as campaign_main
-from sens_experiments.tubes import compare
-from sens_experiments.tubes import main as tubes_main
+from sens_experiments.tube_check import compare
+from sens_experiments.tube_check import main as tubes_main
 from sens_ros.recording import read_run
 
 

@@ -1,4 +1,4 @@
-"""sens_controller.execution without ROS: the controller core driving MuJoCo in process.
+"""sens_controller.torque_controller without ROS: the controller core driving MuJoCo in process.
 
 The core, fed the simulator's states with 1 ms stamps, must reproduce the planner's
 in-process `ClosedLoop` (same law, same discretisation), with and without integral action
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from panda_sim.mujoco_model import PandaSim
-from sens_controller.execution import (
+from sens_controller.torque_controller import (
     ABORTED,
     CANCELED,
     RUNNING,

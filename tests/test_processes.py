@@ -31,7 +31,7 @@ os.kill(os.getpid(), signal.SIGKILL)
 
 CAMPAIGN_WORKERS = """
 import os
-from sens_experiments.executors import open_pool
+from sens_experiments.pools import open_pool
 with open_pool(2, None) as pool:
     print(*{pool.submit(os.getpid).result() for _ in range(8)}, flush=True)
     input()

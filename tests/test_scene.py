@@ -23,7 +23,7 @@ from outside_reader import messages, stamp_ns
 from sens_core.control_law import Gains
 from sens_core.robot import BASE_FRAME, EE_FRAME, URDF_PATH, package_file
 from sens_core.trajectory import Trajectory
-from sens_experiments.tubes import compare, predicted_tubes
+from sens_experiments.tube_check import compare, predicted_tubes
 from sens_planner.planner import Planner, PlannerConfig
 from sens_ros.recording import BagWriter, load_bag
 from sens_ros.scene import PLAN_MARKERS_TOPIC, TUBE_TBAR_NS, tube_markers_radius

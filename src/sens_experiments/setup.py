@@ -18,7 +18,7 @@ setup(
     entry_points={
         "console_scripts": [
             "sens-campaign = sens_experiments.campaign:main",
-            "sens-tubes = sens_experiments.tubes:main",
+            "sens-tubes = sens_experiments.tube_check:main",
             "sens-render = sens_experiments.render:main",
             "sens-identify = sens_experiments.identify:main",
         ],

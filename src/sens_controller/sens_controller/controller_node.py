@@ -7,7 +7,7 @@ message, and the same command again when that state is re-offered; action server
 While a trajectory is tracked it also publishes, per state, `~/reference`
 (Float64MultiArray [t, s_d(6), ṡ_d(6), s̈_d(6)]) and `~/ee_state` (Float64MultiArray
 [t, r_e(3), v_e(3)]), t = reference time (s since the first state of the run), base frame,
-m, rad, m/s. The work is done by `execution.TorqueController`.
+m, rad, m/s. The work is done by `torque_controller.TorqueController`.
 
 With the parameter `hardware` (a backend: `fr3`, `panda_py`, `fake`; or `sim`, the lockstep
 MuJoCo sim with its `panda_sim` node hosted in this process) the node owns the plant instead
@@ -57,7 +57,7 @@ from sens_ros.outbox import Outbox
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS, REALTIME_HISTORY_QOS
 from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, spin_node
 
-from .execution import ControllerConfig, TorqueController
+from .torque_controller import ControllerConfig, TorqueController
 
 TICK_S = 0.01  # running goals wake at 100 Hz: a run's end is answered within 10 ms
 FEEDBACK_EVERY = 5  # ticks between feedback messages: 20 Hz

@@ -4,7 +4,7 @@ Per case (INIT / OPT, with and without integral action, optionally with 5 s of e
 after t_f), N payloads drawn uniformly inside the ellipsoid (11) with a seed, the same draws
 for every case. In process, the cases are planned in parallel and each run is MuJoCo with
 the true payload, driven by the controller node's own core
-(`sens_controller.execution.TorqueController`, the one control law at p_c) on the planned
+(`sens_controller.torque_controller.TorqueController`, the one control law at p_c) on the planned
 trajectory, all on local worker processes, or on a Ray cluster with `--ray` (the same
 results). With `--ros`, the trajectories come from the planner service and every run goes
 through the controller's action against the lockstep sim node, recorded from the live
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from panda_sim.mujoco_model import PandaSim
-from sens_controller.execution import RUNNING, ControllerConfig, TorqueController
+from sens_controller.torque_controller import RUNNING, ControllerConfig, TorqueController
 from sens_core.control_law import Gains
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
@@ -51,10 +51,10 @@ from sens_ros.recording import run_metadata, write_run
 from sens_ros.scene import plan_markers
 
 from .errors import RunFailed
-from .executors import open_pool
+from .pools import open_pool
 from .progress import progress
 from .report import PAIRS, write_report
-from .tubes import coverage, predicted_tubes
+from .tube_check import coverage, predicted_tubes
 
 SAVE_EVERY = 5  # every 5th step (5 ms) of a run is kept for the figures and the tube check
 

@@ -16,9 +16,9 @@ import sens_planner
 from sens_core.payload import UncertainPayload
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import TrajectorySpec
-from sens_experiments import executors
+from sens_experiments import pools
 from sens_experiments.campaign import CASES, build_parser, run_campaign, simulate_run
-from sens_experiments.executors import open_pool
+from sens_experiments.pools import open_pool
 from sens_planner.planner import Planner
 
 
@@ -85,9 +85,9 @@ def test_a_second_driver_connects_to_a_running_cluster_by_address(ray_pool):
     assert address.startswith("127.0.0.1:")
     script = (
         "import os\n"
-        "from sens_experiments import executors\n"
-        "executors.WORKER_ENV['SENSPLAN_PROBE'] = 'set'\n"
-        f"with executors.open_pool(1, {address!r}) as pool:\n"
+        "from sens_experiments import pools\n"
+        "pools.WORKER_ENV['SENSPLAN_PROBE'] = 'set'\n"
+        f"with pools.open_pool(1, {address!r}) as pool:\n"
         "    for name in ['OPENBLAS_NUM_THREADS', 'SENSPLAN_PROBE']:\n"
         "        print(pool.submit(os.getenv, name).result(timeout=60))\n"
     )
@@ -135,7 +135,7 @@ def test_an_unreachable_cluster_is_a_clear_error_at_once():
 
 
 def test_a_server_that_is_not_a_cluster_is_a_clear_error_at_once(monkeypatch):
-    monkeypatch.setattr(executors, "CONNECT_TIMEOUT", 0.5)
+    monkeypatch.setattr(pools, "CONNECT_TIMEOUT", 0.5)
 
     class Quiet(BaseHTTPRequestHandler):
         def log_message(self, *args):
