@@ -2,8 +2,10 @@
 
 The regressor against Pinocchio's inverse dynamics of the arm with the payload attached;
 recovery of the campaign's true payload from its recorded MuJoCo runs (the plant has the
-model's dynamics: exact); a physically consistent result from data no physical body made;
-a covariance that covers the truth under noise correlated in time; and every refusal.
+model's dynamics: exact); with `friction`, the payload and each joint's friction and armature
+from a MuJoCo plant with dry friction, damping and armature (MuJoCo's own friction model, not
+ours); a physically consistent result from data no physical body made; a covariance that
+covers the truth under noise correlated in time; and every refusal.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ import pinocchio as pin
 import pytest
 import yaml
 
+from panda_sim.mujoco_model import PandaSim
 from sens_core.identification import (
+    STICK_SPEED,
     IdentificationError,
     RunData,
     correlation_factor,
@@ -24,7 +28,13 @@ from sens_core.identification import (
     payload_from_dynamic,
     rows,
 )
-from sens_core.payload import NOMINAL, UncertainPayload, default_delta, physical_violation
+from sens_core.payload import (
+    NOMINAL,
+    UncertainPayload,
+    default_delta,
+    physical_violation,
+    read_payload_file,
+)
 from sens_core.robot import Robot
 from sens_experiments.campaign import build_parser, run_campaign
 from sens_experiments.identify import main as identify_main
@@ -80,6 +90,106 @@ def test_a_body_no_physical_payload_can_be_is_fitted_among_physical_ones(rng):
     assert estimate.consistent_by_constraint
     assert physical_violation(estimate.payload) is None
     assert abs(estimate.payload[0] - bad[0]) < 1e-3 * bad[0]  # the mass is still the data's
+
+
+# franky-sim's FR3 joint friction (its fr3.xml), halved for the Panda's lighter wrist.
+COULOMB = 0.5 * np.array([1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248])  # N·m
+VISCOUS = np.full(7, 0.21)  # N·m·s/rad
+ARMATURE = 0.5 * np.array([0.195, 0.195, 0.195, 0.195, 0.074, 0.074, 0.074])  # kg·m²
+
+
+def _mujoco_run_with_friction(robot: Robot, p, rng, n: int, friction: bool = True) -> RunData:
+    """n states of MuJoCo's Panda carrying p, with MuJoCo's dry friction (frictionloss),
+    damping and armature on every joint, tracking slow sines by computed torque on the
+    nominal model (what a controller that knows neither the payload nor the friction sends)."""
+    sim = PandaSim(robot)
+    sim.set_payload(p)
+    if friction:
+        dof = [sim.model.joint(name).dofadr[0] for name in robot.joint_names]
+        sim.model.dof_frictionloss[dof] = COULOMB
+        sim.model.dof_damping[dof] = VISCOUS
+        sim.model.dof_armature[dof] = ARMATURE
+    model = robot.model_with_payload(NOMINAL)
+    data = model.createData()
+    w = 2 * np.pi * rng.uniform(0.3, 0.8, robot.nq)
+    amp = rng.uniform(0.3, 0.6, robot.nq)
+    t = np.arange(n) * 1e-3
+    sim.reset(robot.ready_joints, amp * w)
+    q, v, u = (np.empty((n, robot.nq)) for _ in range(3))
+    for k, tk in enumerate(t):
+        q[k], v[k] = sim.q, sim.v
+        q_d, v_d = robot.ready_joints + amp * np.sin(w * tk), amp * w * np.cos(w * tk)
+        a = -amp * w**2 * np.sin(w * tk) + 400 * (q_d - q[k]) + 40 * (v_d - v[k])
+        u[k] = pin.rnea(model, data, q[k], v[k], a)
+        sim.step(u[k])
+    return RunData(np.round(t * 1e9).astype(np.int64), q, v, u)
+
+
+def test_with_friction_the_payload_and_each_joints_friction_come_out_of_a_plant_that_has_it(
+    rng,
+):
+    """MuJoCo with dry friction, damping and armature on every joint: the joint fit finds each
+    joint's Coulomb friction within 15 %, viscous within 25 % and armature within 10 %, the
+    payload's mass within 1 % with the truth inside its 95 % ellipsoid; the payload-only fit
+    of the same data explains the torques several times worse and knows the mass less."""
+    from scipy.stats import chi2
+
+    robot = Robot()
+    p = UncertainPayload().sample(1, rng)[0]
+    run = _mujoco_run_with_friction(robot, p, rng, 4000)
+    assert np.mean(np.abs(run.v) >= STICK_SPEED) > 0.9  # the rows a friction fit keeps
+    joint = identify(robot, [run], SCALE, friction=True)
+    plain = identify(robot, [run], SCALE)
+    f = joint.friction
+    assert np.all(np.abs(f["coulomb"] / COULOMB - 1) < 0.15), f["coulomb"]
+    assert np.all(np.abs(f["viscous"] / VISCOUS - 1) < 0.25), f["viscous"]
+    assert np.all(np.abs(f["armature"] / ARMATURE - 1) < 0.10), f["armature"]
+    assert abs(joint.payload[0] / p[0] - 1) < 0.01
+    error = joint.payload - p
+    assert error @ np.linalg.solve(joint.covariance, error) <= chi2.ppf(0.95, 10)
+    assert np.all(joint.residual_rms < 0.3 * plain.residual_rms)
+    assert joint.std[0] < 0.5 * plain.std[0]
+    terms = {"coulomb", "viscous", "armature"}
+    assert set(joint.as_dict()["friction"]) == terms | {f"{t}_std" for t in terms}
+    # Without friction in the plant, the joint fit finds none (and still the payload).
+    frictionless = identify(
+        robot, [_mujoco_run_with_friction(robot, p, rng, 4000, friction=False)], SCALE,
+        friction=True,
+    )  # fmt: skip
+    assert np.all(np.abs(frictionless.friction["coulomb"]) < 0.05 * COULOMB)
+    assert abs(frictionless.payload[0] / p[0] - 1) < 1e-3
+
+
+def test_sens_identify_friction_prints_and_writes_each_joints_friction(rng, tmp_path, capsys):
+    """--friction through the CLI on a bag of the plant with friction: the JSON's friction is
+    the library's, the payload file carries it and still reads as the payload."""
+    robot = Robot()
+    run = _mujoco_run_with_friction(robot, NOMINAL, rng, 3000)
+    t = (run.stamp_ns - run.stamp_ns[0]) * 1e-9
+    metadata = run_metadata("init", [0.4, 0.3, 0.3], 2.2, NOMINAL, robot="panda")
+    bag = write_run(tmp_path / "run.mcap", t, run.q, run.v, run.u[:-1], None, None, metadata)
+    out = tmp_path / "box.yaml"
+    assert identify_main([str(bag), "--friction", "--json", "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    expected = identify(robot, [run], SCALE, friction=True)
+    assert np.allclose(printed["friction"]["coulomb"], expected.friction["coulomb"], rtol=1e-9)
+    assert np.all(np.abs(np.array(printed["friction"]["coulomb"]) / COULOMB - 1) < 0.15)
+    written = yaml.safe_load(out.read_text())
+    assert written["friction"]["armature"] == pytest.approx(expected.friction["armature"].tolist())
+    assert np.allclose(read_payload_file(out, "panda").nominal, printed["payload"], rtol=1e-12)
+    assert identify_main([str(bag), "--friction"]) == 0
+    assert "friction per joint" in capsys.readouterr().out
+
+
+def test_a_friction_fit_needs_every_joint_to_move():
+    """A joint that never leaves the stick band has no friction to say: refused, named."""
+    robot = Robot()
+    rng = np.random.default_rng(3)
+    run = _mujoco_run_with_friction(robot, NOMINAL, rng, 1500)
+    still = RunData(run.stamp_ns, run.q, run.v.copy(), run.u)
+    still.v[:, 6] = 0.0  # joint 7 at rest throughout
+    with pytest.raises(IdentificationError, match="joints 7"):
+        identify(robot, [still], SCALE, friction=True)
 
 
 def _moving_average(rng, n: int, window: int, columns: int, std: float) -> np.ndarray:

@@ -14,6 +14,14 @@ velocity and this one over the step: the simulator's semi-implicit Euler step ma
 the acceleration u produced. Each state that has its command and a next state 1 ms on gives
 nq rows.
 
+With `friction`, each joint j's row also has its own Coulomb, viscous and rotor-inertia
+(armature) terms, estimated jointly so friction does not bias the payload:
+
+    ... + F_c,j tanh(q̇_j / COULOMB_EPS) + F_v,j q̇_j + I_a,j q̈_j
+
+A joint slower than STICK_SPEED may stick, its static friction anywhere in ±F_c: those rows
+are left out of a friction fit.
+
 The estimate is weighted least squares (each joint's rows by the spread of its residual).
 When that π is not a physical body, the fit is redone over the log-Cholesky parameters of
 the pseudo-inertia (Rucker & Wensing 2022; `pinocchio.LogCholeskyParameters`), where every
@@ -45,6 +53,9 @@ MIN_ROWS_PER_PARAM = 50  # fewer states than 50 per parameter: too short to say 
 CLIPPED_SHARE = 0.05  # more of the commands than this at a torque limit: the data is clipped
 POOR_RELATIVE_STD = 0.5  # a direction known worse than half its own scale is "poorly excited"
 BEYOND_LIMITS = 10  # torques or speeds above this many times the arm's limits: not a robot's
+COULOMB_EPS = 0.005  # rad/s: sign(q̇) as tanh(q̇/ε), within 0.3 % of ±1 above STICK_SPEED
+STICK_SPEED = 0.02  # rad/s: a joint slower than this may stick (static friction in ±F_c)
+FRICTION_TERMS = ("coulomb", "viscous", "armature")  # N·m, N·m·s/rad, kg·m²
 
 
 class IdentificationError(ValueError):
@@ -97,7 +108,8 @@ def _payload_frame(robot: Robot, model: pin.Model, placement: pin.SE3 | None) ->
 
 
 def rows(robot: Robot, run: RunData, placement: pin.SE3 | None = None):
-    """The run's regression rows: Y (k·nq, 10), y = u - τ_arm (k·nq,), and the states used."""
+    """The run's regression rows: Y (k·nq, 10), y = u - τ_arm (k·nq,), and the states used
+    (each with its acceleration: `accelerations`)."""
     stamps = np.asarray(run.stamp_ns, dtype=np.int64)
     step = np.diff(stamps)
     dt = CONTROL_PERIOD_NS * 1e-9
@@ -119,6 +131,23 @@ def rows(robot: Robot, run: RunData, placement: pin.SE3 | None = None):
     return Y, y, use
 
 
+def accelerations(run: RunData, use: np.ndarray) -> np.ndarray:
+    """q̈ (k, nq) of the states `use` of `rows`: the next velocity less this one, over 1 ms."""
+    return (run.v[use + 1] - run.v[use]) / (CONTROL_PERIOD_NS * 1e-9)
+
+
+def friction_rows(v: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The friction columns (k·nq, 3·nq) of states with velocities v and accelerations a
+    (k, nq): joint j's row has tanh(q̇_j/ε), q̇_j and q̈_j in the columns of its
+    F_c,j, F_v,j, I_a,j (FRICTION_TERMS order, joint by joint within each)."""
+    k, nq = v.shape
+    out = np.zeros((k, nq, len(FRICTION_TERMS) * nq))
+    joints = np.arange(nq)
+    for t, values in enumerate((np.tanh(v / COULOMB_EPS), v, a)):
+        out[:, joints, t * nq + joints] = values
+    return out.reshape(k * nq, -1)
+
+
 @dataclass(frozen=True)
 class Estimate:
     """An identified payload: the values, their spread, and what the data could not say."""
@@ -133,8 +162,13 @@ class Estimate:
     # the log-Cholesky parameters
     poorly_excited: list[str] = field(default_factory=list)  # directions, named
     warnings: list[str] = field(default_factory=list)
+    # With friction: {term: (nq,) values, term + "_std": (nq,)}, FRICTION_TERMS
+    friction: dict[str, np.ndarray] | None = None
 
     def as_dict(self) -> dict:
+        extra = {}
+        if self.friction is not None:
+            extra["friction"] = {k: v.tolist() for k, v in self.friction.items()}
         return {
             "payload": self.payload.tolist(),
             "std": self.std.tolist(),
@@ -144,6 +178,7 @@ class Estimate:
             "consistent_by_constraint": self.consistent_by_constraint,
             "poorly_excited": list(self.poorly_excited),
             "warnings": list(self.warnings),
+            **extra,
         }
 
 
@@ -163,15 +198,15 @@ def correlation_factor(r: np.ndarray) -> float:
     return float(max(1.0, -1 + 2 * pairs[: stop[0] if len(stop) else m].sum()))
 
 
-def _covariance(X: np.ndarray, residual: np.ndarray, nq: int) -> np.ndarray:
-    """Cov π: the least-squares sandwich with each joint's residual variance scaled by its
-    correlation factor (the regressor varies slowly against the residual's correlation)."""
+def _covariance(X: np.ndarray, residual: np.ndarray, joint: np.ndarray) -> np.ndarray:
+    """Cov θ: the least-squares sandwich with each joint's residual variance scaled by its
+    correlation factor (the regressor varies slowly against the residual's correlation);
+    joint: each row's joint, rows in time order per joint."""
     bread = np.linalg.pinv(X.T @ X)
-    r = residual.reshape(-1, nq)
     meat = np.zeros((X.shape[1], X.shape[1]))
-    for j in range(nq):
-        Xj = X[j::nq]
-        meat += correlation_factor(r[:, j]) * np.mean(r[:, j] ** 2) * (Xj.T @ Xj)
+    for j in np.unique(joint):
+        Xj, rj = X[joint == j], residual[joint == j]
+        meat += correlation_factor(rj) * np.mean(rj**2) * (Xj.T @ Xj)
     dof = len(residual) / max(len(residual) - X.shape[1], 1)
     return dof * bread @ meat @ bread
 
@@ -197,9 +232,11 @@ def identify(
     runs: list[RunData],
     scale: np.ndarray,
     placement: pin.SE3 | None = None,
+    friction: bool = False,
 ) -> Estimate:
-    """The payload the runs were made with. `scale` (10,): each parameter's natural size
-    (the uncertainty's half-widths), to name what the data leaves poorly known."""
+    """The payload the runs were made with (and, with `friction`, each joint's friction and
+    armature, jointly). `scale` (10,): each parameter's natural size (the uncertainty's
+    half-widths), to name what the data leaves poorly known."""
     nq = robot.nq
     parts = [rows(robot, run, placement) for run in runs]
     Y = np.vstack([p[0] for p in parts])
@@ -223,25 +260,50 @@ def identify(
     clipped = np.mean(np.any(np.abs(u) >= robot.tau_max * (1 - 1e-6), axis=1))
     if clipped > CLIPPED_SHARE:
         warnings.append(f"{100 * clipped:.0f} % of the commands are at a torque limit")
+    joint = np.tile(np.arange(nq), states)  # each row's joint
+    if friction:
+        a = np.vstack([accelerations(run, p[2]) for run, p in zip(runs, parts, strict=True)])
+        moving = np.abs(v).ravel() >= STICK_SPEED
+        counts = np.bincount(joint[moving], minlength=nq)
+        slow = [f"{j + 1} ({n})" for j, n in enumerate(counts) if n < MIN_ROWS_PER_PARAM * 3]
+        if slow:
+            raise IdentificationError(
+                f"joints {', '.join(slow)} moved faster than {STICK_SPEED} rad/s in too few "
+                f"states to identify their friction (at least {MIN_ROWS_PER_PARAM * 3} each)"
+            )
+        Y = np.hstack([Y, friction_rows(v, a)])[moving]
+        y, joint = y[moving], joint[moving]
 
     # Weighted least squares: each joint's rows by the spread of its ordinary residual.
-    pi_ols = np.linalg.lstsq(Y, y, rcond=None)[0]
-    sigma = np.sqrt(np.mean((y - Y @ pi_ols).reshape(-1, nq) ** 2, axis=0))
+    theta_ols = np.linalg.lstsq(Y, y, rcond=None)[0]
+    r_ols = y - Y @ theta_ols
+    sigma = np.sqrt(np.bincount(joint, r_ols**2, nq) / np.bincount(joint, minlength=nq))
     sigma = np.maximum(sigma, 1e-12 + 1e-9 * np.sqrt(np.mean(y**2)))  # exact data: equal
-    w = np.tile(sigma.mean() / sigma, states)  # relative: the scale is the covariance's
+    w = (sigma.mean() / sigma)[joint]  # relative: the scale is the covariance's
     X, z = Y * w[:, None], y * w
-    pi = np.linalg.lstsq(X, z, rcond=None)[0]
+    theta = np.linalg.lstsq(X, z, rcond=None)[0]
+    pi = theta[:N_PARAMS]
     constrained = pi[0] <= 0 or physical_violation(payload_from_dynamic(pi)) is not None
     if constrained:
-        pi = _consistent_fit(X, z, pi)
-    residual = z - X @ pi
+        theta = _consistent_fit(X, z, theta)
+        pi = theta[:N_PARAMS]
+    residual = z - X @ theta
 
-    cov_pi = _covariance(X, residual, nq)
+    cov_theta = _covariance(X, residual, joint)
     payload = payload_from_dynamic(pi)
     J = _payload_jacobian(pi)
-    cov = J @ cov_pi @ J.T
+    cov = J @ cov_theta[:N_PARAMS, :N_PARAMS] @ J.T
     info_p = np.linalg.pinv(cov)
-    rms = np.sqrt(np.mean((y - Y @ pi).reshape(-1, nq) ** 2, axis=0))
+    r = y - Y @ theta
+    rms = np.sqrt(np.bincount(joint, r**2, nq) / np.bincount(joint, minlength=nq))
+    joint_friction = None
+    if friction:
+        values = theta[N_PARAMS:].reshape(len(FRICTION_TERMS), nq)
+        stds = np.sqrt(np.clip(np.diag(cov_theta)[N_PARAMS:], 0, None))
+        stds = stds.reshape(len(FRICTION_TERMS), nq)
+        joint_friction = {}
+        for name, value, std in zip(FRICTION_TERMS, values, stds, strict=True):
+            joint_friction.update({name: value, f"{name}_std": std})
     return Estimate(
         payload=payload,
         std=np.sqrt(np.clip(np.diag(cov), 0, None)),
@@ -252,33 +314,44 @@ def identify(
         consistent_by_constraint=constrained,
         poorly_excited=_directions(info_p, np.asarray(scale, dtype=float)),
         warnings=warnings,
+        friction=joint_friction,
     )
 
 
-def _consistent_fit(X: np.ndarray, z: np.ndarray, pi_ols: np.ndarray) -> np.ndarray:
-    """The least-squares π among physical bodies, over log-Cholesky parameters η (Levenberg-
-    Marquardt), from two starts: the physical body nearest to the unconstrained estimate, and
-    the nominal payload. The better end wins (the problem is not convex in η)."""
+def _log_cholesky_dynamic(eta) -> np.ndarray:
+    return pin.LogCholeskyParameters(eta).toDynamicParameters()
 
-    def pi_of(eta):
-        return pin.LogCholeskyParameters(eta).toDynamicParameters()
 
-    def jac_of(eta):
-        return pin.LogCholeskyParameters(eta).calculateJacobian()
+def _log_cholesky_jacobian(eta) -> np.ndarray:
+    return pin.LogCholeskyParameters(eta).calculateJacobian()
 
+
+def _consistent_fit(X: np.ndarray, z: np.ndarray, theta_ols: np.ndarray) -> np.ndarray:
+    """The least-squares θ = [π, f] with π among physical bodies, over log-Cholesky
+    parameters η of π and f as it is (the friction terms, when X has their columns), by
+    Levenberg-Marquardt, from two starts: the physical body nearest to the unconstrained
+    estimate, and the nominal payload. The better end wins (not convex in η)."""
+    pi_of, jac_of = _log_cholesky_dynamic, _log_cholesky_jacobian
+    f_ols = theta_ols[N_PARAMS:]
+    Xp, Xf = X[:, :N_PARAMS], X[:, N_PARAMS:]
     nominal = dynamic_parameters(NOMINAL)
     size = np.abs(nominal) + 1e-6  # π's entries differ by 1e4
     ends = []
-    for start in (pi_ols, nominal):
-        near = least_squares(
-            lambda e, s=start, k=size: (pi_of(e) - s) / k,
-            np.zeros(N_PARAMS),
-            jac=lambda e, k=size: jac_of(e) / k[:, None],
-            method="lm",
-        )
-        ends.append(
-            least_squares(
-                lambda e: X @ pi_of(e) - z, near.x, jac=lambda e: X @ jac_of(e), method="lm"
+    with np.errstate(over="ignore", invalid="ignore"):  # a trial step past exp's range: refused
+        for start in (theta_ols[:N_PARAMS], nominal):
+            near = least_squares(
+                lambda e, s=start: (pi_of(e) - s) / size,
+                np.zeros(N_PARAMS),
+                jac=lambda e: jac_of(e) / size[:, None],
+                method="lm",
             )
-        )
-    return pi_of(min(ends, key=lambda fit: fit.cost).x)
+            ends.append(
+                least_squares(
+                    lambda t: Xp @ pi_of(t[:N_PARAMS]) + Xf @ t[N_PARAMS:] - z,
+                    np.r_[near.x, f_ols],
+                    jac=lambda t: np.hstack([Xp @ jac_of(t[:N_PARAMS]), Xf]),
+                    method="lm",
+                )
+            )
+    best = min(ends, key=lambda fit: fit.cost).x
+    return np.r_[pi_of(best[:N_PARAMS]), best[N_PARAMS:]]

@@ -200,7 +200,7 @@ def _shape_matrix(W) -> np.ndarray:
 # A payload file's covariance becomes the ellipsoid (11) that holds the payload with this
 # probability, W = χ²₁₀(CONFIDENCE) Σ (the payload's estimate taken as Gaussian).
 CONFIDENCE = 0.95
-_FILE_KEYS = {"robot", "payload", "delta", "covariance", "std", "identified_from"}
+_FILE_KEYS = {"robot", "payload", "delta", "covariance", "std", "friction", "identified_from"}
 MAX_FILE_BYTES = 1 << 20  # a payload file is a few hundred bytes (and its bags' names)
 
 
@@ -212,8 +212,9 @@ def read_payload_file(path, robot: str | None = None) -> UncertainPayload:
         delta: {m: 0.4, ...}         # the paper's box half-widths, or
         covariance: [[...], ...]     # 10 x 10: the ellipsoid holding p with 95 %
 
-    With neither, the paper's box around the nominal (`default_delta`). `std` and
-    `identified_from` are read by people, not here. Raises InvalidPayload naming the file
+    With neither, the paper's box around the nominal (`default_delta`). `std`, `friction`
+    (each joint's, `sens-identify --friction`) and `identified_from` are read by people, not
+    here. Raises InvalidPayload naming the file
     and what is wrong.
     """
     import yaml  # a payload file is the only YAML of this package

@@ -1,14 +1,17 @@
 """sens-identify: the payload a robot carried, from recorded runs (sens_core.identification).
 
-    sens-identify BAG... [--robot ARM] [--json] [--out FILE]
+    sens-identify BAG... [--robot ARM] [--friction] [--json] [--out FILE]
 
 Each bag is one run of one payload, on any plant (whatever recorded /joint_states and the
 /effort_commands that answered them: the MuJoCo sim, franky-sim, a real arm). Prints the
 estimate and its standard deviations, the directions the data left poorly known, and what
-makes the data weak (too short, clipped); `--json` prints one object instead (`payload` and
-`std` in the payload layout). `--out` writes a payload file (YAML): the nominal, its standard
-deviations and covariance, the robot, and the bags it came from. Nothing is written when the
-data is refused.
+makes the data weak (too short, clipped, joints too slow); `--json` prints one object instead
+(`payload` and `std` in the payload layout, and `friction` when asked). `--friction`
+estimates each joint's Coulomb and viscous friction and armature jointly with the payload
+(a plant with friction: franky-sim, a real arm), so friction does not bias it. `--out` writes
+a payload file (YAML): the nominal, its standard deviations and covariance, the friction
+when estimated, the robot, and the bags it came from. Nothing is written when the data is
+refused.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import numpy as np
 import yaml
 
 from sens_core.environment import configure
-from sens_core.identification import IdentificationError, RunData, identify
+from sens_core.identification import FRICTION_TERMS, IdentificationError, RunData, identify
 from sens_core.payload import NOMINAL, PARAM_NAMES, default_delta
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_ros.recording import BagError, read_run
@@ -90,6 +93,11 @@ def _report(estimate, robot: str, files) -> str:
     lines.append(f"residual per joint (N·m, rms): {rms}")
     if estimate.consistent_by_constraint:
         lines.append("least squares gave a non-physical body: fitted among physical ones")
+    if estimate.friction is not None:
+        lines.append("friction per joint (value ± std):")
+        for term in FRICTION_TERMS:
+            values = zip(estimate.friction[term], estimate.friction[f"{term}_std"], strict=True)
+            lines.append(f"  {term:8s} " + "  ".join(f"{v:.3g}±{s:.1g}" for v, s in values))
     for direction in estimate.poorly_excited:
         lines.append(f"poorly excited: {direction}")
     for warning in estimate.warnings:
@@ -104,6 +112,11 @@ def payload_file(estimate, robot: str, files) -> dict:
         "payload": {n: float(v) for n, v in zip(PARAM_NAMES, estimate.payload, strict=True)},
         "std": {n: float(v) for n, v in zip(PARAM_NAMES, estimate.std, strict=True)},
         "covariance": estimate.covariance.tolist(),
+        **(
+            {"friction": {k: v.tolist() for k, v in estimate.friction.items()}}
+            if estimate.friction is not None
+            else {}
+        ),
         "identified_from": [str(f) for f in files],
     }
 
@@ -113,6 +126,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="sens-identify", description=__doc__.splitlines()[0])
     parser.add_argument("bags", nargs="+", type=Path, help="MCAP files, or folders of them")
     parser.add_argument("--robot", help="the arm the bags must be of (default: theirs)")
+    parser.add_argument(
+        "--friction",
+        action="store_true",
+        help="estimate each joint's Coulomb, viscous friction and armature with the payload",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", type=Path, help="write the payload file (YAML) here")
     args = parser.parse_args(argv)
@@ -122,7 +140,8 @@ def main(argv=None) -> int:
             raise ValueError("no .mcap files given")
         loaded = [load_run(f) for f in files]
         robot = _one_robot(files, [m for _, m in loaded], args.robot)
-        estimate = identify(Robot(robot), [r for r, _ in loaded], default_delta(NOMINAL))
+        runs = [r for r, _ in loaded]
+        estimate = identify(Robot(robot), runs, default_delta(NOMINAL), friction=args.friction)
     except (BagError, IdentificationError, ValueError, KeyError, OSError) as err:
         print(f"sens-identify: error: {err}", file=sys.stderr)
         return 2
