@@ -190,22 +190,18 @@ def plan_case(
 
 
 def plan_case_ros(
-    client, case: Case, spec: TrajectorySpec, q0, solver: str, log, payload: UncertainPayload
-):
+    client, case: Case, spec: TrajectorySpec, q0, solver: str, payload: UncertainPayload
+) -> tuple[Trajectory, dict, str]:
     """plan_case through the planner service, whose stack plans for `payload` (its
     payload_file); the tubes are evaluated here from the answer."""
     objective = case.objective or EXPECTED
     traj, response = client.plan(spec, q0, case.method, case.integral, solver, objective)
     traj.method = case.method
     traj.info["payload"] = payload.to_record()  # what the message does not carry
-    log(
-        _plan_line(
-            case, response.expected_error_init, response.expected_error_opt, response.solve_seconds
-        )
-        + " (service)"
-    )
+    errors = (response.expected_error_init, response.expected_error_opt)
+    line = _plan_line(case, *errors, response.solve_seconds) + " (service)"
     planner = _planner(case.integral, objective, traj.robot, payload)
-    return traj, predicted_tubes(planner.evaluate(traj), traj.spec)
+    return traj, predicted_tubes(planner.evaluate(traj), traj.spec), line
 
 
 @cache
@@ -392,7 +388,7 @@ def run_campaign(args, log=print) -> dict:
     path = "ros" if args.ros else "franky-sim" if args.franky_sim else "in-process"
     log(f"planning {len(keys)} trajectories {where} ...")
     with ExitStack() as resources:
-        plans = {}
+        # Plans from the service of a node stack (--ros) or from a pool (in-process, Ray).
         if args.ros:
             from .ros_campaign import CampaignClient, node_stack  # rclpy only on this path
 
@@ -401,37 +397,35 @@ def run_campaign(args, log=print) -> dict:
             client = CampaignClient()
             resources.callback(client.close)
             client.configure(cases[0].integral, cases[0].extra_time)  # the sim stops now
-            for u, c in keys:
-                plans[u, c.name] = plan_case_ros(
-                    client, c, units[u][1], q0, args.solver, log, payload
-                )
+            planned = (
+                ((u, c.name), plan_case_ros(client, c, units[u][1], q0, args.solver, payload))
+                for u, c in keys
+            )
         else:
             pool = resources.enter_context(open_pool(args.workers, args.ray))
-            futures = {
-                (u, c.name): pool.submit(
-                    plan_case, c, units[u][1], q0, args.solver, args.robot, payload
-                )
-                for u, c in keys
-            }
-            for key, future in futures.items():
-                traj, tubes, line = future.result()
-                plans[key] = (traj, tubes)
-                log(line if len(units) == 1 else f"  target {key[0] + 1}{line[1:]}")
-        for (u, name), (traj, _) in plans.items():
-            traj.save(units[u][0] / f"{name}.traj.json")
+            job = (q0, args.solver, args.robot, payload)
+            futures = {(u, c.name): pool.submit(plan_case, c, units[u][1], *job) for u, c in keys}
+            planned = ((key, future.result()) for key, future in futures.items())
+        plans = {}
+        for key, (traj, tubes, line) in planned:
+            plans[key] = (traj, tubes)
+            log(line if len(units) == 1 else f"  target {key[0] + 1}{line[1:]}")
+            traj.save(units[key[0]][0] / f"{key[1]}.traj.json")
+        # Runs through a stack's action (lockstep nodes, franky-sim) or on the pool.
         if args.franky_sim:
             from .fr3_campaign import Fr3Client  # rclpy only on this path
 
             client = Fr3Client(Path(args.out), log, payload=payload if args.payload_file else None)
             resources.callback(client.close)
-            log(f"running {len(jobs)} runs through the nodes on franky-sim (real time) ...")
-            results, failures, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
-        elif args.ros:
-            log(f"running {len(jobs)} runs through the nodes (lockstep) ...")
-            results, failures, interrupted = _run_ros(client, jobs, plans, samples, bags, args.seed)
+        run = (plans, samples, bags, args.seed)
+        if args.ros or args.franky_sim:
+            plant = "on franky-sim (real time)" if args.franky_sim else "(lockstep)"
+            log(f"running {len(jobs)} runs through the nodes {plant} ...")
+            runs, cancel = _runs_through(client, jobs, *run), None
         else:
             log(f"running {len(jobs)} simulations {where} ...")
-            results, failures, interrupted = _run_pool(pool, jobs, plans, samples, bags, args.seed)
+            runs, cancel = _runs_on(pool, jobs, *run), pool.cancel
+        results, failures, interrupted = _collect(runs, plans, len(jobs), cancel)
     if interrupted:
         log("\ninterrupted: keeping the runs done so far")
     summaries = []
@@ -531,51 +525,54 @@ def aggregate_report(aggregate: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _run_pool(pool, jobs, plans, samples, bags, seed):
-    """The runs on local worker processes or a Ray cluster; (results per target and case,
-    failures, interrupted)."""
-    results: dict[tuple, list[RunResult]] = {key: [] for key in plans}
-    failures: list[dict] = []
-    start = time.perf_counter()
-    futures = {}
+def _runs_on(pool, jobs, plans, samples, bags, seed):
+    """The runs on local worker processes or a Ray cluster, as they finish: (job, its
+    RunResult or RunFailed)."""
     markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
+    futures = {}
     for u, c, i in jobs:
         traj, bag = plans[u, c.name][0], bags[u, c.name, i]
         nominal = plans[u, c.name][1]["p_nominal"]  # the p_c it was planned for
         job = (c, traj, i, samples[i], bag, seed, markers[u, c.name] if bag else None, nominal)
         futures[pool.submit(simulate_run, *job)] = (u, c, i)
+    for future in as_completed(futures):
+        yield futures[future], _outcome(future.result)
+
+
+def _runs_through(client, jobs, plans, samples, bags, seed):
+    """The runs one after the other through a node stack's action: (job, its RunResult or
+    RunFailed)."""
+    markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
+    for u, c, i in jobs:
+        client.configure(c.integral, c.extra_time)
+        traj, bag = plans[u, c.name][0], bags[u, c.name, i]
+        job = (c, traj, i, samples[i], bag, seed, markers[u, c.name])
+        yield (u, c, i), _outcome(lambda job=job: ros_run(client, *job))
+
+
+def _outcome(run):
     try:
-        for done, future in enumerate(as_completed(futures), 1):
-            u, c, i = futures[future]
-            try:
-                results[u, c.name].append(future.result())
-            except RunFailed as err:
-                _failed(failures, u, c, i, err)
-            progress(done, len(jobs), start)
-    except KeyboardInterrupt:
-        pool.cancel()
-        return results, failures, True
-    return results, failures, False
+        return run()
+    except RunFailed as err:
+        return err
 
 
-def _run_ros(client, jobs, plans, samples, bags, seed):
-    """The runs one after the other through the nodes; (results per target and case,
-    failures, interrupted)."""
+def _collect(runs, plans, n_jobs: int, cancel=None):
+    """(results per target and case, failures, interrupted) of the runs, with progress; on
+    Ctrl-C, `cancel` (the pool's) and what finished so far."""
     results: dict[tuple, list[RunResult]] = {key: [] for key in plans}
     failures: list[dict] = []
     start = time.perf_counter()
-    markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
     try:
-        for done, (u, c, i) in enumerate(jobs, 1):
-            client.configure(c.integral, c.extra_time)
-            traj, bag = plans[u, c.name][0], bags[u, c.name, i]
-            job = (c, traj, i, samples[i], bag, seed, markers[u, c.name])
-            try:
-                results[u, c.name].append(ros_run(client, *job))
-            except RunFailed as err:
-                _failed(failures, u, c, i, err)
-            progress(done, len(jobs), start)
+        for done, ((u, c, i), outcome) in enumerate(runs, 1):
+            if isinstance(outcome, RunFailed):
+                _failed(failures, u, c, i, outcome)
+            else:
+                results[u, c.name].append(outcome)
+            progress(done, n_jobs, start)
     except KeyboardInterrupt:
+        if cancel is not None:
+            cancel()
         return results, failures, True
     return results, failures, False
 
