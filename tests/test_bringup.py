@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import argparse
 import ast
 import os
 import py_compile
@@ -241,10 +240,14 @@ def test_bad_usage_exits_2(capsys, argv, message):
     assert exit_.value.code == 2 and message in capsys.readouterr().err
 
 
+def _config(argv) -> bringup.StackConfig:
+    return bringup.StackConfig.of(bringup.parse_args(argv))
+
+
 def test_command_lines_of_the_real_robot():
     """A robot is owned by the controller (its `hardware`); with --split by the bridge."""
     argv = ["--robot", "real", "--robot-ip", "172.16.0.2", "--enable-torque-control"]
-    args = bringup.parse_args(argv)
+    args = _config(argv)
     children = bringup.stack(args, bringup.prefixes())
     assert [c.name for c in children] == ["sens_controller", "sens_planner"]
     assert children[0].argv[0].endswith("lib/sens_controller/controller_node")
@@ -259,35 +262,35 @@ def test_command_lines_of_the_real_robot():
     assert children[0].argv[4:] == [arg for o in overrides + realtime for arg in ("-p", o)]
     assert children[1].argv[4:] == ["-p", "robot:=panda"]
     assert args.mode == "realtime"
-    split = bringup.stack(bringup.parse_args([*argv, "--split"]), bringup.prefixes())
+    split = bringup.stack(_config([*argv, "--split"]), bringup.prefixes())
     assert [c.name for c in split] == ["franka_bridge", "sens_controller", "sens_planner"]
     assert split[0].argv[0].endswith("lib/sens_bridge/franka_bridge_node")
     overrides[1] = "backend:=panda_py"
     assert split[0].argv[4:] == [arg for o in overrides for arg in ("-p", o)]
     assert split[1].argv[4:] == ["-p", "robot:=panda", *("-p", "thread_priority:=50")]
-    normal = bringup.stack(bringup.parse_args([*argv, "--priority", "0"]), bringup.prefixes())
+    normal = bringup.stack(_config([*argv, "--priority", "0"]), bringup.prefixes())
     assert "thread_priority:=50" not in normal[0].argv
     # Beside a robot the planner is batch work (nice 10); beside the sim it is not.
     assert [c.nice for c in children] == [0, BATCH_NICE]
-    sim = bringup.stack(bringup.parse_args([]), bringup.prefixes())
+    sim = bringup.stack(_config([]), bringup.prefixes())
     assert [c.nice for c in sim] == [0, 0]
 
 
 def test_command_lines_of_an_fr3():
     """--robot fr3 with an address: the controller on the FR3 backend, robot:=fr3 everywhere."""
-    args = bringup.parse_args(["--robot", "fr3", "--robot-ip", "127.0.0.20"])
+    args = _config(["--robot", "fr3", "--robot-ip", "127.0.0.20"])
     children = bringup.stack(args, bringup.prefixes())
     assert args.plant == "real" and children[0].name == "sens_controller"
     assert ["-p", "hardware:=fr3"] == children[0].argv[6:8]
     for child in children:
         assert child.argv[4:6] == ["-p", "robot:=fr3"], child.name
     # The lockstep sim: its node in the controller's process; with --split its own process.
-    sim = bringup.stack(bringup.parse_args(["--robot", "fr3"]), bringup.prefixes())
+    sim = bringup.stack(_config(["--robot", "fr3"]), bringup.prefixes())
     assert [c.name for c in sim] == ["sens_controller", "sens_planner"]
     hosted = ["robot:=fr3", "hardware:=sim", "mode:=lockstep"]  # no priority: not a robot
     assert sim[0].argv[4:] == [arg for o in hosted for arg in ("-p", o)]
     for argv in (["--split"], ["--mode", "realtime"]):
-        own = bringup.stack(bringup.parse_args(["--robot", "fr3", *argv]), bringup.prefixes())
+        own = bringup.stack(_config(["--robot", "fr3", *argv]), bringup.prefixes())
         assert [c.name for c in own] == ["panda_sim", "sens_controller", "sens_planner"]
         assert own[0].argv[4:6] == ["-p", "robot:=fr3"] and own[1].argv[4:] == ["-p", "robot:=fr3"]
 
@@ -312,14 +315,10 @@ def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
     for robot in bringup.ROBOT_NODE:  # the same plant choices
         assert f'"{robot}"' in LAUNCH.read_text()
     # What both set over the file, per plant and arm.
-    args = argparse.Namespace(
-        robot="fr3",
-        plant="real",
-        mode="lockstep",
-        robot_ip="10.0.0.2",
-        enable_torque_control=True,
+    args = bringup.StackConfig(
+        "fr3", "real", mode="lockstep", robot_ip="10.0.0.2", enable_torque_control=True,
         split=True,
-    )
+    )  # fmt: skip
     assert bringup.stack_roles("real") == ("controller", "planner")
     assert bringup.stack_roles("sim") == ("controller", "planner")
     assert bringup.stack_roles("sim", mode="realtime") == ("sim", "controller", "planner")
@@ -331,7 +330,7 @@ def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
         "enable_torque_control": True,
     }
     assert bringup.node_overrides("bridge", args)[-2:] == ["-p", "enable_torque_control:=true"]
-    sim = argparse.Namespace(robot="panda", plant="sim", mode="realtime")
+    sim = bringup.StackConfig("panda", "sim", mode="realtime")
     assert bringup.node_parameters("sim", sim) == {"robot": "panda", "mode": "realtime"}
     assert bringup.node_parameters("planner", sim) == {"robot": "panda"}
     assert bringup.bridge_backend("real", "panda") == "panda_py"
@@ -366,7 +365,7 @@ def test_a_payload_file_reaches_planner_controller_and_robot_from_one_reading(tm
         )
     )
     for split in ([], ["--split"]):
-        args = bringup.parse_args(
+        args = _config(
             ["--robot", "fr3", "--robot-ip", "10.0.0.2", "--payload-file", str(f), *split]
         )
         assert bringup.node_parameters("planner", args)["payload_file"] == str(f.resolve())

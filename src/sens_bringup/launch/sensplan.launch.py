@@ -20,15 +20,13 @@ compiled code first: run `sens-compile --robot ARM` once. In realtime sim mode c
 (the arm falls until then); sens-bringup does that itself.
 """
 
-from argparse import Namespace
-
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from sens_bringup.bringup import NODES, node_nice, node_parameters, stack_roles
+from sens_bringup.bringup import NODES, StackConfig, node_nice, node_parameters, stack_roles
 from sens_core.robot import DEFAULT_ROBOT, robot_names
 
 PLANTS = ["sim", "real", "fake"]
@@ -44,9 +42,9 @@ def nodes(context):
     """The robot node (sim_node or franka_bridge_node), controller_node and planner_node,
     each with the parameter file and what sens-bringup sets over it (`node_parameters`)."""
     robot, plant = arm_and_plant(context)
-    args = Namespace(
-        robot=robot,
-        plant=plant,
+    config = StackConfig(
+        robot,
+        plant,
         mode=LaunchConfiguration("mode").perform(context),
         robot_ip=LaunchConfiguration("robot_ip").perform(context),
         enable_torque_control=(
@@ -59,11 +57,11 @@ def nodes(context):
         Node(
             package=package,
             executable=executable,
-            parameters=[params, node_parameters(role, args)],
+            parameters=[params, node_parameters(role, config)],
             prefix=f"nice -n {nice}" if (nice := node_nice(role, plant)) else None,
             output="screen",
         )
-        for role in stack_roles(plant, args.split, args.mode)
+        for role in stack_roles(plant, config.split, config.mode)
         for package, executable, _ in [NODES[role]]
     ]
 

@@ -42,7 +42,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from sens_core.environment import BATCH_NICE, child_env, configure
@@ -176,30 +176,52 @@ def bridge_backend(plant: str, robot: str) -> str:
     return Robot(robot).bridge_backend if plant == "real" else "fake"
 
 
-def node_parameters(role: str, args) -> dict:
+@dataclass(frozen=True)
+class StackConfig:
+    """What a stack's nodes are started with over the parameter file (`node_parameters`):
+    sens-bringup's options (`of`), the launch file's arguments, a campaign's own stack."""
+
+    robot: str  # the arm
+    plant: str = "sim"  # sim | real | fake
+    mode: str = "lockstep"  # the sim's lockstep | realtime (a robot runs in real time)
+    robot_ip: str = ""
+    enable_torque_control: bool = False
+    split: bool = False  # the plant in a node of its own, the controller over topics
+    priority: int = 0  # SCHED_FIFO of the controller driving a robot (0: normal scheduling)
+    params: Path | None = None  # the parameter file (`stack` needs one)
+    payload_file: Path | None = None  # the planner's; read already: `payload`
+    payload: object | None = None  # its UncertainPayload: the law's p_c, the robot's setLoad
+
+    @classmethod
+    def of(cls, args) -> StackConfig:
+        """The config of sens-bringup's parsed arguments (`parse_args`)."""
+        return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
+
+
+def node_parameters(role: str, config: StackConfig) -> dict:
     """The parameters of one node that the command line (or the launch arguments) sets over
     the parameter file: the arm always; the sim's mode; the robot's backend (the bridge's, or
     the controller's `hardware` when it hosts the robot), and its address and torque enable
     when given; the payload file's nominal and ellipsoid when given."""
-    values: dict = {"robot": args.robot}
+    values: dict = {"robot": config.robot}
     if role == "sim":
-        values["mode"] = args.mode
-    hosted = role == "controller" and hosts_plant(args.plant, args.split, args.mode)
-    if hosted and args.plant == "sim":  # its panda_sim node in the controller's process
+        values["mode"] = config.mode
+    hosted = role == "controller" and hosts_plant(config.plant, config.split, config.mode)
+    if hosted and config.plant == "sim":  # its panda_sim node in the controller's process
         values.update(hardware="sim", mode="lockstep")
     elif hosted or role == "bridge":
-        backend = bridge_backend(args.plant, args.robot)
+        backend = bridge_backend(config.plant, config.robot)
         values["backend" if role == "bridge" else "hardware"] = backend
-        if args.robot_ip:
-            values["robot_ip"] = args.robot_ip
-        if args.enable_torque_control:
+        if config.robot_ip:
+            values["robot_ip"] = config.robot_ip
+        if config.enable_torque_control:
             values["enable_torque_control"] = True
-    if role == "controller" and args.plant != "sim" and getattr(args, "priority", 0):
-        values["thread_priority"] = args.priority
-    payload = getattr(args, "payload", None)  # --payload-file's, read and checked already
+    if role == "controller" and config.plant != "sim" and config.priority:
+        values["thread_priority"] = config.priority
+    payload = config.payload  # --payload-file's, read and checked already
     if payload is not None:  # one file: the planner's ellipsoid, the law's p_c, the setLoad
         if role == "planner":
-            values["payload_file"] = str(args.payload_file)
+            values["payload_file"] = str(config.payload_file)
         elif role in ("controller", "bridge"):
             values["payload_nominal" if role == "controller" else "payload"] = (
                 payload.nominal.tolist()
@@ -213,11 +235,11 @@ def node_nice(role: str, plant: str) -> int:
     return BATCH_NICE if role == "planner" and plant != "sim" else 0
 
 
-def node_overrides(role: str, args) -> list[str]:
+def node_overrides(role: str, config: StackConfig) -> list[str]:
     """node_parameters as `-p name:=value` arguments."""
     return [
         arg
-        for name, value in node_parameters(role, args).items()
+        for name, value in node_parameters(role, config).items()
         for arg in ("-p", f"{name}:={parameter_text(value)}")
     ]
 
@@ -249,14 +271,15 @@ def stack_roles(plant: str, split: bool = False, mode: str = "lockstep") -> tupl
     return ROBOT_NODE[plant], "controller", "planner"
 
 
-def stack(args, search: list[Path], roles=None) -> list[Child]:
+def stack(config: StackConfig, search: list[Path], roles=None) -> list[Child]:
     """The children to start, robot node first (or those of `roles`, in that order)."""
     children = []
-    for role in stack_roles(args.plant, args.split, args.mode) if roles is None else roles:
+    plant = config.plant
+    for role in stack_roles(plant, config.split, config.mode) if roles is None else roles:
         package, executable, name = NODES[role]
         exe = find_executable(package, executable, search)
-        argv = [str(exe), "--ros-args", "--params-file", str(args.params)]
-        children.append(Child(name, argv + node_overrides(role, args), node_nice(role, args.plant)))
+        argv = [str(exe), "--ros-args", "--params-file", str(config.params)]
+        children.append(Child(name, argv + node_overrides(role, config), node_nice(role, plant)))
     return children
 
 
@@ -412,7 +435,7 @@ def main(argv=None) -> int:
     configure()  # the process's environment first (sens_core.environment)
     args = parse_args(argv)
     try:
-        children = stack(args, prefixes())
+        children = stack(StackConfig.of(args), prefixes())
     except FileNotFoundError as err:
         print(f"sens-bringup: error: {err}", file=sys.stderr)
         return 2

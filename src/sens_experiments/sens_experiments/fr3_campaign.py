@@ -14,7 +14,6 @@ largest gap between states is that of a PC shared with other work (docs/real-rob
 from __future__ import annotations
 
 import time
-from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
@@ -44,18 +43,17 @@ def _controller(
     """The controller owning franky-sim's FR3 at `host`, as sens-bringup starts it (with
     `payload`'s nominal as its p_c and setLoad, as `--payload-file` gives it)."""
     search = bringup.prefixes()
-    args = Namespace(
-        robot=ROBOT,
+    config = bringup.StackConfig(
+        ROBOT,
         plant="real",
         mode="realtime",
         robot_ip=host,
         enable_torque_control=True,
-        split=False,
         priority=bringup.ROBOT_PRIORITY,
         params=bringup.default_params(search),
         payload=payload,
     )
-    (child,) = bringup.stack(args, search, roles=["controller"])
+    (child,) = bringup.stack(config, search, roles=["controller"])
     case = [f"integral_action:={str(integral).lower()}", f"extra_time:={extra_time!r}"]
     child.argv += [*SHARED_PC, *(a for v in case for a in ("-p", v)), "--log-level", "warn"]
     return child

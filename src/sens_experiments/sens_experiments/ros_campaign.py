@@ -15,7 +15,6 @@ franky-sim), and the run's start on that clock (`_start_ns`) completes the bag's
 from __future__ import annotations
 
 import time
-from argparse import Namespace
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -74,16 +73,13 @@ def node_stack(
     """sim (lockstep) + controller + planner of `robot` as processes, as `sens-bringup`
     starts them; with `payload_file` (read already: `payload`) as its --payload-file."""
     search = bringup.prefixes()
-    args = Namespace(
-        robot=robot,
-        plant="sim",
-        mode="lockstep",
-        split=False,
+    config = bringup.StackConfig(
+        robot,
         params=bringup.default_params(search),
         payload_file=None if payload_file is None else Path(payload_file).resolve(),
         payload=None if payload_file is None else payload,
     )
-    children = bringup.stack(args, search)
+    children = bringup.stack(config, search)
     for child in children:  # per-goal INFO lines would bury the progress
         child.argv += ["--log-level", "warn"]
     supervisor = bringup.Supervisor(children, child_env())
