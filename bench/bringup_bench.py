@@ -17,7 +17,7 @@ older design: the robot behind franka_bridge_node, the controller over topics), 
 
 A bring-up survives when no node stopped the arm (watchdog, stale state, robot error), both
 runs succeeded and bringup exited 0. The loop's figures are the robot owner's log line
-(`stepping.LoopStats`: periods between robot states under torque control, wall clock);
+(`sens_core.plant.LoopStats`: periods between robot states under torque control, wall clock);
 `--hog` runs one `yes > /dev/null` beside everything; `--sim-priority N` runs franky-sim
 under SCHED_FIFO N (where permitted); `--cold-first` gives the first
 bring-up an empty compile cache (time to "ready" then includes the arm's compile). Designs

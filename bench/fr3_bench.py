@@ -8,7 +8,7 @@ with the timeouts of a shared PC (the bridge's watchdog 0.5 s, the controller's
 stale_timeout 0.02 s), then plans with the service and executes with `sens-execute`: Traj1's
 INIT and OPT, each planned from the arm's joints at the time (a minimum-snap move brings the
 EE back to its start between them). The loop figures are
-the bridge's own (`stepping.LoopStats`, logged when it stops): rate, wall-clock period
+the bridge's own (`sens_core.plant.LoopStats`, logged when it stops): rate, wall-clock period
 p50/p99/max between robot states under torque control, and cycles that got no fresh command
 (late). Writes `bench/results/fr3.json` and prints a table; nothing is asserted.
 """

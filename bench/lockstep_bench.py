@@ -4,7 +4,7 @@ Run by `make bench` (or `.venv/bin/python bench/lockstep_bench.py [--duration S]
 [--modes lockstep realtime] [--logs]`). Starts both nodes in a private ROS domain on
 loopback, resets the sim and executes ONE Traj1-like INIT goal whose controller `extra_time`
 makes it last ~`--duration` s of sim time (lockstep) / wall time (realtime). The timing is
-the sim's own (`/diagnostics`, `panda_sim.stepping.LoopStats`: wall-clock period between
+the sim's own (`/diagnostics`, `sens_core.plant.LoopStats`: wall-clock period between
 published steps since the reset), so no third 1 kHz process loads the 2 cores. Real-time
 mode runs the controller with `stale_timeout:=0.05` (the default 5 ms aborts on Python
 stalls) and the sim under SCHED_FIFO 50 (`--sim-priority`, 0: normal scheduling). Writes

@@ -388,11 +388,11 @@ def test_a_payload_file_reaches_planner_controller_and_robot_from_one_reading(tm
 
 def test_shipped_parameters_are_the_code_defaults():
     """sensplan.yaml spells out the defaults; it must follow them when the code changes."""
-    from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE
     from sens_bridge.franka_bridge_node import PARAMETERS as BRIDGE
     from sens_controller.controller_node import PARAMETERS as CONTROLLER
     from sens_core.control_law import NULL_SPACE_DAMPING
     from sens_core.payload import NOMINAL
+    from sens_core.plant import DEFAULT_CAMPAIGN_SIZE
     from sens_core.robot import READY_JOINTS
     from sens_core.trajectory import TrajectorySpec
     from sens_planner.planner import PlannerConfig

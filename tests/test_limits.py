@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Point, Vector3
 
-from panda_sim.stepping import select_payload
 from sens_core import limits
 from sens_core.payload import NOMINAL, default_delta
+from sens_core.plant import select_payload
 from sens_core.robot import READY_JOINTS, Robot, robot_names
 from sens_core.trajectory import MAX_FILE_BYTES, Trajectory, TrajectorySpec
 from sens_msgs.srv import PlanTrajectory

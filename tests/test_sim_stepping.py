@@ -1,4 +1,5 @@
-"""panda_sim.stepping without ROS: payload selection, command parsing, lockstep and realtime."""
+"""panda_sim.stepping and sens_core.plant without ROS: payload selection, command parsing,
+lockstep and realtime, the loop's timing."""
 
 import math
 
@@ -6,16 +7,9 @@ import numpy as np
 import pytest
 
 from panda_sim.mujoco_model import PandaSim
-from panda_sim.stepping import (
-    Lockstep,
-    LockstepPlant,
-    LoopStats,
-    Realtime,
-    SimRun,
-    parse_command,
-    select_payload,
-)
+from panda_sim.stepping import Lockstep, LockstepPlant, Realtime, SimRun
 from sens_core.payload import NOMINAL, InvalidPayload, UncertainPayload
+from sens_core.plant import LoopStats, parse_command, select_payload
 from sens_core.robot import CONTROL_PERIOD_NS as STEP_NS
 from sens_core.robot import READY_JOINTS
 

@@ -6,7 +6,7 @@ N·m: the forward effort controller convention). `mode` "lockstep" (default) ste
 command; "realtime" steps at 1 kHz of wall time with the latest command held (zero torque
 until the first one: the arm falls). Services `~/set_payload` (sens_msgs/SetPayload) and
 `~/reset` (std_srvs/Trigger). Once a second `/diagnostics` (diagnostic_msgs/DiagnosticArray)
-carries the loop's wall-clock timing since the last reset (`stepping.LoopStats`: rate,
+carries the loop's wall-clock timing since the last reset (`sens_core.plant.LoopStats`: rate,
 period p50/p99/max, late and held steps, re-offers). The stepping logic is `stepping.py`.
 
 Hosted by controller_node (`hardware:=sim`, sens-bringup's default for a lockstep sim), the

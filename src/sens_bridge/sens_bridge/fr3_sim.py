@@ -35,10 +35,10 @@ import numpy as np
 import pinocchio as pin
 
 from panda_sim.mujoco_model import principal_inertia
-from panda_sim.stepping import DEFAULT_CAMPAIGN_SIZE, select_payload
 from sens_core.environment import child_env, configure, set_realtime_priority
 from sens_core.limits import N_SAMPLES, SEED, Range, argument
 from sens_core.payload import NOMINAL
+from sens_core.plant import DEFAULT_CAMPAIGN_SIZE, select_payload
 from sens_core.processes import end_with_parent
 from sens_core.robot import Robot
 

@@ -36,9 +36,9 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
-from panda_sim.stepping import Reading, StepSchedule, parse_command
 from sens_core.dynamics import Dynamics
 from sens_core.payload import COM, MASS, NOMINAL, check_physical, inertia_matrix
+from sens_core.plant import Reading, StepSchedule, parse_command
 from sens_core.robot import CONTROL_PERIOD_NS, Robot
 
 DEFAULT_COMMAND_TIMEOUT_S = 0.05

@@ -6,8 +6,8 @@ and takes FULL joint torques on `effort_commands` (std_msgs/Float64MultiArray, N
 sim does. The loop: read the robot (an FR3's read waits for its next 1 ms cycle), publish a
 new state, then serve callbacks until the command answering it came (at most ANSWER_WAIT_S)
 or, after an old state, for CONTROL_PERIOD_S. At exit it logs the loop's timing under torque
-control (`stepping.LoopStats`: rate, period p50/p99, cycles without a fresh command). The work
-(gravity subtraction, clamp, watchdog, backends) is `franka_bridge.py`.
+control (`sens_core.plant.LoopStats`: rate, period p50/p99, cycles without a fresh command).
+The work (gravity subtraction, clamp, watchdog, backends) is `franka_bridge.py`.
 
 Exit codes: 0 on Ctrl-C (the robot is stopped first), 1 when the watchdog stopped the robot
 or the backend failed (the robot's error is logged), 2 when torque control is not enabled, the
@@ -30,10 +30,10 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from panda_sim.stepping import LoopStats
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
 from sens_core.payload import NOMINAL
+from sens_core.plant import LoopStats
 from sens_core.robot import CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, robot_names
 from sens_ros.messages import effort_command_stamp, joint_state
 from sens_ros.outbox import Outbox

@@ -34,8 +34,8 @@ import threading
 import time
 from collections.abc import Callable
 
-from panda_sim.stepping import LoopStats, Reading
 from sens_bridge.franka_bridge import TorqueBridge, stop_and_report
+from sens_core.plant import LoopStats, Reading
 
 SWITCH_INTERVAL_S = 2e-4
 # A backend whose read returns the latest state at once (panda_py, fake) is polled this often.
