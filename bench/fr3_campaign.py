@@ -8,7 +8,9 @@ protocol, with friction and a model that is not ours.
 It is `sens-campaign --robot fr3 --franky-sim --cases init,opt` (sens_experiments/
 fr3_campaign.py: one simulator per run with the run's payload in its hand, a controller
 node owning it, the live topics recorded), timed; the campaign's summary goes to
-`bench/results/fr3_campaign.json` and its report is printed.
+`bench/results/fr3_campaign.json` and its report is printed, with, from the bags, the robot
+states no command answered, and from the controllers' logs, their loops' wall-clock periods
+(`torque control loop: {...}`, one line per run).
 """
 
 from __future__ import annotations
@@ -51,15 +53,38 @@ def main() -> int:
         summary = json.loads((out / "summary.json").read_text())
         summary["seconds"] = time.monotonic() - start
         summary["cycles"] = answered_cycles(sorted(out.glob("*/run_*.mcap")))
+        summary["loop"] = loop_periods(sorted(out.glob("controller_*.log")))
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(json.dumps(summary, indent=1) + "\n")
-    c = summary["cycles"]
+    c, loop = summary["cycles"], summary["loop"]
     print(
         f"{summary['seconds']:.0f} s; {len(summary['failed'])} runs failed; robot states "
         f"without a command {c['unanswered_share']:.2%} ({c['unanswered']}/{c['states']}), "
-        f"worst run {c['unanswered_share_max']:.2%}; wrote {RESULTS}"
+        f"worst run {c['unanswered_share_max']:.2%}; loop period p99 median "
+        f"{loop['period_p99_ms_median']:.2f} ms (max {loop['period_p99_ms_max']:.2f}), longest "
+        f"{loop['period_max_ms_max']:.1f} ms, over {loop['runs']} controllers; wrote {RESULTS}"
     )
     return 0
+
+
+def loop_periods(logs: list[Path]) -> dict:
+    """The wall-clock periods of the controllers' loops under torque control, from each log's
+    `torque control loop: {json}` line (sens_bridge.franka_bridge.stop_and_report)."""
+    stats = []
+    for log in logs:
+        for line in log.read_text(errors="replace").splitlines():
+            if "torque control loop: " in line:
+                stats.append(json.loads(line.split("torque control loop: ", 1)[1]))
+    p99 = [s["period_p99_ms"] for s in stats]
+    longest = [s["period_max_ms"] for s in stats]
+    return {
+        "runs": len(stats),
+        "period_p99_ms_median": float(np.median(p99)) if p99 else float("nan"),
+        "period_p99_ms_max": max(p99, default=float("nan")),
+        "period_max_ms_median": float(np.median(longest)) if longest else float("nan"),
+        "period_max_ms_max": max(longest, default=float("nan")),
+        "rate_hz_median": float(np.median([s["rate_hz"] for s in stats])) if stats else 0.0,
+    }
 
 
 def answered_cycles(bags: list[Path]) -> dict:

@@ -68,6 +68,7 @@ class Child:
     name: str
     argv: list[str]
     nice: int = 0  # added to the child's niceness before exec
+    log: Path | None = None  # its output (stdout and stderr) appended here, not the supervisor's
     process: subprocess.Popen | None = field(default=None, repr=False)
 
     @property
@@ -99,11 +100,18 @@ class Supervisor:
         parent = os.getpid()
         try:
             for child in self.children:
-                child.process = subprocess.Popen(
-                    child.argv,
-                    env=self.env,
-                    preexec_fn=lambda nice=child.nice: _child_setup(parent, nice),
-                )
+                output = open(child.log, "a") if child.log is not None else None
+                try:
+                    child.process = subprocess.Popen(
+                        child.argv,
+                        env=self.env,
+                        stdout=output,
+                        stderr=None if output is None else subprocess.STDOUT,
+                        preexec_fn=lambda nice=child.nice: _child_setup(parent, nice),
+                    )
+                finally:
+                    if output is not None:
+                        output.close()  # the child has its own descriptor
         except BaseException:
             self.stop()
             raise

@@ -6,7 +6,9 @@ arm at its ready pose (a restart is the reset: franky-sim cannot change the box)
 controller node owning it (`hardware:=fr3`, torque control enabled, the case's integral
 action and extra time, as sens-bringup starts it: the 1 kHz loop in its own process) holds
 the arm. The run goes through the controller's action and is recorded from the live topics
-(on the robot's clock, like `--ros`). Then controller and simulator stop. The controller's
+(on the robot's clock, like `--ros`). Then controller and simulator stop. Each controller's
+log (`controller_NNN_sample_SSS.log`, its loop's timing at the end) is written beside the
+bags. The controller's
 largest gap between states is that of a PC shared with other work (docs/real-robot.md):
 0.02 s.
 """
@@ -55,7 +57,7 @@ def _controller(
     )
     (child,) = bringup.stack(config, search, roles=["controller"])
     case = [f"integral_action:={str(integral).lower()}", f"extra_time:={extra_time!r}"]
-    child.argv += [*SHARED_PC, *(a for v in case for a in ("-p", v)), "--log-level", "warn"]
+    child.argv += [*SHARED_PC, *(a for v in case for a in ("-p", v))]
     return child
 
 
@@ -77,6 +79,7 @@ class Fr3Client(CampaignClient):
         self.plant: list = []  # this run's simulator process and controller supervisor
         self._case = (False, 0.0)  # (integral, extra_time) the next controller starts with
         self.ready_timeout = ready_timeout
+        self.controllers = 0  # started so far
         super().__init__(ready_timeout)
         self.commands = 0
         self.node.create_subscription(
@@ -105,7 +108,10 @@ class Fr3Client(CampaignClient):
         values = [f"{v:.20f}" for v in np.asarray(payload, float)]
         sim, host = start_franky_sim(self.log_dir, ["--payload", *values])
         self.plant = [sim, None]  # stopped by close() whatever fails from here on
-        controller = bringup.Supervisor([_controller(host, *self._case, self.payload)], child_env())
+        child = _controller(host, *self._case, self.payload)
+        self.controllers += 1  # its log beside the bags: its loop's timing, its errors
+        child.log = self.log_dir / f"controller_{self.controllers:03d}_sample_{sample:03d}.log"
+        controller = bringup.Supervisor([child], child_env())
         self.plant[1] = controller
         controller.start()
         self.commands, deadline = 0, time.monotonic() + self.ready_timeout
