@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "src/sens_bringup/config/sensplan.yaml"
 LAUNCH = REPO / "src/sens_bringup/launch/sensplan.launch.py"
 BRINGUP = Path(sys.prefix) / "lib/sens_bringup/sens-bringup"  # where `ros2 run` finds it
-READY_S = 90.0  # imports, CasADi builds and discovery, on a busy machine
+READY_S = 240.0  # imports, CasADi builds and discovery (beside two CPU hogs: 90 s were too few)
 _DOMAINS = claim_domains(2)
 
 
@@ -84,7 +84,7 @@ def log_dir(tmp_path):
         print(f"---- {log.name}\n{log.read_text()[-6000:]}")
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(360)
 @pytest.mark.parametrize(
     "design, processes",
     [
@@ -128,7 +128,7 @@ def test_lockstep_bringup_serves_and_stops_on_sigint(log_dir, design, processes)
     assert all(not alive(pid) for pid in pids.values())
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(360)
 def test_a_dead_child_stops_the_rest(log_dir):
     run = Bringup(_DOMAINS[1], log_dir / "bringup.log")
     try:
@@ -142,7 +142,7 @@ def test_a_dead_child_stops_the_rest(log_dir):
     assert all(not alive(pid) for pid in pids.values())
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(360)
 @pytest.mark.parametrize("killed", ["sens-bringup", "planner_node"])
 def test_killing_bringup_or_a_node_mid_compile_leaves_no_process_and_no_file(tmp_path, killed):
     """On an empty compile cache: bringup's own compile (sens-compile before any node) or,
