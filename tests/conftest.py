@@ -56,7 +56,7 @@ TIERS = {
 # workers (`make test` keeps this order: --no-loadscope-reorder), so the run does not end
 # waiting on one of them; the 1 kHz tier first of all, as it waits on wall time.
 LONGEST_FIRST = [
-    "fr3", "test_campaign.py", "test_bringup.py", "test_executors.py", "test_planner_node.py",
+    "fr3", "test_campaign.py", "test_bringup.py", "test_pools.py", "test_planner_node.py",
     "test_fuzz.py", "test_nodes.py", "test_ros_campaign.py", "test_objective.py",
 ]  # fmt: skip
 
