@@ -62,7 +62,7 @@ def test_opt_cost_gradient_equals_central_differences(objective, preset, rng):
 def test_opt_constraint_gradients_equal_central_differences(max_tilt, rng, monkeypatch):
     """The tube constraint (full sensitivity reverse) and the nominal one (speeds, tilt:
     the direction rollout's reverse), each computed even far from active."""
-    monkeypatch.setattr("sens_planner.planner.ACTIVE_MARGIN", np.inf)
+    monkeypatch.setattr("sens_planner.local_opt.ACTIVE_MARGIN", np.inf)
     planner = Planner(PlannerConfig(**SEARCH))
     init = planner.init(_spec(planner, max_tilt=max_tilt), READY_JOINTS)
     problem = OptProblem(planner, init)

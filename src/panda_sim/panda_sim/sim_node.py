@@ -31,6 +31,7 @@ from std_srvs.srv import Trigger
 
 from sens_core.environment import configure
 from sens_core.payload import NOMINAL
+from sens_core.plant import DEFAULT_CAMPAIGN_SIZE, LoopStats, parse_command, select_payload
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_msgs.srv import SetPayload
 from sens_ros.messages import effort_command_stamp, joint_state
@@ -38,16 +39,7 @@ from sens_ros.qos import HISTORY_QOS, LATEST_QOS, REALTIME_HISTORY_QOS
 from sens_ros.spinning import PRIORITY_HELP, PRIORITY_PARAMETER, answer, spin_node
 
 from .mujoco_model import PandaSim
-from .stepping import (
-    DEFAULT_CAMPAIGN_SIZE,
-    Lockstep,
-    LockstepPlant,
-    LoopStats,
-    Realtime,
-    SimRun,
-    parse_command,
-    select_payload,
-)
+from .stepping import Lockstep, LockstepPlant, Realtime, SimRun
 
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_PERIOD_S = 1.0
