@@ -181,15 +181,23 @@ def test_sens_identify_friction_prints_and_writes_each_joints_friction(rng, tmp_
     assert "friction per joint" in capsys.readouterr().out
 
 
-def test_a_friction_fit_needs_every_joint_to_move():
-    """A joint that never leaves the stick band has no friction to say: refused, named."""
+def test_a_joint_that_never_moves_has_no_friction_to_say():
+    """A joint that never leaves the stick band: its friction is not identified (NaN, named in
+    a warning), the others' and the payload still are; no joint moving at all: refused."""
     robot = Robot()
     rng = np.random.default_rng(3)
-    run = _mujoco_run_with_friction(robot, NOMINAL, rng, 1500)
+    run = _mujoco_run_with_friction(robot, NOMINAL, rng, 3000)
     still = RunData(run.stamp_ns, run.q, run.v.copy(), run.u)
-    still.v[:, 6] = 0.0  # joint 7 at rest throughout
-    with pytest.raises(IdentificationError, match="joints 7"):
-        identify(robot, [still], SCALE, friction=True)
+    still.v[:, 6] = 0.0  # joint 7 at rest throughout (its torque rows: whatever it held)
+    estimate = identify(robot, [still], SCALE, friction=True)
+    assert any("friction not identified for joints 7 (0)" in w for w in estimate.warnings)
+    assert np.isnan(estimate.friction["coulomb"][6]) and np.isnan(estimate.residual_rms[6])
+    assert np.all(np.abs(estimate.friction["coulomb"][:6] / COULOMB[:6] - 1) < 0.2)
+    assert estimate.as_dict()["friction"]["coulomb"][6] is None
+    assert abs(estimate.payload[0] / NOMINAL[0] - 1) < 0.02
+    resting = RunData(run.stamp_ns, run.q, np.zeros_like(run.v), run.u)
+    with pytest.raises(IdentificationError, match="no joint moved"):
+        identify(robot, [resting], SCALE, friction=True)
 
 
 def _moving_average(rng, n: int, window: int, columns: int, std: float) -> np.ndarray:

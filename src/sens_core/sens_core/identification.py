@@ -20,7 +20,8 @@ With `friction`, each joint j's row also has its own Coulomb, viscous and rotor-
     ... + F_c,j tanh(q̇_j / COULOMB_EPS) + F_v,j q̇_j + I_a,j q̈_j
 
 A joint slower than STICK_SPEED may stick, its static friction anywhere in ±F_c: those rows
-are left out of a friction fit.
+are left out of a friction fit. A joint that moves faster too little has no friction to say:
+its terms and rows are left out, and a warning names it (NaN in the estimate).
 
 The estimate is weighted least squares (each joint's rows by the spread of its residual).
 When that π is not a physical body, the fit is redone over the log-Cholesky parameters of
@@ -167,8 +168,10 @@ class Estimate:
 
     def as_dict(self) -> dict:
         extra = {}
-        if self.friction is not None:
-            extra["friction"] = {k: v.tolist() for k, v in self.friction.items()}
+        if self.friction is not None:  # a joint not identified: null
+            extra["friction"] = {
+                k: [None if np.isnan(x) else float(x) for x in v] for k, v in self.friction.items()
+            }
         return {
             "payload": self.payload.tolist(),
             "std": self.std.tolist(),
@@ -196,6 +199,13 @@ def correlation_factor(r: np.ndarray) -> float:
     pairs = rho[0 : 2 * m : 2] + rho[1 : 2 * m : 2]  # Γ_k = ρ_2k + ρ_2k+1 > 0, then noise
     stop = np.flatnonzero(pairs <= 0)
     return float(max(1.0, -1 + 2 * pairs[: stop[0] if len(stop) else m].sum()))
+
+
+def _per_joint_rms(residual: np.ndarray, joint: np.ndarray, nq: int) -> np.ndarray:
+    """(nq,) rms of the residual rows of each joint (NaN: a joint without rows)."""
+    counts = np.bincount(joint, minlength=nq)
+    sums = np.bincount(joint, residual**2, nq)
+    return np.sqrt(np.divide(sums, counts, out=np.full(nq, np.nan), where=counts > 0))
 
 
 def _covariance(X: np.ndarray, residual: np.ndarray, joint: np.ndarray) -> np.ndarray:
@@ -261,25 +271,31 @@ def identify(
     if clipped > CLIPPED_SHARE:
         warnings.append(f"{100 * clipped:.0f} % of the commands are at a torque limit")
     joint = np.tile(np.arange(nq), states)  # each row's joint
+    identified = np.ones(nq, dtype=bool)  # joints whose friction the fit has
     if friction:
         a = np.vstack([accelerations(run, p[2]) for run, p in zip(runs, parts, strict=True)])
         moving = np.abs(v).ravel() >= STICK_SPEED
         counts = np.bincount(joint[moving], minlength=nq)
-        slow = [f"{j + 1} ({n})" for j, n in enumerate(counts) if n < MIN_ROWS_PER_PARAM * 3]
-        if slow:
-            raise IdentificationError(
-                f"joints {', '.join(slow)} moved faster than {STICK_SPEED} rad/s in too few "
-                f"states to identify their friction (at least {MIN_ROWS_PER_PARAM * 3} each)"
-            )
-        Y = np.hstack([Y, friction_rows(v, a)])[moving]
-        y, joint = y[moving], joint[moving]
+        identified = counts >= MIN_ROWS_PER_PARAM * len(FRICTION_TERMS)
+        slow = ", ".join(f"{j + 1} ({counts[j]})" for j in np.flatnonzero(~identified))
+        too_few = (
+            f"faster than {STICK_SPEED} rad/s in fewer than "
+            f"{MIN_ROWS_PER_PARAM * len(FRICTION_TERMS)} states"
+        )
+        if not identified.any():
+            raise IdentificationError(f"no joint moved {too_few}: no friction to identify")
+        if slow:  # their friction is not known, and their rows (at rest: stuck) are left out
+            warnings.append(f"friction not identified for joints {slow}: moved {too_few}")
+        columns = np.tile(identified, len(FRICTION_TERMS))
+        keep = moving & identified[joint]
+        Y = np.hstack([Y, friction_rows(v, a)[:, columns]])[keep]
+        y, joint = y[keep], joint[keep]
 
     # Weighted least squares: each joint's rows by the spread of its ordinary residual.
     theta_ols = np.linalg.lstsq(Y, y, rcond=None)[0]
-    r_ols = y - Y @ theta_ols
-    sigma = np.sqrt(np.bincount(joint, r_ols**2, nq) / np.bincount(joint, minlength=nq))
+    sigma = _per_joint_rms(y - Y @ theta_ols, joint, nq)
     sigma = np.maximum(sigma, 1e-12 + 1e-9 * np.sqrt(np.mean(y**2)))  # exact data: equal
-    w = (sigma.mean() / sigma)[joint]  # relative: the scale is the covariance's
+    w = (np.nanmean(sigma) / sigma)[joint]  # relative: the scale is the covariance's
     X, z = Y * w[:, None], y * w
     theta = np.linalg.lstsq(X, z, rcond=None)[0]
     pi = theta[:N_PARAMS]
@@ -294,13 +310,15 @@ def identify(
     J = _payload_jacobian(pi)
     cov = J @ cov_theta[:N_PARAMS, :N_PARAMS] @ J.T
     info_p = np.linalg.pinv(cov)
-    r = y - Y @ theta
-    rms = np.sqrt(np.bincount(joint, r**2, nq) / np.bincount(joint, minlength=nq))
+    rms = _per_joint_rms(y - Y @ theta, joint, nq)
     joint_friction = None
-    if friction:
-        values = theta[N_PARAMS:].reshape(len(FRICTION_TERMS), nq)
-        stds = np.sqrt(np.clip(np.diag(cov_theta)[N_PARAMS:], 0, None))
-        stds = stds.reshape(len(FRICTION_TERMS), nq)
+    if friction:  # NaN for the joints not identified
+        shape = (len(FRICTION_TERMS), nq)
+        values, stds = np.full(shape, np.nan), np.full(shape, np.nan)
+        values[:, identified] = theta[N_PARAMS:].reshape(len(FRICTION_TERMS), -1)
+        stds[:, identified] = np.sqrt(np.clip(np.diag(cov_theta)[N_PARAMS:], 0, None)).reshape(
+            len(FRICTION_TERMS), -1
+        )
         joint_friction = {}
         for name, value, std in zip(FRICTION_TERMS, values, stds, strict=True):
             joint_friction.update({name: value, f"{name}_std": std})

@@ -97,7 +97,8 @@ def _report(estimate, robot: str, files) -> str:
         lines.append("friction per joint (value ± std):")
         for term in FRICTION_TERMS:
             values = zip(estimate.friction[term], estimate.friction[f"{term}_std"], strict=True)
-            lines.append(f"  {term:8s} " + "  ".join(f"{v:.3g}±{s:.1g}" for v, s in values))
+            cells = ("—" if np.isnan(v) else f"{v:.3g}±{s:.1g}" for v, s in values)
+            lines.append(f"  {term:8s} " + "  ".join(cells))
     for direction in estimate.poorly_excited:
         lines.append(f"poorly excited: {direction}")
     for warning in estimate.warnings:
@@ -112,11 +113,7 @@ def payload_file(estimate, robot: str, files) -> dict:
         "payload": {n: float(v) for n, v in zip(PARAM_NAMES, estimate.payload, strict=True)},
         "std": {n: float(v) for n, v in zip(PARAM_NAMES, estimate.std, strict=True)},
         "covariance": estimate.covariance.tolist(),
-        **(
-            {"friction": {k: v.tolist() for k, v in estimate.friction.items()}}
-            if estimate.friction is not None
-            else {}
-        ),
+        **({"friction": estimate.as_dict()["friction"]} if estimate.friction is not None else {}),
         "identified_from": [str(f) for f in files],
     }
 
