@@ -165,7 +165,7 @@ def _planner(
 
 
 def _plan_line(case: Case, init_error: float, error: float, seconds: float) -> str:
-    what = f"OPT ({case.objective})" if case.method == "opt" else "INIT"
+    what = f"OPT ({case.objective or EXPECTED})" if case.method == "opt" else "INIT"
     return (
         f"  {case.name}: {what}, predicted mean error {1e3 * error:.3f} mm "
         f"(INIT {1e3 * init_error:.3f}), {seconds:.1f} s"
