@@ -4,6 +4,8 @@ and a send that blocks (as Fast DDS's can, outbox.py) never blocks the loop."""
 from __future__ import annotations
 
 import ctypes
+import subprocess
+import sys
 import threading
 import time
 
@@ -105,3 +107,34 @@ def test_close_gives_up_on_a_send_that_never_returns_and_sends_nothing_after():
     assert box.close(timeout=10)
     assert calls == [1]
     assert box.counts() == {"sent": 1, "dropped": 0, "failed": 0, "unsent": 4, "queued": 0}
+
+
+LEAVER = """
+import ctypes, threading
+from sens_ros.outbox import Outbox
+
+PUBLISH = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
+entered, forever = threading.Event(), threading.Event()
+publish = PUBLISH(lambda *_: entered.set() or forever.wait() and 0)
+box = Outbox(publish_address=ctypes.cast(publish, ctypes.c_void_p).value)
+box._sender.push(1, b"x")
+entered.wait(10)
+
+class Logger:
+    def warning(self, text): print("warning:", text, flush=True)
+    def error(self, text): print("error:", text, flush=True)
+
+box.close_before_destroying(Logger())
+print("destroyed the node", flush=True)
+"""
+
+
+def test_a_send_that_never_returns_makes_the_node_leave_before_destroying_anything():
+    """close_before_destroying with a send stuck for good: the process says why and exits 1
+    at once, never reaching the node's destruction (which would crash in that send)."""
+    done = subprocess.run(
+        [sys.executable, "-c", LEAVER], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "a DDS send never returned" in done.stdout
+    assert "destroyed the node" not in done.stdout
