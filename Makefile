@@ -67,7 +67,7 @@ XDIST := -n 2 --dist loadfile
 
 # The whole suite at once on three workers (tests/conftest.py groups and orders them): the
 # 1 kHz tier (franky-sim, a robot in the controller) on one worker, one test at a time; as it
-# mostly waits on wall time, two more keep both cores busy (about 7 min against 8 min 4 s for
+# mostly waits on wall time, two more keep both cores busy (5-7 min against 8 min 4 s for
 # the tier alone, then the rest on two workers: measured 2026-12-22, idle, warm cache).
 test: lint compile
 	$(BIN)/python -m pytest -n 3 --dist loadgroup --no-loadscope-reorder
