@@ -113,7 +113,6 @@ def rows(robot: Robot, run: RunData, placement: pin.SE3 | None = None):
     (each with its acceleration: `accelerations`)."""
     stamps = np.asarray(run.stamp_ns, dtype=np.int64)
     step = np.diff(stamps)
-    dt = CONTROL_PERIOD_NS * 1e-9
     use = np.flatnonzero((step == CONTROL_PERIOD_NS) & np.all(np.isfinite(run.u[:-1]), axis=1))
     model = robot.model.copy()
     data = model.createData()
@@ -121,9 +120,8 @@ def rows(robot: Robot, run: RunData, placement: pin.SE3 | None = None):
     nq = robot.nq
     Y = np.empty((len(use) * nq, N_PARAMS))
     y = np.empty(len(use) * nq)
-    for row, k in enumerate(use):
+    for row, (k, a) in enumerate(zip(use, accelerations(run, use), strict=True)):
         q, v = run.q[k], run.v[k]
-        a = (run.v[k + 1] - v) / dt
         tau_arm = pin.rnea(model, data, q, v, a)
         Yp = pin.frameBodyRegressor(model, data, frame)
         J = pin.computeFrameJacobian(model, data, q, frame, pin.LOCAL)

@@ -417,7 +417,8 @@ def run_campaign(args, log=print) -> dict:
 
             client = Fr3Client(Path(args.out), log, payload=payload if args.payload_file else None)
             resources.callback(client.close)
-        run = (plans, samples, bags, args.seed)
+        markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
+        run = (plans, markers, samples, bags, args.seed)
         if args.ros or args.franky_sim:
             plant = "on franky-sim (real time)" if args.franky_sim else "(lockstep)"
             log(f"running {len(jobs)} runs through the nodes {plant} ...")
@@ -525,10 +526,9 @@ def aggregate_report(aggregate: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _runs_on(pool, jobs, plans, samples, bags, seed):
+def _runs_on(pool, jobs, plans, markers, samples, bags, seed):
     """The runs on local worker processes or a Ray cluster, as they finish: (job, its
     RunResult or RunFailed)."""
-    markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
     futures = {}
     for u, c, i in jobs:
         traj, bag = plans[u, c.name][0], bags[u, c.name, i]
@@ -539,10 +539,9 @@ def _runs_on(pool, jobs, plans, samples, bags, seed):
         yield futures[future], _outcome(future.result)
 
 
-def _runs_through(client, jobs, plans, samples, bags, seed):
+def _runs_through(client, jobs, plans, markers, samples, bags, seed):
     """The runs one after the other through a node stack's action: (job, its RunResult or
     RunFailed)."""
-    markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
     for u, c, i in jobs:
         client.configure(c.integral, c.extra_time)
         traj, bag = plans[u, c.name][0], bags[u, c.name, i]
