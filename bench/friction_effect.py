@@ -27,10 +27,6 @@ from sens_experiments.campaign import CASES, _planner, _worker_sim, plan_case, s
 
 RESULTS = Path(__file__).resolve().parent / "results" / "friction_effect.json"
 FRANKY_SIM = Path(__file__).resolve().parent / "results" / "fr3_campaign.json"
-# franky_sim/assets/fr3.xml, per joint
-COULOMB = np.array([1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248])  # frictionloss, N·m
-VISCOUS = np.full(7, 0.21)  # damping, N·m·s/rad
-ARMATURE = np.array([0.195, 0.195, 0.195, 0.195, 0.074, 0.074, 0.074])  # kg·m²
 PLANTS = {
     "no friction": (0, 0, 0),
     "franky-sim's friction": (1, 1, 1),
@@ -57,6 +53,7 @@ def main() -> int:
     samples = UncertainPayload().sample(args.runs, np.random.default_rng(0))
     sim = _worker_sim("fr3")
     dof = [sim.model.joint(name).dofadr[0] for name in robot.joint_names]
+    friction = robot.friction  # franky-sim's fr3.xml, per joint
     franky = {}
     if FRANKY_SIM.exists():
         for case in json.loads(FRANKY_SIM.read_text())["cases"]:
@@ -68,9 +65,9 @@ def main() -> int:
         print(line)
         rows = {}
         for plant, (c, v, a) in PLANTS.items():
-            sim.model.dof_frictionloss[dof] = c * COULOMB
-            sim.model.dof_damping[dof] = v * VISCOUS
-            sim.model.dof_armature[dof] = a * ARMATURE
+            sim.model.dof_frictionloss[dof] = c * friction.coulomb
+            sim.model.dof_damping[dof] = v * friction.viscous
+            sim.model.dof_armature[dof] = a * friction.armature
             rows[plant] = errors_mm(
                 [simulate_run(case, traj, i, p).position_error for i, p in enumerate(samples)]
             )

@@ -25,19 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-from sens_core.identification import FRICTION_TERMS, IdentificationError, identify
+from sens_core.friction import TERMS
+from sens_core.identification import IdentificationError, identify
 from sens_core.payload import NOMINAL, default_delta
 from sens_core.robot import Robot
 from sens_experiments.identify import load_run
 
 RESULTS = Path(__file__).resolve().parent / "results" / "identify_fr3.json"
 BIN = Path(sys.executable).parent
-# franky-sim's FR3 (franky_sim/assets/fr3.xml): frictionloss, damping, armature per joint.
-FRANKY_SIM = {
-    "coulomb": [1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248],
-    "viscous": [0.21] * 7,
-    "armature": [0.195, 0.195, 0.195, 0.195, 0.074, 0.074, 0.074],
-}
+# franky-sim's FR3 (its fr3.xml: frictionloss, damping, armature), the FR3's description entry.
+FRANKY_SIM = Robot("fr3").friction.to_record()
 
 
 def record(out: Path, runs: int) -> None:
@@ -65,7 +62,7 @@ def one(bag: Path, robot: Robot) -> dict:
             "states": est.states,
         }
         if friction:
-            row[name]["friction"] = {t: est.friction[t].tolist() for t in FRICTION_TERMS}
+            row[name]["friction"] = {t: est.friction[t].tolist() for t in TERMS}
     return row
 
 
@@ -99,7 +96,7 @@ def main() -> int:
             )  # fmt: skip
         print(f"{row['bag']:22s} {row['mass_kg']:6.3f}  {cells[0]:28s}  {cells[1]}")
     fits = [r["with_friction"]["friction"] for r in rows if "friction" in r["with_friction"]]
-    for term in FRICTION_TERMS:
+    for term in TERMS:
         if fits:
             found = np.median([f[term] for f in fits], axis=0)
             print(f"{term:9s} median found {np.round(found, 3).tolist()}")

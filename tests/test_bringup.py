@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -333,6 +334,11 @@ def test_launch_file_compiles_and_starts_what_bringup_starts(tmp_path):
     sim = bringup.StackConfig("panda", "sim", mode="realtime")
     assert bringup.node_parameters("sim", sim) == {"robot": "panda", "mode": "realtime"}
     assert bringup.node_parameters("planner", sim) == {"robot": "panda"}
+    friction = replace(sim, plant_friction=True)  # the sim's, wherever the sim runs
+    assert bringup.node_parameters("sim", friction)["plant_friction"] is True
+    hosted = bringup.StackConfig("panda", "sim", plant_friction=True)
+    assert bringup.node_parameters("controller", hosted)["plant_friction"] is True
+    assert "plant_friction" not in bringup.node_parameters("planner", hosted)
     assert bringup.bridge_backend("real", "panda") == "panda_py"
     assert bringup.bridge_backend("fake", "fr3") == "fake"
 

@@ -206,3 +206,20 @@ def test_recorded_bags_show_the_improvement_to_an_outside_reader(tmp_path):
         spread = reported["predicted_position_error_spread"]
         assert abs(mean[case] - reported["predicted_position_error_mean"]) <= 4 * spread
     assert mean["opt"] <= 0.8 * mean["init"]
+
+
+def test_plant_friction_runs_the_same_plans_on_joints_with_the_arms_friction(tmp_path):
+    """--plant-friction: the same INIT runs of the FR3 on MuJoCo with its joints' friction
+    (franky-sim's) stop several times farther from the target (dry friction holds the arm
+    short of it, as on franky-sim), and the summary says which plant ran."""
+    summaries = {}
+    for friction in (False, True):
+        argv = ["--robot", "fr3", "--cases", "init", "--runs", "2", "--workers", "1"]
+        argv += ["--no-record", "--out", str(tmp_path / str(friction))]
+        argv += ["--plant-friction"] * friction
+        summaries[friction] = run_campaign(build_parser().parse_args(argv), log=lambda *a: None)
+    assert summaries[True]["plant_friction"] and not summaries[False]["plant_friction"]
+    (without,), (with_,) = summaries[False]["cases"], summaries[True]["cases"]
+    assert with_["position_error_mean"] > 2.5 * without["position_error_mean"]
+    with pytest.raises(SystemExit):
+        campaign_main(["--robot", "fr3", "--franky-sim", "--plant-friction"])

@@ -111,3 +111,25 @@ def test_recorded_urdf_paths_resolve_also_from_the_layout_before_the_split(name)
     for wrong in (f"src/elsewhere/{robot.urdf_path.name}", old.replace(".urdf", ".sdf"), ""):
         with pytest.raises(ValueError, match="is not a URDF"):
             resolve_recorded_urdf(wrong)
+
+
+def test_fr3_joint_friction_is_franky_sims():
+    """The FR3 entry's friction is franky-sim's fr3.xml, joint by joint, as MuJoCo reads it
+    (its <default> classes applied)."""
+    import mujoco
+
+    spec = mujoco.MjSpec.from_file(str(franky_sim_urdf().parent / "fr3.xml"))
+    robot = Robot("fr3")
+    joints = [spec.joint(name) for name in robot.joint_names]
+    friction = robot.friction
+    np.testing.assert_array_equal(friction.coulomb, [j.frictionloss for j in joints])
+    np.testing.assert_array_equal(friction.viscous, [j.damping[0] for j in joints])
+    np.testing.assert_array_equal(friction.armature, [j.armature for j in joints])
+
+
+@pytest.mark.parametrize("name", robot_names())
+def test_every_entry_has_each_joints_friction_and_its_uncertainty(name):
+    robot = Robot(name)
+    for values in (*robot.friction.to_record().values(), robot.coulomb_delta):
+        assert np.shape(values) == (robot.nq,) and np.all(np.asarray(values) >= 0)
+    assert np.all(robot.coulomb_delta <= robot.friction.coulomb)  # never below zero friction

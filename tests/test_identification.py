@@ -18,6 +18,7 @@ import pytest
 import yaml
 
 from panda_sim.mujoco_model import PandaSim
+from sens_core.friction import JointFriction
 from sens_core.identification import (
     STICK_SPEED,
     IdentificationError,
@@ -92,23 +93,18 @@ def test_a_body_no_physical_payload_can_be_is_fitted_among_physical_ones(rng):
     assert abs(estimate.payload[0] - bad[0]) < 1e-3 * bad[0]  # the mass is still the data's
 
 
-# franky-sim's FR3 joint friction (its fr3.xml), halved for the Panda's lighter wrist.
-COULOMB = 0.5 * np.array([1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248])  # N·m
-VISCOUS = np.full(7, 0.21)  # N·m·s/rad
-ARMATURE = 0.5 * np.array([0.195, 0.195, 0.195, 0.195, 0.074, 0.074, 0.074])  # kg·m²
+# The FR3's joint friction (franky-sim's), halved for the Panda's lighter wrist; viscous kept.
+_FR3 = Robot("fr3").friction
+FRICTION = JointFriction(0.5 * _FR3.coulomb, _FR3.viscous, 0.5 * _FR3.armature)
+COULOMB, VISCOUS, ARMATURE = FRICTION.coulomb, FRICTION.viscous, FRICTION.armature
 
 
 def _mujoco_run_with_friction(robot: Robot, p, rng, n: int, friction: bool = True) -> RunData:
     """n states of MuJoCo's Panda carrying p, with MuJoCo's dry friction (frictionloss),
     damping and armature on every joint, tracking slow sines by computed torque on the
     nominal model (what a controller that knows neither the payload nor the friction sends)."""
-    sim = PandaSim(robot)
+    sim = PandaSim(robot, FRICTION if friction else None)
     sim.set_payload(p)
-    if friction:
-        dof = [sim.model.joint(name).dofadr[0] for name in robot.joint_names]
-        sim.model.dof_frictionloss[dof] = COULOMB
-        sim.model.dof_damping[dof] = VISCOUS
-        sim.model.dof_armature[dof] = ARMATURE
     model = robot.model_with_payload(NOMINAL)
     data = model.createData()
     w = 2 * np.pi * rng.uniform(0.3, 0.8, robot.nq)

@@ -149,3 +149,26 @@ def test_actuators_limits_and_options(robot, sim):
     assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
     np.testing.assert_array_equal(m.opt.gravity, GRAVITY)
     assert m.body(m.body(PAYLOAD_BODY).parentid[0]).name == robot.ee_frame
+
+
+def test_with_the_arms_friction_a_joint_sticks_below_its_coulomb_torque_and_slides_above(robot):
+    """MuJoCo's dry friction from the description entry: held by gravity compensation, a
+    joint pushed by 0.8 F_c (nearly) stays put, a dead band; by 1.5 F_c it slides; without
+    friction the same push moves it."""
+    friction = robot.friction
+    moved = {}
+    for name, sim in (("friction", PandaSim(robot, friction)), ("none", PandaSim(robot))):
+        np.testing.assert_array_equal(sim.model.dof_frictionloss[sim._dof], (
+            friction.coulomb if name == "friction" else np.zeros(robot.nq)
+        ))  # fmt: skip
+        for scale in (0.8, 1.5):
+            sim.reset(robot.ready_joints)
+            for _ in range(200):  # 0.2 s
+                tau = sim.bias_forces()  # gravity (and Coriolis) compensated
+                tau[3] += scale * friction.coulomb[3]
+                sim.step(tau)
+            moved[name, scale] = abs(sim.q[3] - robot.ready_joints[3])
+    # MuJoCo's friction is a soft constraint: below F_c the joint creeps, 4 % of the way it goes
+    # without friction (measured); above F_c it slides.
+    assert moved["friction", 0.8] < 0.1 * moved["none", 0.8]
+    assert moved["friction", 1.5] > 5 * moved["friction", 0.8]

@@ -2,11 +2,13 @@
 
 `build_spec` turns `robot.urdf_path` (the file the planner's Pinocchio model is built from)
 into an `MjSpec`: static-body fusion off, a welded `payload` body at the EE frame, one torque
-motor per arm joint, and the same dynamics as the planner's model (no armature, damping,
-friction or contacts). `PandaSim` holds the compiled `MjModel`, whose structure never changes,
-and one `MjData` for a run; `set_payload` only rewrites the payload body's inertial values.
+motor per arm joint, and the same dynamics as the planner's model: no contacts, and no
+armature, damping or friction unless the joints' friction is given (MuJoCo's exact dry
+friction `frictionloss`, `damping` and `armature`: the arm's description entry, or an
+identification). `PandaSim` holds the compiled `MjModel`, whose structure never changes, and
+one `MjData` for a run; `set_payload` only rewrites the payload body's inertial values.
 
-Semi-implicit Euler (`mjINT_EULER` with zero damping) is
+Semi-implicit Euler (`mjINT_EULER`; damping, when there is any, implicit in v+) is
 
     v+ = v + h * qacc(q, v, tau),    q+ = q + h * v+,    h = CONTROL_PERIOD_S.
 """
@@ -17,14 +19,16 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
+from sens_core.friction import JointFriction
 from sens_core.payload import COM, INERTIA, MASS, NOMINAL, check_physical, inertia_matrix
 from sens_core.robot import CONTROL_PERIOD_S, GRAVITY, Robot
 
 PAYLOAD_BODY = "payload"
 
 
-def build_spec(robot: Robot | None = None) -> mujoco.MjSpec:
-    """The MuJoCo spec of `robot` (default `Robot()`), nominal payload (`NOMINAL`) attached."""
+def build_spec(robot: Robot | None = None, friction: JointFriction | None = None) -> mujoco.MjSpec:
+    """The MuJoCo spec of `robot` (default `Robot()`), nominal payload (`NOMINAL`) attached,
+    with `friction` in its joints (none by default)."""
     robot = Robot() if robot is None else robot
     spec = mujoco.MjSpec.from_file(str(robot.urdf_path))
     # The URDF importer fuses static bodies by default: link8, hand, tcp and fingers would
@@ -37,15 +41,23 @@ def build_spec(robot: Robot | None = None) -> mujoco.MjSpec:
     spec.option.gravity = GRAVITY
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
 
-    # The planner's model (Pinocchio rnea/aba) has no joint armature, damping, friction or
-    # stiffness, so neither has the simulator. The importer reads <dynamics damping=0.003>
-    # from the URDF; drop it. URDF position limits stay MuJoCo joint limits (inactive
-    # strictly inside the range); the URDF velocity limits are not enforced.
+    # The paper's model (Pinocchio rnea/aba) has no joint armature, damping, friction or
+    # stiffness, so neither has the simulator unless `friction` is given. The importer reads
+    # <dynamics damping=0.003> from the URDF; drop it. URDF position limits stay MuJoCo joint
+    # limits (inactive strictly inside the range); the URDF velocity limits are not enforced.
+    friction = JointFriction.none(robot.nq) if friction is None else friction
+    if friction.nq != robot.nq:
+        raise ValueError(f"friction of {friction.nq} joints for an arm of {robot.nq}")
     for joint in spec.joints:
         joint.armature = 0.0
         joint.damping = np.zeros(3)
         joint.frictionloss = 0.0
         joint.stiffness = np.zeros(3)
+    for j, name in enumerate(robot.joint_names):
+        joint = spec.joint(name)
+        joint.frictionloss = friction.coulomb[j]
+        joint.damping = [friction.viscous[j], 0.0, 0.0]
+        joint.armature = friction.armature[j]
 
     for name, tau_max in zip(robot.joint_names, robot.tau_max, strict=True):
         motor = spec.add_actuator(name=name, target=name)
@@ -94,9 +106,10 @@ class PandaSim:
     MuJoCo's indices by name.
     """
 
-    def __init__(self, robot: Robot | None = None):
+    def __init__(self, robot: Robot | None = None, friction: JointFriction | None = None):
         self.robot = robot = Robot() if robot is None else robot
-        self.model: mujoco.MjModel = build_spec(robot).compile()
+        self.friction = friction  # None: the paper's frictionless joints
+        self.model: mujoco.MjModel = build_spec(robot, friction).compile()
         self.data: mujoco.MjData = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)
         joints = [self.model.joint(name) for name in robot.joint_names]

@@ -63,20 +63,25 @@ class SimNode(Node):
         self.n_samples = p("n_samples", DEFAULT_CAMPAIGN_SIZE, "campaign size the draws are of")
         joints = p("initial_joints", arm.ready_joints.tolist(), "start and reset joints, rad")
         publish_clock = p("publish_clock", True, "publish sim time on /clock")
+        friction = p(
+            "plant_friction", False, "the arm's joint friction (its description's) in the sim",
+            read_only=True,
+        )  # fmt: skip
         p(PRIORITY_PARAMETER, 0, PRIORITY_HELP)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
         if hosted and mode != "lockstep":
             raise ValueError(f"a hosted sim steps in lockstep (mode {mode!r}: its own node)")
 
-        self.sim = PandaSim(arm)
+        self.sim = PandaSim(arm, arm.friction if friction else None)
         applied = select_payload(payload, sample, seed, self.n_samples)
         self.sim.set_payload(applied)
         self.run = SimRun(self.sim, joints)
         self.plant = LockstepPlant(self.run)
         self.hosted, self.mode = hosted, mode
         self.get_logger().info(
-            f"{mode} sim{' (hosted)' if hosted else ''}, payload "
+            f"{mode} sim{' (hosted)' if hosted else ''}"
+            f"{', joint friction' if friction else ''}, payload "
             f"{np.array2string(applied, precision=5)}"
         )
         self.create_service(SetPayload, "~/set_payload", self.on_set_payload)

@@ -199,6 +199,7 @@ class StackConfig:
     params: Path | None = None  # the parameter file (`stack` needs one)
     payload_file: Path | None = None  # the planner's; read already: `payload`
     payload: object | None = None  # its UncertainPayload: the law's p_c, the robot's setLoad
+    plant_friction: bool = False  # the sim's joints with the arm's friction
 
     @classmethod
     def of(cls, args) -> StackConfig:
@@ -217,6 +218,8 @@ def node_parameters(role: str, config: StackConfig) -> dict:
     hosted = role == "controller" and hosts_plant(config.plant, config.split, config.mode)
     if hosted and config.plant == "sim":  # its panda_sim node in the controller's process
         values.update(hardware="sim", mode="lockstep")
+    if config.plant_friction and (role == "sim" or (hosted and config.plant == "sim")):
+        values["plant_friction"] = True
     elif hosted or role == "bridge":
         backend = bridge_backend(config.plant, config.robot)
         values["backend" if role == "bridge" else "hardware"] = backend
@@ -390,6 +393,11 @@ def parse_args(argv=None):
         f"(default {ROBOT_PRIORITY}, as ros2_control's; 0: normal scheduling)",
     )
     parser.add_argument(
+        "--plant-friction",
+        action="store_true",
+        help="the sim's joints with the arm's friction (its description's; --plant sim)",
+    )
+    parser.add_argument(
         "--no-compile", action="store_true", help="skip building the arm's code before the start"
     )
     parser.add_argument(
@@ -412,6 +420,8 @@ def parse_args(argv=None):
         args.mode = args.mode or "lockstep"
         if args.robot_ip or args.enable_torque_control:
             parser.error("--robot-ip and --enable-torque-control are for --plant real / fake")
+    elif args.plant_friction:
+        parser.error("--plant-friction is the sim's: a robot has the friction it has")
     else:
         if args.mode == "lockstep":
             parser.error(f"--plant {args.plant} runs in real time: --mode lockstep needs the sim")

@@ -17,7 +17,7 @@ nq rows.
 With `friction`, each joint j's row also has its own Coulomb, viscous and rotor-inertia
 (armature) terms, estimated jointly so friction does not bias the payload:
 
-    ... + F_c,j tanh(q̇_j / COULOMB_EPS) + F_v,j q̇_j + I_a,j q̈_j
+    ... + F_c,j tanh(q̇_j / ε) + F_v,j q̇_j + I_a,j q̈_j      (friction.py's model and ε)
 
 A joint slower than STICK_SPEED may stick, its static friction anywhere in ±F_c: those rows
 are left out of a friction fit. A joint that moves faster too little has no friction to say:
@@ -40,6 +40,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import least_squares
 
+from .friction import SMOOTHING, TERMS
 from .payload import (
     N_PARAMS,
     NOMINAL,
@@ -54,9 +55,7 @@ MIN_ROWS_PER_PARAM = 50  # fewer states than 50 per parameter: too short to say 
 CLIPPED_SHARE = 0.05  # more of the commands than this at a torque limit: the data is clipped
 POOR_RELATIVE_STD = 0.5  # a direction known worse than half its own scale is "poorly excited"
 BEYOND_LIMITS = 10  # torques or speeds above this many times the arm's limits: not a robot's
-COULOMB_EPS = 0.005  # rad/s: sign(q̇) as tanh(q̇/ε), within 0.3 % of ±1 above STICK_SPEED
 STICK_SPEED = 0.02  # rad/s: a joint slower than this may stick (static friction in ±F_c)
-FRICTION_TERMS = ("coulomb", "viscous", "armature")  # N·m, N·m·s/rad, kg·m²
 
 
 class IdentificationError(ValueError):
@@ -138,11 +137,11 @@ def accelerations(run: RunData, use: np.ndarray) -> np.ndarray:
 def friction_rows(v: np.ndarray, a: np.ndarray) -> np.ndarray:
     """The friction columns (k·nq, 3·nq) of states with velocities v and accelerations a
     (k, nq): joint j's row has tanh(q̇_j/ε), q̇_j and q̈_j in the columns of its
-    F_c,j, F_v,j, I_a,j (FRICTION_TERMS order, joint by joint within each)."""
+    F_c,j, F_v,j, I_a,j (TERMS order, joint by joint within each)."""
     k, nq = v.shape
-    out = np.zeros((k, nq, len(FRICTION_TERMS) * nq))
+    out = np.zeros((k, nq, len(TERMS) * nq))
     joints = np.arange(nq)
-    for t, values in enumerate((np.tanh(v / COULOMB_EPS), v, a)):
+    for t, values in enumerate((np.tanh(v / SMOOTHING), v, a)):
         out[:, joints, t * nq + joints] = values
     return out.reshape(k * nq, -1)
 
@@ -161,7 +160,7 @@ class Estimate:
     # the log-Cholesky parameters
     poorly_excited: list[str] = field(default_factory=list)  # directions, named
     warnings: list[str] = field(default_factory=list)
-    # With friction: {term: (nq,) values, term + "_std": (nq,)}, FRICTION_TERMS
+    # With friction: {term: (nq,) values, term + "_std": (nq,)}, TERMS
     friction: dict[str, np.ndarray] | None = None
 
     def as_dict(self) -> dict:
@@ -274,17 +273,17 @@ def identify(
         a = np.vstack([accelerations(run, p[2]) for run, p in zip(runs, parts, strict=True)])
         moving = np.abs(v).ravel() >= STICK_SPEED
         counts = np.bincount(joint[moving], minlength=nq)
-        identified = counts >= MIN_ROWS_PER_PARAM * len(FRICTION_TERMS)
+        identified = counts >= MIN_ROWS_PER_PARAM * len(TERMS)
         slow = ", ".join(f"{j + 1} ({counts[j]})" for j in np.flatnonzero(~identified))
         too_few = (
             f"faster than {STICK_SPEED} rad/s in fewer than "
-            f"{MIN_ROWS_PER_PARAM * len(FRICTION_TERMS)} states"
+            f"{MIN_ROWS_PER_PARAM * len(TERMS)} states"
         )
         if not identified.any():
             raise IdentificationError(f"no joint moved {too_few}: no friction to identify")
         if slow:  # their friction is not known, and their rows (at rest: stuck) are left out
             warnings.append(f"friction not identified for joints {slow}: moved {too_few}")
-        columns = np.tile(identified, len(FRICTION_TERMS))
+        columns = np.tile(identified, len(TERMS))
         keep = moving & identified[joint]
         Y = np.hstack([Y, friction_rows(v, a)[:, columns]])[keep]
         y, joint = y[keep], joint[keep]
@@ -311,14 +310,14 @@ def identify(
     rms = _per_joint_rms(y - Y @ theta, joint, nq)
     joint_friction = None
     if friction:  # NaN for the joints not identified
-        shape = (len(FRICTION_TERMS), nq)
+        shape = (len(TERMS), nq)
         values, stds = np.full(shape, np.nan), np.full(shape, np.nan)
-        values[:, identified] = theta[N_PARAMS:].reshape(len(FRICTION_TERMS), -1)
+        values[:, identified] = theta[N_PARAMS:].reshape(len(TERMS), -1)
         stds[:, identified] = np.sqrt(np.clip(np.diag(cov_theta)[N_PARAMS:], 0, None)).reshape(
-            len(FRICTION_TERMS), -1
+            len(TERMS), -1
         )
         joint_friction = {}
-        for name, value, std in zip(FRICTION_TERMS, values, stds, strict=True):
+        for name, value, std in zip(TERMS, values, stds, strict=True):
             joint_friction.update({name: value, f"{name}_std": std})
     return Estimate(
         payload=payload,

@@ -1,10 +1,10 @@
 """The robot descriptions: one entry per arm in `description/`, its URDF, limits and frames.
 
 Each arm is `description/<name>.toml` (URDF file, base / EE / flange frames, ready pose,
-reach, bridge backend) beside its URDF; `Robot(name)` loads it. Planner (Pinocchio / CasADi),
-controller, simulator (MuJoCo) and bridge all load a `Robot`; nothing else describes an arm,
-and a third arm is one more entry and its URDF. The module constants below are the default
-robot's (the Panda), for code and tests that know no other.
+reach, bridge backend, joint friction) beside its URDF; `Robot(name)` loads it. Planner
+(Pinocchio / CasADi), controller, simulator (MuJoCo) and bridge all load a `Robot`; nothing
+else describes an arm, and a third arm is one more entry and its URDF. The module constants
+below are the default robot's (the Panda), for code and tests that know no other.
 
 Pictures (bags' /robot_description, rendered videos) add the meshes of example-robot-data's
 Panda, the URDF ours derives from, link by link (`link_geometry`); other arms go without.
@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from .friction import TERMS, JointFriction
+
 DESCRIPTION_DIR = Path(__file__).resolve().parent / "description"
 DESCRIPTION_REPO_DIR = "src/sens_core/sens_core/description"  # in the source tree
 # Where recordings made before the package split name the URDFs (their metadata's `urdf`).
@@ -35,7 +37,7 @@ CONTROL_PERIOD_NS = 1_000_000
 CONTROL_PERIOD_S = CONTROL_PERIOD_NS / NS_PER_S
 _ENTRY_KEYS = {
     "urdf", "base_frame", "ee_frame", "flange_frame", "ready_joints", "reach_m",
-    "shoulder_m", "bridge_backend",
+    "shoulder_m", "bridge_backend", "friction",
 }  # fmt: skip
 
 # The installed description package whose meshes the pictures use; its URDF names them by
@@ -110,6 +112,23 @@ class Robot:
     def bridge_backend(self) -> str:
         """The franka_bridge_node backend that drives the real arm."""
         return _entry(self.name)["bridge_backend"]
+
+    @cached_property
+    def friction(self) -> JointFriction:
+        """The joints' nominal friction and armature (the entry's `[friction]`)."""
+        table = _entry(self.name)["friction"]
+        try:
+            return JointFriction.of({t: table[t] for t in TERMS if t in table}, self.nq)
+        except ValueError as err:
+            raise ValueError(f"{self.name}.toml: {err}") from None
+
+    @property
+    def coulomb_delta(self) -> np.ndarray:
+        """Half-width of each joint's Coulomb friction in the uncertain set, N·m."""
+        delta = np.array(_entry(self.name)["friction"]["coulomb_delta"], dtype=float)
+        if delta.shape != (self.nq,) or np.any(delta < 0):
+            raise ValueError(f"{self.name}.toml: coulomb_delta must be {self.nq} values >= 0")
+        return delta
 
     @cached_property
     def model(self) -> pin.Model:

@@ -205,8 +205,10 @@ def plan_case_ros(
 
 
 @cache
-def _worker_sim(robot: str = DEFAULT_ROBOT) -> PandaSim:
-    return PandaSim(Robot(robot))
+def _worker_sim(robot: str = DEFAULT_ROBOT, friction: bool = False) -> PandaSim:
+    """The worker's MuJoCo plant of `robot`, with its joints' friction when `friction`."""
+    arm = Robot(robot)
+    return PandaSim(arm, arm.friction if friction else None)
 
 
 @cache
@@ -237,14 +239,16 @@ def simulate_run(
     seed: int = 0,
     markers=None,
     nominal: np.ndarray | None = None,
+    plant_friction: bool = False,
 ) -> RunResult:
-    """One run: MuJoCo with `payload`, the controller core with the nominal model (`nominal`,
-    the paper's by default: the p_c the trajectory was planned for).
+    """One run: MuJoCo with `payload` (and the arm's joint friction with `plant_friction`),
+    the controller core with the nominal model (`nominal`, the paper's by default: the p_c
+    the trajectory was planned for).
 
     With `bag`, the whole 1 kHz run is recorded there as the live nodes publish it, with the
     robot and the plan's `markers` for viewers.
     """
-    sim = _worker_sim(traj.robot)
+    sim = _worker_sim(traj.robot, plant_friction)
     nominal = None if nominal is None else tuple(map(float, nominal))
     controller = _worker_controller(case.integral, case.extra_time, traj.robot, nominal)
     controller.reset()
@@ -393,7 +397,10 @@ def run_campaign(args, log=print) -> dict:
             from .ros_campaign import CampaignClient, node_stack  # rclpy only on this path
 
             if not args.attach:
-                resources.enter_context(node_stack(log, args.robot, args.payload_file, payload))
+                stack = node_stack(
+                    log, args.robot, args.payload_file, payload, plant_friction=args.plant_friction
+                )
+                resources.enter_context(stack)
             client = CampaignClient()
             resources.callback(client.close)
             client.configure(cases[0].integral, cases[0].extra_time)  # the sim stops now
@@ -419,13 +426,14 @@ def run_campaign(args, log=print) -> dict:
             resources.callback(client.close)
         markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
         run = (plans, markers, samples, bags, args.seed)
+        friction = " with joint friction" if args.plant_friction else ""
         if args.ros or args.franky_sim:
-            plant = "on franky-sim (real time)" if args.franky_sim else "(lockstep)"
+            plant = "on franky-sim (real time)" if args.franky_sim else f"(lockstep{friction})"
             log(f"running {len(jobs)} runs through the nodes {plant} ...")
             runs, cancel = _runs_through(client, jobs, *run), None
         else:
-            log(f"running {len(jobs)} simulations {where} ...")
-            runs, cancel = _runs_on(pool, jobs, *run), pool.cancel
+            log(f"running {len(jobs)} simulations{friction} {where} ...")
+            runs, cancel = _runs_on(pool, jobs, *run, args.plant_friction), pool.cancel
         results, failures, interrupted = _collect(runs, plans, len(jobs), cancel)
     if interrupted:
         log("\ninterrupted: keeping the runs done so far")
@@ -437,6 +445,8 @@ def run_campaign(args, log=print) -> dict:
                 k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(spec).items()
             },
             "path": path,
+            # the MuJoCo plant's joint friction (franky-sim always has its own)
+            "plant_friction": args.plant_friction or args.franky_sim,
             "runs_per_case": args.runs,
             "seed": args.seed,
             "interrupted": interrupted,
@@ -526,14 +536,15 @@ def aggregate_report(aggregate: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _runs_on(pool, jobs, plans, markers, samples, bags, seed):
+def _runs_on(pool, jobs, plans, markers, samples, bags, seed, plant_friction=False):
     """The runs on local worker processes or a Ray cluster, as they finish: (job, its
     RunResult or RunFailed)."""
     futures = {}
     for u, c, i in jobs:
         traj, bag = plans[u, c.name][0], bags[u, c.name, i]
         nominal = plans[u, c.name][1]["p_nominal"]  # the p_c it was planned for
-        job = (c, traj, i, samples[i], bag, seed, markers[u, c.name] if bag else None, nominal)
+        marks = markers[u, c.name] if bag else None
+        job = (c, traj, i, samples[i], bag, seed, marks, nominal, plant_friction)
         futures[pool.submit(simulate_run, *job)] = (u, c, i)
     for future in as_completed(futures):
         yield futures[future], _outcome(future.result)
@@ -662,6 +673,12 @@ def build_parser() -> argparse.ArgumentParser:
         "franky-sim (the FR3 over the libfranka protocol), one simulator per run with the "
         "run's payload in its hand, recording the live topics",
     )
+    p.add_argument(
+        "--plant-friction",
+        action="store_true",
+        help="MuJoCo's joints with the arm's friction (Coulomb, viscous, armature of its "
+        "description entry), in process or with --ros; franky-sim has its own",
+    )
     p.add_argument("--out", type=Path, default=Path("bags/campaign"))
     p.add_argument(
         "--no-record",
@@ -681,6 +698,8 @@ def main(argv=None) -> int:
         parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
     if args.attach and not args.ros:
         parser.error("--attach needs --ros")
+    if args.plant_friction and (args.franky_sim or args.attach):
+        parser.error("--plant-friction is for the MuJoCo plant this campaign starts")
     if args.ray and args.ros:
         parser.error("--ray is for the in-process runs; --ros runs through the one node stack")
     if args.franky_sim:

@@ -25,7 +25,8 @@ import numpy as np
 import yaml
 
 from sens_core.environment import configure
-from sens_core.identification import FRICTION_TERMS, IdentificationError, RunData, identify
+from sens_core.friction import TERMS
+from sens_core.identification import IdentificationError, RunData, identify
 from sens_core.payload import NOMINAL, PARAM_NAMES, default_delta
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_ros.recording import BagError, read_run
@@ -95,7 +96,7 @@ def _report(estimate, robot: str, files) -> str:
         lines.append("least squares gave a non-physical body: fitted among physical ones")
     if estimate.friction is not None:
         lines.append("friction per joint (value ± std):")
-        for term in FRICTION_TERMS:
+        for term in TERMS:
             values = zip(estimate.friction[term], estimate.friction[f"{term}_std"], strict=True)
             cells = ("—" if np.isnan(v) else f"{v:.3g}±{s:.1g}" for v, s in values)
             lines.append(f"  {term:8s} " + "  ".join(cells))

@@ -69,15 +69,18 @@ def node_stack(
     payload_file: Path | None = None,
     payload: UncertainPayload | None = None,
     ready_timeout: float = 60.0,
+    plant_friction: bool = False,
 ):
     """sim (lockstep) + controller + planner of `robot` as processes, as `sens-bringup`
-    starts them; with `payload_file` (read already: `payload`) as its --payload-file."""
+    starts them; with `payload_file` (read already: `payload`) as its --payload-file, and
+    `plant_friction` as its --plant-friction."""
     search = bringup.prefixes()
     config = bringup.StackConfig(
         robot,
         params=bringup.default_params(search),
         payload_file=None if payload_file is None else Path(payload_file).resolve(),
         payload=None if payload_file is None else payload,
+        plant_friction=plant_friction,
     )
     children = bringup.stack(config, search)
     for child in children:  # per-goal INFO lines would bury the progress
