@@ -237,3 +237,112 @@ def test_a_failing_pass_stops_both_threads_of_the_pipeline():
     for c in range(6):
         assert at((0, c)) < at((1, c)) < at((2, c))
         assert c == 0 or (at((0, c - 1)) < at((0, c)) and at((2, c - 1)) < at((2, c)))
+
+
+# ---- joint friction: the plant's dry and viscous friction and armature (sens_core.friction)
+def symbolic_runs(loop, x0, refs, R, p_c, gains, thetas):
+    """The uncompiled step's runs (CasADi's own mapaccum, no gcc): states and EE states of
+    the plant carrying each θ of `thetas`, and the nominal run's Π, Θ and ᵡΠ."""
+    N, args = len(refs), (refs.T, R)
+    runs = []
+    for theta in thetas:
+        xs, _, Xs = loop.step.mapaccum(N)(x0, *args, theta, p_c, gains, loop.dt)
+        runs.append((np.asarray(xs).T, np.asarray(Xs).T))
+    out = loop.sensitivity_step.mapaccum("sensitivity", N, 2)(
+        x0, np.zeros((loop.nx, loop.n_theta)), *args, p_c, gains, loop.dt
+    )
+    xs, Pis, _, Thetas, _, XPis = (np.asarray(o) for o in out)
+    n = loop.n_theta
+    Pi = Pis.reshape(loop.nx, N, n).transpose(1, 0, 2)
+    return runs, xs.T, Pi, Thetas.reshape(loop.nq, N, n).transpose(1, 0, 2), XPis
+
+
+@pytest.mark.parametrize("dt", [DT, 5e-3])
+def test_with_friction_the_sensitivity_to_payload_and_coulomb_equals_finite_differences(
+    dynamics, robot, uncertain_payload, dt
+):
+    """With the arm's friction in the plant and its Coulomb values in θ: Π of the nominal run
+    equals central differences of runs with each θ_j perturbed, at the controller's period
+    and at the planner's 5 ms (where only the linearly implicit friction is stable), and the
+    one-direction recursion is one column of it."""
+    loop = ClosedLoop(dynamics, dt, friction=robot.friction, uncertain_friction=True)
+    assert loop.n_theta == 10 + robot.nq
+    traj = make_trajectory(dynamics, duration=0.4, segments=2)
+    refs, R = traj.references(dt), traj.reference_orientation
+    gains = Gains.paper(True).vector()
+    p_c = uncertain_payload.nominal
+    theta_c = np.r_[p_c, robot.friction.coulomb]
+    scale = np.r_[np.maximum(uncertain_payload.delta, 0.1), robot.coulomb_delta]
+    # Smaller steps than the frictionless test's: near rest tanh(q̇/ε) bends the runs, and
+    # the central difference's error (∝ step², measured) is 100x larger at 1e-3.
+    steps = 1e-4 * scale
+    thetas = [theta_c + s * e for j, s in enumerate(steps) for e in (np.eye(len(steps))[j],)]
+    thetas += [theta_c - s * e for j, s in enumerate(steps) for e in (np.eye(len(steps))[j],)]
+    runs, x_nominal, Pi, Theta, _ = symbolic_runs(loop, x0_of(loop, READY_JOINTS), refs, R, p_c,
+                                                  gains, [theta_c, *thetas])  # fmt: skip
+    assert np.abs(runs[0][0] - x_nominal).max() <= 1e-12  # θ_c is the nominal plant
+    n = len(steps)
+    for j, s in enumerate(steps):
+        fd = (runs[1 + j][0] - runs[1 + n + j][0]) / (2 * s)
+        assert np.linalg.norm(Pi[..., j] - fd) <= 1e-5 * np.linalg.norm(fd), j
+    # The friction's columns matter: a Coulomb change moves the arm (not a zero column).
+    assert np.linalg.norm(Pi[..., 10:]) > 1e-3 * np.linalg.norm(Pi[..., :10])
+    b = scale * np.random.default_rng(3).choice([-1.0, 1.0], n)
+    x_k, pi_k = loop.direction_step.mapaccum("direction", len(refs), 2)(
+        x0_of(loop, READY_JOINTS), np.zeros(loop.nx), refs.T, R, p_c, gains, dt, b
+    )
+    expected = Pi[-1] @ b
+    got = np.asarray(pi_k)[:, -1]
+    assert np.linalg.norm(got - expected) <= 1e-10 * np.linalg.norm(expected)
+
+
+# Per run, |model - MuJoCo| / |MuJoCo's miss| (measured, 4 draws each): the FR3 (franky-sim's
+# friction, with armature and viscous terms) 6-10 %; the Panda (Gaz et al.'s smaller Coulomb,
+# no armature) 15-56 %: its light joints stick and slip where MuJoCo's soft friction
+# constraint (default solref, solimp) creeps 4 % of the free motion
+# (test_mujoco_model.py); with a stiff MuJoCo constraint the Panda's gap is 9-28 %.
+FRICTION_MODEL_GAP = {"fr3": 0.12, "panda": 0.6}
+
+
+@pytest.mark.parametrize("name", ["panda", "fr3"])
+def test_with_friction_the_closed_loop_stops_where_mujocos_dry_friction_does(name, rng):
+    """The model's smooth, linearly implicit friction against MuJoCo's dry friction (a
+    constraint), the same law on the same reference, perturbed payloads: MuJoCo's arm stops
+    short of the target, and the model's final error is within FRICTION_MODEL_GAP of that
+    miss, at least twice as close as the frictionless model's."""
+    from sens_core.dynamics import Dynamics
+    from sens_core.payload import UncertainPayload
+    from sens_core.robot import Robot
+
+    robot = Robot(name)
+    dynamics = Dynamics(robot)
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(robot.ready_joints))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + [0.1, 0.25, -0.15], 2.2, segments=4)
+    spline = spec.spline()
+    traj = Trajectory(spline, spline.min_cost(*spec.constraints(spline)), robot.ready_joints,
+                      R, spec)  # fmt: skip
+    refs = traj.references(DT)
+    gains = Gains.paper().vector()
+    payload = UncertainPayload()
+    thetas = payload.sample(3, rng)
+    finals = {}
+    for friction in (robot.friction, None):
+        loop = ClosedLoop(dynamics, DT, friction=friction)
+        runs, *_ = symbolic_runs(loop, x0_of(loop, robot.ready_joints), refs, R,
+                                 payload.nominal, gains, thetas)  # fmt: skip
+        # X is at the last step's start; the sim's state is after it
+        finals[friction is None] = [X[-1, :3] + DT * X[-1, 3:] - spec.target for _, X in runs]
+    sim = PandaSim(robot, robot.friction)
+    law = loop.law.function
+    for k, p in enumerate(thetas):
+        sim.set_payload(p)
+        sim.reset(robot.ready_joints)
+        z = np.zeros(6)
+        for ref in refs:
+            tau, z, _ = law(sim.q, sim.v, z, ref, R, payload.nominal, gains, DT)
+            sim.step(np.asarray(tau).ravel())
+        miss = np.asarray(dynamics.ee_pose(sim.q)[0]).ravel() - spec.target
+        gap, frictionless_gap = (np.linalg.norm(finals[f][k] - miss) for f in (False, True))
+        assert np.linalg.norm(miss) > 3e-4  # friction holds the arm off the target
+        assert gap <= FRICTION_MODEL_GAP[name] * np.linalg.norm(miss), (finals[False][k], miss)
+        assert frictionless_gap > 2 * gap

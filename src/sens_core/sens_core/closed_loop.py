@@ -14,6 +14,20 @@ and the EE-state sensitivity (8) is ᵡΠ_p = (∂X/∂x) Π for X = [r_e, v_e].
 plant's acceleration under u(x) is the controller's q̈_c(x) for every x, so F_x + F_u ∂u/∂x
 is the derivative of the step with q̈_c, and F_p = -h B⁻¹ ∂(B q̈ + C q̇ + g)/∂p.
 
+With joint friction (`friction`, sens_core/friction.py) the plant is
+
+    (B + I_a) q̈ + C q̇ + g + τ_f(q̇) = u,   τ_f = F_c ⊙ tanh(q̇/ε) + F_v ⊙ q̇,
+
+stepped linearly implicit in τ_f, τ_f(v⁺) ≈ τ_f(v) + h D (v⁺ - v) with D = ∂τ_f/∂q̇ (stable at
+the planner's 5 ms, where explicit Euler with ε = 5 mrad/s is not), so that at p = p_c
+
+    q̈ = q̈_c - M_h⁻¹ ((I_a + h D) q̈_c + τ_f(v)),   M_h = B + I_a + h D.
+
+The parameters θ are the payload's p, and with `uncertain_friction` also each joint's F_c.
+The plant's residual G(q, v, q̈, θ) = ID(q, v, q̈, p) + (I_a + h D) q̈ + τ_f(v) is linear in
+θ, so F_θ = -h M_h⁻¹ ∂G/∂θ as above (with friction None, G = ID and M_h = B: the paper's
+loop, the same expressions as before friction existed).
+
 `direction_step` is the same recursion for one column π = Π b (a direction b of parameter
 space), with directional derivatives: what a gradient of vᵀ ᵡΠ b needs (the planner's λmax).
 `simulate` runs the compiled sensitivity step in a C loop that writes into numpy arrays
@@ -34,6 +48,7 @@ import numpy as np
 from .compiled import CASADI_LOCK, Accumulator, Batch, Call, compiled
 from .control_law import N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
 from .dynamics import Dynamics
+from .friction import SMOOTHING, JointFriction
 from .payload import N_PARAMS
 from .robot import CONTROL_PERIOD_S
 
@@ -194,7 +209,15 @@ def compile_loops(loops: list[ClosedLoop], threads: int = 2) -> None:
 class ClosedLoop:
     """Step map, sensitivity step and whole-horizon rollouts of the controlled robot."""
 
-    def __init__(self, dynamics: Dynamics | None = None, dt: float = CONTROL_PERIOD_S):
+    def __init__(
+        self,
+        dynamics: Dynamics | None = None,
+        dt: float = CONTROL_PERIOD_S,
+        friction: JointFriction | None = None,
+        uncertain_friction: bool = False,
+    ):
+        """`friction`: the plant's joint friction (None: the paper's frictionless joints);
+        `uncertain_friction`: each joint's Coulomb friction joins the payload in θ."""
         if not dt > 0:
             raise ValueError(f"time step must be positive, got {dt}")
         self.dynamics = dynamics or Dynamics()
@@ -202,6 +225,13 @@ class ClosedLoop:
         self.dt = dt
         self.nq = self.dynamics.nq
         self.nx = 2 * self.nq + TASK_DIM
+        if friction is not None and friction.nq != self.nq:
+            raise ValueError(f"friction of {friction.nq} joints for an arm of {self.nq}")
+        if uncertain_friction and friction is None:
+            raise ValueError("uncertain friction needs the joints' nominal friction")
+        self.friction = friction
+        self.uncertain_friction = uncertain_friction
+        self.n_theta = N_PARAMS + (self.nq if uncertain_friction else 0)  # θ = [p, F_c]
         # What this loop builds (Functions, C loops, rollouts), shared with its `at_step` copies.
         self._built: dict[str, object] = {}
         self._rollouts: dict[tuple, cs.Function] = {}
@@ -233,6 +263,64 @@ class ClosedLoop:
         z_next = self.law.integral_step_sx(x[2 * n :], ref, s, h)
         return cs.vertcat(x[:n] + h * v_next, v_next, z_next)
 
+    def _friction_sx(self, v, coulomb, h):
+        """(τ_f(v), I_a + h D(v)) of the joints' friction with Coulomb values `coulomb`."""
+        f = self.friction
+        slope = cs.tanh(v / SMOOTHING)
+        D = coulomb * (1 - slope**2) / SMOOTHING + f.viscous
+        return coulomb * slope + f.viscous * v, f.armature + h * D
+
+    def _plant_qdd(self, q, v, u, p, h):
+        """The plant's q̈ under torque u, carrying θ = p (payload, and F_c when uncertain)."""
+        dyn = self.dynamics
+        if self.friction is None:
+            return dyn.forward_dynamics_sx(q, v, u, p)
+        coulomb = p[N_PARAMS:] if self.uncertain_friction else self.friction.coulomb
+        tau_f, extra = self._friction_sx(v, coulomb, h)
+        M_h = dyn.mass_matrix_sx(q, p[:N_PARAMS]) + cs.diag(extra)
+        return cs.solve(M_h, u - dyn.nonlinear_sx(q, v, p[:N_PARAMS]) - tau_f)
+
+    def _nominal_qdd(self, q, v, qdd_c, p_c, h):
+        """(q̈, R): the plant's q̈ at θ = θ_c under the law's torque, whose q̈_c is the
+        nominal rigid body's, and the Cholesky factor R of M_h (B without friction)."""
+        B = self.dynamics.mass_matrix_sx(q, p_c)
+        if self.friction is None:
+            return qdd_c, cs.chol(B)
+        tau_f, extra = self._friction_sx(v, self.friction.coulomb, h)
+        R = cs.chol(B + cs.diag(extra))
+        return qdd_c - chol_solve(R, extra * qdd_c + tau_f), R
+
+    def _residual_sx(self, q, v, qdd, theta, h):
+        """G(q, v, q̈, θ): the torque the plant carrying θ needs for q̈ (linear in θ)."""
+        G = self.dynamics.rnea_sx(q, v, qdd, theta[:N_PARAMS])
+        if self.friction is None:
+            return G
+        coulomb = theta[N_PARAMS:] if self.uncertain_friction else self.friction.coulomb
+        tau_f, extra = self._friction_sx(v, coulomb, h)
+        return G + extra * qdd + tau_f
+
+    def _theta_c(self, p_c):
+        """θ_c: the nominal payload, and the nominal Coulomb friction when it is uncertain."""
+        if self.uncertain_friction:
+            return cs.vertcat(p_c, cs.DM(self.friction.coulomb))
+        return p_c
+
+    def _qdd_theta(self, q, v, qdd, R, p_c, h):
+        """q̈_θ = -M_h⁻¹ ∂G/∂θ at θ_c (n, n_theta)."""
+        theta = cs.SX.sym("theta", self.n_theta)
+        dG = cs.substitute(
+            cs.jacobian(self._residual_sx(q, v, qdd, theta, h), theta), theta, self._theta_c(p_c)
+        )
+        return -chol_solve(R, dG)
+
+    def _qdd_direction(self, q, v, qdd, R, p_c, h, b):
+        """q̈_θ b, by a directional derivative."""
+        theta = cs.SX.sym("theta", self.n_theta)
+        dG = cs.substitute(
+            cs.jtimes(self._residual_sx(q, v, qdd, theta, h), theta, b), theta, self._theta_c(p_c)
+        )
+        return -chol_solve(R, dG)
+
     def ee_state_sx(self, x):
         """X = [r_e, v_e]: EE position and linear velocity, base frame."""
         q, v = x[: self.nq], x[self.nq : 2 * self.nq]
@@ -241,13 +329,14 @@ class ClosedLoop:
 
     @_built_once
     def step(self) -> cs.Function:
-        """closed_loop_step(x, ref, R_ref, p, p_c, gains, dt) -> (x_next, u, X): true payload p."""
+        """closed_loop_step(x, ref, R_ref, p, p_c, gains, dt) -> (x_next, u, X): the plant
+        carrying θ = p (the true payload, and F_c when friction is uncertain)."""
         x, ref, R_ref, p_c, gains, dt = self._symbols()
-        p = cs.SX.sym("p", N_PARAMS)
+        p = cs.SX.sym("p", self.n_theta)
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
         u, s, _ = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, dt)
-        qdd = self.dynamics.forward_dynamics_sx(q, v, u, p)
+        qdd = self._plant_qdd(q, v, u, p, dt)
         x_next = self._advance(x, qdd, s, ref, dt)
         return cs.Function(
             "closed_loop_step",
@@ -264,22 +353,21 @@ class ClosedLoop:
         sensitivity_step(x, Pi, ref, R_ref, p_c, gains, dt) -> (x_next, Pi_next, u, Theta, X, XPi)
         """
         x, ref, R_ref, p_c, gains, h = self._symbols()
-        Pi = cs.SX.sym("Pi", self.nx, N_PARAMS)
-        dyn, n = self.dynamics, self.nq
+        Pi = cs.SX.sym("Pi", self.nx, self.n_theta)
+        n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         x_next = self._advance(x, qdd, s, ref, h)
-        # (∂/∂x) Π for y = (u, q̈_c), as ∂y/∂q Π_q + ∂y/∂q̇ Π_v + ∂y/∂z Π_z: 7 + 7 cheap + 6
+        # (∂/∂x) Π for y = (u, q̈), as ∂y/∂q Π_q + ∂y/∂q̇ Π_v + ∂y/∂z Π_z: 7 + 7 cheap + 6
         # trivial directions cost about half of 10 directional derivatives over all of x.
         y = cs.vertcat(u, qdd)
         Pi_q0, Pi_v0, Pi_z0 = Pi[:n, :], Pi[n : 2 * n, :], Pi[2 * n :, :]
         d = cs.jacobian(y, q) @ Pi_q0 + cs.jacobian(y, v) @ Pi_v0 + cs.jacobian(y, z) @ Pi_z0
         Theta, dqdd = d[:n, :], d[n:, :]
-        # F_p: q̈_p = -B⁻¹ ∂ID/∂p at (q, v, q̈_c), p = p_c (ID is linear in the payload's
-        # dynamic parameters, so this is cheap).
-        p = cs.SX.sym("p", N_PARAMS)
-        dID_dp = cs.substitute(cs.jacobian(dyn.rnea_sx(q, v, qdd, p), p), p, p_c)
-        qdd_p = -chol_solve(cs.chol(dyn.mass_matrix_sx(q, p_c)), dID_dp)
+        # F_θ: q̈_θ = -M_h⁻¹ ∂G/∂θ at (q, v, q̈), θ = θ_c (G is linear in the payload's
+        # dynamic parameters and in F_c, so this is cheap).
+        qdd_p = self._qdd_theta(q, v, qdd, R, p_c, h)
         Pi_v = Pi_v0 + h * (dqdd + qdd_p)
         Pi_q = Pi_q0 + h * Pi_v
         Pi_z = Pi_z0 - h * (cs.jacobian(s, q) @ Pi_q0)
@@ -305,16 +393,15 @@ class ClosedLoop:
         """
         x, ref, R_ref, p_c, gains, h = self._symbols()
         pi = cs.SX.sym("pi", self.nx)
-        b = cs.SX.sym("b", N_PARAMS)
-        dyn, n = self.dynamics, self.nq
+        b = cs.SX.sym("b", self.n_theta)
+        n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         x_next = self._advance(x, qdd, s, ref, h)
         pi_q0, pi_v0, pi_z0 = pi[:n], pi[n : 2 * n], pi[2 * n :]
         dqdd = cs.jtimes(qdd, x, pi)
-        p = cs.SX.sym("p", N_PARAMS)
-        dID_b = cs.substitute(cs.jtimes(dyn.rnea_sx(q, v, qdd, p), p, b), p, p_c)
-        qdd_b = -chol_solve(cs.chol(dyn.mass_matrix_sx(q, p_c)), dID_b)
+        qdd_b = self._qdd_direction(q, v, qdd, R, p_c, h, b)
         pi_v = pi_v0 + h * (dqdd + qdd_b)
         pi_q = pi_q0 + h * pi_v
         pi_z = pi_z0 - h * cs.jtimes(s, q, pi_q0)
@@ -333,7 +420,9 @@ class ClosedLoop:
         (p = p_c), the same expression as sensitivity_step's x_next."""
         x, ref, R_ref, p_c, gains, h = self._symbols()
         n = self.nq
-        u, s, qdd = self.law.torque_sx(x[:n], x[n : 2 * n], x[2 * n :], ref, R_ref, p_c, gains, h)
+        q, v = x[:n], x[n : 2 * n]
+        u, s, qdd_c = self.law.torque_sx(q, v, x[2 * n :], ref, R_ref, p_c, gains, h)
+        qdd, _ = self._nominal_qdd(q, v, qdd_c, p_c, h)
         return cs.Function(
             "nominal_step",
             [x, ref, R_ref, p_c, gains, h],
@@ -347,16 +436,15 @@ class ClosedLoop:
         """What sensitivity_step multiplies Π with, at one state (no Π: steps independent).
 
         step_jacobians(x, ref, R_ref, p_c, gains, dt) -> (u, X, Yq, Yv, Yz, qdd_p, S_q, X_q,
-        X_v): y = (u, q̈_c) and its Jacobians Y· w.r.t. q, v, z, F_p's q̈_p, ∂s/∂q, ∂X/∂q, ∂X/∂v.
+        X_v): y = (u, q̈) and its Jacobians Y· w.r.t. q, v, z, F_θ's q̈_θ, ∂s/∂q, ∂X/∂q, ∂X/∂v.
         """
         x, ref, R_ref, p_c, gains, h = self._symbols()
-        dyn, n = self.dynamics, self.nq
+        n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         y = cs.vertcat(u, qdd)
-        p = cs.SX.sym("p", N_PARAMS)
-        dID_dp = cs.substitute(cs.jacobian(dyn.rnea_sx(q, v, qdd, p), p), p, p_c)
-        qdd_p = -chol_solve(cs.chol(dyn.mass_matrix_sx(q, p_c)), dID_dp)
+        qdd_p = self._qdd_theta(q, v, qdd, R, p_c, h)
         X = self.ee_state_sx(x)
         outputs = [u, X, cs.jacobian(y, q), cs.jacobian(y, v), cs.jacobian(y, z), qdd_p]
         outputs += [cs.jacobian(s, q), cs.jacobian(X, q), cs.jacobian(X, v)]
@@ -373,13 +461,13 @@ class ClosedLoop:
         """sensitivity_recursion(Pi, Yq, Yv, Yz, qdd_p, S_q, X_q, X_v, dt) -> (Pi_next, Theta,
         XPi): sensitivity_step's update of Π from step_jacobians' outputs (same expressions)."""
         n, nz = self.nq, self.nx - 2 * self.nq
-        Pi = cs.SX.sym("Pi", self.nx, N_PARAMS)
+        Pi = cs.SX.sym("Pi", self.nx, self.n_theta)
         Yq, Yv, Yz = (
             cs.SX.sym("Yq", 2 * n, n),
             cs.SX.sym("Yv", 2 * n, n),
             cs.SX.sym("Yz", 2 * n, nz),
         )
-        qdd_p, S_q = cs.SX.sym("qdd_p", n, N_PARAMS), cs.SX.sym("S_q", nz, n)
+        qdd_p, S_q = cs.SX.sym("qdd_p", n, self.n_theta), cs.SX.sym("S_q", nz, n)
         X_q, X_v = cs.SX.sym("X_q", EE_STATE_DIM, n), cs.SX.sym("X_v", EE_STATE_DIM, n)
         h = cs.SX.sym("dt")
         Pi_q0, Pi_v0, Pi_z0 = Pi[:n, :], Pi[n : 2 * n, :], Pi[2 * n :, :]
@@ -553,10 +641,11 @@ class ClosedLoop:
         jac = self._jacobians_batch
         u, X = np.empty((N, nq)), np.empty((N, EE_STATE_DIM))
         J = [np.empty((N, r * c)) for r, c in [(2 * nq, nq), (2 * nq, nq), (2 * nq, nz)]]
-        J += [np.empty((N, r * c)) for r, c in [(nq, N_PARAMS), (nz, nq), (6, nq), (6, nq)]]
-        Pi = np.empty((N + 1, N_PARAMS, nx))
+        n_theta = self.n_theta
+        J += [np.empty((N, r * c)) for r, c in [(nq, n_theta), (nz, nq), (6, nq), (6, nq)]]
+        Pi = np.empty((N + 1, n_theta, nx))
         Pi[0] = 0.0
-        Theta, XPi = np.empty((N, N_PARAMS, nq)), np.empty((N, N_PARAMS, EE_STATE_DIM))
+        Theta, XPi = np.empty((N, n_theta, nq)), np.empty((N, n_theta, EE_STATE_DIM))
         steps = max(-(-N // _CHUNKS), _MIN_CHUNK)
         size = jac.lanes * -(-steps // jac.lanes)  # whole SIMD blocks of the Batch
         bounds = [*range(0, N, size), N]
