@@ -49,6 +49,7 @@ TIERS = {
             "test_planner.py::test_cli_*", "test_scene.py::test_bags_without_the_scene_*",
             "test_imports.py::test_importing_every_module_*",
             "test_identification.py::test_sens_identify_*",
+            "test_closed_loop.py::test_with_friction_the_closed_loop_stops_where_*",
         ],
     ),
 }  # fmt: skip

@@ -223,3 +223,26 @@ def test_plant_friction_runs_the_same_plans_on_joints_with_the_arms_friction(tmp
     assert with_["position_error_mean"] > 2.5 * without["position_error_mean"]
     with pytest.raises(SystemExit):
         campaign_main(["--robot", "fr3", "--franky-sim", "--plant-friction"])
+
+
+def test_with_friction_in_the_uncertain_set_the_prediction_holds_on_a_plant_with_friction(
+    tmp_path,
+):
+    """The FR3 on MuJoCo with its joints' dry friction (franky-sim's, exact, not the model's
+    smooth one), INIT planned --uncertain payload+friction: the predicted mean final error is
+    within 25 % of the measured one, and the tube at t̄ holds every run (the frictionless
+    prediction misses by 4x: test_plant_friction_...)."""
+    argv = ["--robot", "fr3", "--cases", "init", "--runs", "6", "--workers", "1", "--no-record"]
+    argv += ["--plant-friction", "--uncertain", "payload+friction", "--out", str(tmp_path)]
+    summary = run_campaign(build_parser().parse_args(argv), log=lambda *a: None)
+    assert summary["uncertain"] == "payload+friction" and summary["plant_friction"]
+    (case,) = summary["cases"]
+    measured, predicted = case["position_error_mean"], case["predicted_position_error_mean"]
+    assert abs(predicted / measured - 1) <= 0.25, (predicted, measured)
+    assert np.linalg.norm(case["nominal_error_tbar"]) > 0.5 * measured  # friction's bias
+    assert case["tube_coverage_tbar_xyz"] == [1.0, 1.0, 1.0]
+    # Not vacuous: each radius at t̄ within 3x the largest error seen on its axis.
+    largest = np.abs([r["position"] for r in case["errors"]]).max(axis=0)
+    assert np.all(np.array(case["tube_radius_tbar"]) <= 3 * largest)
+    with pytest.raises(SystemExit):  # the service plans the paper's set only, so far
+        campaign_main(["--ros", "--uncertain", "payload+friction"])

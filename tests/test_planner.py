@@ -155,3 +155,19 @@ def test_cli_bad_input_ends_with_one_error_line_and_exit_2(args, tmp_path):
     lines = [line for line in r.stderr.splitlines() if line.strip()]
     assert lines[-1].startswith("sens-plan: error:"), r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "x.json").exists()
+
+
+def test_the_uncertain_set_is_the_payload_or_with_each_joints_coulomb_friction(robot):
+    """payload+friction: the arm's friction in the closed loop, θ = [p, F_c] in the box
+    blockdiag(W_p, diag(δF_c²)); the default is the paper's frictionless, payload-only set."""
+    planner = Planner(PlannerConfig(uncertain="payload+friction", workers=0))
+    n = 10 + robot.nq
+    assert planner.W.shape == (n, n) and planner.exec_loop.n_theta == n
+    np.testing.assert_array_equal(planner.W[:10, :10], planner.config.payload.W)
+    np.testing.assert_array_equal(planner.W[10:, 10:], np.diag(robot.coulomb_delta**2))
+    assert not planner.W[:10, 10:].any()
+    np.testing.assert_array_equal(planner.exec_loop.friction.coulomb, robot.friction.coulomb)
+    paper = Planner(PlannerConfig(workers=0))
+    assert paper.exec_loop.friction is None and paper.W.shape == (10, 10)
+    with pytest.raises(PlanningError, match="uncertain must be one of"):
+        Planner(PlannerConfig(uncertain="friction"))

@@ -24,6 +24,25 @@ import numpy as np
 SMOOTHING = 0.005  # ε, rad/s
 TERMS = ("coulomb", "viscous", "armature")  # N·m, N·m·s/rad, kg·m²
 
+# What a plan is robust to (`--uncertain`): the payload's 10 parameters (the paper: a
+# frictionless model), or with the joints' friction in the model and each joint's Coulomb
+# friction uncertain beside the payload, θ = [p, F_c], in the ellipsoid
+# blockdiag(W_p, diag(δF_c²)) (`uncertain_shape`).
+PAYLOAD = "payload"
+PAYLOAD_AND_FRICTION = "payload+friction"
+UNCERTAIN_SETS = (PAYLOAD, PAYLOAD_AND_FRICTION)
+
+
+def uncertain_shape(W_payload: np.ndarray, coulomb_delta: np.ndarray | None) -> np.ndarray:
+    """W_θ: the payload's shape matrix, and with `coulomb_delta` the Coulomb box beside it."""
+    if coulomb_delta is None:
+        return W_payload
+    n_p, n_f = len(W_payload), len(coulomb_delta)
+    W = np.zeros((n_p + n_f, n_p + n_f))
+    W[:n_p, :n_p] = W_payload
+    W[n_p:, n_p:] = np.diag(np.asarray(coulomb_delta, dtype=float) ** 2)
+    return W
+
 
 @dataclass(frozen=True)
 class JointFriction:

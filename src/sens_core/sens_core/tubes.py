@@ -53,14 +53,20 @@ def ellipsoid_factor(W: np.ndarray) -> np.ndarray:
     return np.sqrt(diagonal) if np.array_equal(W, diagonal) else np.linalg.cholesky(W)
 
 
-def first_order_errors(S: np.ndarray, W: np.ndarray, n_samples: int = 20000) -> np.ndarray:
-    """‖S Δp‖ at fixed draws Δp uniform inside the ellipsoid (11) (the same draws on every
-    call, so plans compare without noise)."""
+def first_order_errors(
+    S: np.ndarray, W: np.ndarray, n_samples: int = 20000, bias: np.ndarray | None = None
+) -> np.ndarray:
+    """‖bias + S Δp‖ at fixed draws Δp uniform inside the ellipsoid (11) (the same draws on
+    every call, so plans compare without noise); `bias`: the nominal run's own error (a
+    model with friction stops off the target), none by default."""
     u = _unit_ball(n_samples, S.shape[-1])
-    return np.linalg.norm(u @ ellipsoid_factor(W).T @ S.T, axis=1)
+    errors = u @ ellipsoid_factor(W).T @ S.T
+    return np.linalg.norm(errors if bias is None else errors + bias, axis=1)
 
 
-def mean_error(S: np.ndarray, W: np.ndarray, n_samples: int = 20000) -> float:
-    """First-order E‖S Δp‖ over the ellipsoid (11): no closed form, a Monte Carlo mean of
-    `first_order_errors` (~0.3 % standard error at 20 000 draws)."""
-    return float(first_order_errors(S, W, n_samples).mean())
+def mean_error(
+    S: np.ndarray, W: np.ndarray, n_samples: int = 20000, bias: np.ndarray | None = None
+) -> float:
+    """First-order E‖bias + S Δp‖ over the ellipsoid (11): no closed form, a Monte Carlo
+    mean of `first_order_errors` (~0.3 % standard error at 20 000 draws)."""
+    return float(first_order_errors(S, W, n_samples, bias).mean())

@@ -32,8 +32,9 @@ from sens_controller.torque_controller import RUNNING, ControllerConfig, TorqueC
 from sens_core.control_law import Gains
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
+from sens_core.friction import PAYLOAD, UNCERTAIN_SETS
 from sens_core.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
-from sens_core.payload import UncertainPayload, read_payload_file
+from sens_core.payload import N_PARAMS, UncertainPayload, read_payload_file
 from sens_core.robot import (
     CONTROL_PERIOD_NS,
     CONTROL_PERIOD_S,
@@ -151,14 +152,20 @@ def _planner(
     objective: str = EXPECTED,
     robot: str = DEFAULT_ROBOT,
     payload: UncertainPayload | None = None,
+    uncertain: str = PAYLOAD,
 ) -> Planner:
     """One planner per configuration and process (the paper's box unless `payload`)."""
     payload = payload or UncertainPayload()
-    key = (integral, objective, robot, payload.nominal.tobytes(), payload.W.tobytes())
+    key = (integral, objective, robot, payload.nominal.tobytes(), payload.W.tobytes(), uncertain)
     if key not in _PLANNERS:
         # workers=0: the campaign's own workers plan the cases side by side.
         config = PlannerConfig(
-            robot, Gains.paper(integral), payload, objective=objective, workers=0
+            robot,
+            Gains.paper(integral),
+            payload,
+            objective=objective,
+            workers=0,
+            uncertain=uncertain,
         )
         _PLANNERS[key] = Planner(config)
     return _PLANNERS[key]
@@ -179,10 +186,11 @@ def plan_case(
     solver: str,
     robot: str = DEFAULT_ROBOT,
     payload: UncertainPayload | None = None,
+    uncertain: str = PAYLOAD,
 ) -> tuple[Trajectory, dict, str]:
-    """The case's trajectory for `robot`, planned for its gains and `payload` (the paper's
-    box by default), its predicted tubes (1 kHz), a summary."""
-    planner = _planner(case.integral, case.objective or EXPECTED, robot, payload)
+    """The case's trajectory for `robot`, planned for its gains, `payload` (the paper's box
+    by default) and `uncertain` set, its predicted tubes (1 kHz), a summary."""
+    planner = _planner(case.integral, case.objective or EXPECTED, robot, payload, uncertain)
     result = planner.plan(spec, q0, case.method, solver)
     ev = result.evaluation
     line = _plan_line(case, result.init_evaluation.mean_error, ev.mean_error, result.solve_seconds)
@@ -297,10 +305,14 @@ def ros_run(
     return RunResult.of(case, sample, payload, dr, dv, ees, taus, traj.spec.target)
 
 
-def _case_summary(case: Case, runs: list[RunResult], tubes: dict, W: np.ndarray) -> dict:
+def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
     pos = np.linalg.norm([r.position_error for r in runs], axis=1)
     vel = np.linalg.norm([r.velocity_error for r in runs], axis=1)
     fraction, excess = coverage(runs, tubes, slice(0, 3))
+    # The runs' plants have the nominal friction (if any): their draws differ in p only.
+    S, bias, p_c = tubes["S_tbar"], tubes["bias_tbar"][:3], tubes["p_nominal"]
+    final = np.array([r.position_error for r in runs])
+    radius = tubes["tube_at_tbar"][:3]
     return {
         "case": case.name,
         "method": case.method,
@@ -315,14 +327,14 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict, W: np.ndarray)
         # standard deviation of a mean of this many draws about it (what a campaign can show)
         "predicted_position_error_mean": tubes["mean_error"],
         "predicted_position_error_spread": float(
-            first_order_errors(tubes["S_tbar"][:3], W).std() / np.sqrt(len(runs))
+            first_order_errors(S[:3], tubes["W"], bias=bias).std() / np.sqrt(len(runs))
         ),
         # the same first-order map on this campaign's own draws: what its runs sample of
         # the ellipsoid (the mean of 30 draws sits ~8 % (1 spread) from the ellipsoid's)
         "predicted_position_error_on_draws": float(
             np.mean(
                 [
-                    np.linalg.norm(tubes["S_tbar"][:3] @ (np.array(r.payload) - tubes["p_nominal"]))
+                    np.linalg.norm(bias + S[:3, :N_PARAMS] @ (np.array(r.payload) - p_c))
                     for r in runs
                 ]
             )
@@ -333,7 +345,10 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict, W: np.ndarray)
         "closest_error_mean": float(np.mean([r.closest_error for r in runs])),
         "norm": tubes["norm"],
         "tube_radius_tbar": tubes["tube_at_tbar"][:3].tolist(),
-        "tube_coverage_xyz": fraction.tolist(),
+        "tube_coverage_xyz": fraction.tolist(),  # of every sample of every run
+        # of the runs at t̄: |e - bias| within the tube's radius there, per axis
+        "tube_coverage_tbar_xyz": np.mean(np.abs(final - bias) <= radius + 1e-12, axis=0).tolist(),
+        "nominal_error_tbar": bias.tolist(),  # where the nominal run stops (friction), m
         "tube_worst_violation_m": float(excess.max()),
         "errors": [  # per run: position and velocity error at t̄ (m, m/s, base frame)
             {"sample": r.sample, "position": r.position_error, "velocity": r.velocity_error}
@@ -410,7 +425,7 @@ def run_campaign(args, log=print) -> dict:
             )
         else:
             pool = resources.enter_context(open_pool(args.workers, args.ray))
-            job = (q0, args.solver, args.robot, payload)
+            job = (q0, args.solver, args.robot, payload, args.uncertain)
             futures = {(u, c.name): pool.submit(plan_case, c, units[u][1], *job) for u, c in keys}
             planned = ((key, future.result()) for key, future in futures.items())
         plans = {}
@@ -445,6 +460,7 @@ def run_campaign(args, log=print) -> dict:
                 k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(spec).items()
             },
             "path": path,
+            "uncertain": args.uncertain,
             # the MuJoCo plant's joint friction (franky-sim always has its own)
             "plant_friction": args.plant_friction or args.franky_sim,
             "runs_per_case": args.runs,
@@ -453,9 +469,7 @@ def run_campaign(args, log=print) -> dict:
             # runs that did not complete, with the reason; not in the figures
             "failed": [f for f in failures if f["target"] == u],
             "cases": [
-                _case_summary(c, mine[c.name], plans[u, c.name][1], payload.W)
-                for c in cases
-                if mine[c.name]
+                _case_summary(c, mine[c.name], plans[u, c.name][1]) for c in cases if mine[c.name]
             ],
         }
         (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -674,6 +688,14 @@ def build_parser() -> argparse.ArgumentParser:
         "run's payload in its hand, recording the live topics",
     )
     p.add_argument(
+        "--uncertain",
+        choices=UNCERTAIN_SETS,
+        default=PAYLOAD,
+        help="what the plans are robust to and the tubes bound: the payload (the paper: a "
+        "frictionless model), or the payload and each joint's Coulomb friction (the arm's "
+        "friction in the model; in process and with --franky-sim) (default payload)",
+    )
+    p.add_argument(
         "--plant-friction",
         action="store_true",
         help="MuJoCo's joints with the arm's friction (Coulomb, viscous, armature of its "
@@ -698,6 +720,8 @@ def main(argv=None) -> int:
         parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
     if args.attach and not args.ros:
         parser.error("--attach needs --ros")
+    if args.uncertain != PAYLOAD and args.ros:
+        parser.error("--uncertain payload+friction plans in process: not yet through --ros")
     if args.plant_friction and (args.franky_sim or args.attach):
         parser.error("--plant-friction is for the MuJoCo plant this campaign starts")
     if args.ray and args.ros:

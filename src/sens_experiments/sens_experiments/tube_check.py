@@ -37,7 +37,10 @@ def predicted_tubes(ev: Evaluation, spec: TrajectorySpec) -> dict:
         "mean_error": ev.mean_error,
         "mean_velocity_error": ev.mean_velocity_error,
         "p_nominal": ev.p_nominal,
-        "S_tbar": ev.rollout.XPi[ev.tbar_index],  # ∂[r_e, v_e](t̄)/∂p
+        "S_tbar": ev.rollout.XPi[ev.tbar_index],  # ∂[r_e, v_e](t̄)/∂θ (the payload's first)
+        "W": ev.W,  # θ's ellipsoid
+        # the nominal run's [r_e - r_d, v_e] at t̄: friction holds it off the target
+        "bias_tbar": np.zeros(6) if ev.bias is None else ev.bias,
         "tube_at_tbar": ev.tube_at_tbar,
         "tbar": spec.tbar,
     }

@@ -10,7 +10,6 @@ import numpy as np
 
 from sens_core.bezier import affine_parametrization
 from sens_core.control_law import REF_DIM, TASK_DIM
-from sens_core.payload import N_PARAMS
 from sens_core.trajectory import Trajectory, tilt_cosine
 
 from .errors import PlanningError
@@ -23,16 +22,17 @@ ACTIVE_MARGIN = 0.05  # constraints this far (fraction of the limit) from active
 
 
 def stacked_tube_radii(stacked, rows: int, W: np.ndarray):
-    """Tube radii (rows, N) of N horizontally stacked (rows x 10) sensitivities S_k, (15):
+    """Tube radii (rows, N) of N horizontally stacked (rows x n_θ) sensitivities S_k, (15):
     r_i² = (S W Sᵀ)_ii = Σ_j W_jj S_ij² + Σ_j S_ij Σ_k≠j W_jk S_ik (the second sum only for
     an ellipsoid that is not the paper's axis-aligned box)."""
-    sq = cs.reshape(stacked**2, rows * N_PARAMS, -1)  # block k -> column k
+    n_theta = len(W)
+    sq = cs.reshape(stacked**2, rows * n_theta, -1)  # block k -> column k
     r_sq = cs.DM(np.kron(np.diag(W)[None, :], np.eye(rows))) @ sq
     off_diagonal = W - np.diag(np.diag(W))
     if np.any(off_diagonal):
-        S = cs.reshape(stacked, rows * N_PARAMS, -1)  # vec(S_k) in column k
+        S = cs.reshape(stacked, rows * n_theta, -1)  # vec(S_k) in column k
         SW = cs.DM(np.kron(off_diagonal, np.eye(rows))) @ S  # vec(S_k W_off)
-        r_sq += cs.DM(np.kron(np.ones((1, N_PARAMS)), np.eye(rows))) @ (S * SW)
+        r_sq += cs.DM(np.kron(np.ones((1, n_theta)), np.eye(rows))) @ (S * SW)
     return cs.sqrt(r_sq + 1e-30)
 
 
@@ -76,12 +76,13 @@ class OptProblem:
         assert refs.shape == (REF_DIM, n_steps)
         x0 = np.r_[init.start_joints, np.zeros(loop.nx - robot.nq)]
         p_c, gains = planner._law_inputs()
+        n_theta = loop.n_theta
         rollout = loop.rollout_function(n_steps, sensitivity=True)
         xs, Pis, us, Thetas, _, XPis = rollout(
-            x0, np.zeros((loop.nx, N_PARAMS)), refs, init.reference_orientation, p_c, gains, dt
+            x0, np.zeros((loop.nx, n_theta)), refs, init.reference_orientation, p_c, gains, dt
         )
-        XPi_bar = XPis[norm_rows(spec), k_bar * N_PARAMS : (k_bar + 1) * N_PARAMS]
-        W = cfg.payload.W
+        XPi_bar = XPis[norm_rows(spec), k_bar * n_theta : (k_bar + 1) * n_theta]
+        W = planner.W
 
         def radii(stacked, rows):
             return stacked_tube_radii(stacked, rows, W)
@@ -114,7 +115,7 @@ class OptProblem:
             return smooth_max(cs.vertcat(*G), cfg.ks_rho)
 
         direction_xs, _ = loop.direction_rollout_function(n_steps, every_step=True)(
-            x0, zeros, refs, *step_ins, np.zeros(N_PARAMS)
+            x0, zeros, refs, *step_ins, np.zeros(n_theta)
         )
         nominal = nominal_constraint(direction_xs)
         self._nominal_gradient = cs.Function(
@@ -128,7 +129,7 @@ class OptProblem:
         # exactly, up to t̄ only. Its reverse sweep is a quarter of the operations of the
         # full step's and stays in cache: ~9x faster (17 vs 150 ms on Traj1 at 5 ms).
         v_sym = cs.MX.sym("v", XPi_bar.shape[0])
-        b_sym = cs.MX.sym("b", N_PARAMS)
+        b_sym = cs.MX.sym("b", n_theta)
         x_bar, pi_bar = x0, zeros
         if k_bar > 0:
             x_bar, pi_bar = loop.direction_rollout_function(k_bar)(
@@ -139,7 +140,7 @@ class OptProblem:
         self._cost_gradient = cs.Function(
             "opt_cost_gradient", [z, v_sym, b_sym], [cs.gradient(value, z)]
         )
-        self.W = cfg.payload.W
+        self.W = W
         self.objective = objective_named(cfg.objective)
         self.weights = self.objective.weights(spec, cfg.velocity_time_scale)
         self._cache: dict = {}

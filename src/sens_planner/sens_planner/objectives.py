@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sens_core.payload import N_PARAMS
 from sens_core.trajectory import TBAR_FINAL, TrajectorySpec
 from sens_core.tubes import expected_squared_error, sensitivity_norm
 
@@ -87,7 +86,7 @@ class Expected(Objective):
         return evaluation.expected
 
     def gradient_terms(self, X, W):
-        return np.eye(X.shape[0]), 1.0 / (N_PARAMS + 2)  # e_i
+        return np.eye(X.shape[0]), 1.0 / (len(W) + 2)  # e_i (expected_squared_error's n_θ)
 
 
 _OBJECTIVES = {o.name: o for o in (Expected(), WorstCase())}

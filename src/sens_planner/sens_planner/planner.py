@@ -23,6 +23,11 @@ cost's sweep runs through one sensitivity column (the closed loop's direction st
 of all ten; the trace is the sum of such terms over the rows (one sweep per row).
 Optimization rollouts use `plan_dt` (5 ms by default); every reported figure is
 re-evaluated on the 1 kHz loop that the controller runs.
+
+The uncertain set (`uncertain`) is the payload (the paper) or the payload and the joints'
+Coulomb friction, θ = [p, F_c] in blockdiag(W_p, diag(δF_c²)), with the arm's friction in the
+closed loop (sens_core/friction.py); the nominal run then stops off the target (dry friction
+holds it), and the predicted errors are those of that bias plus the first-order spread.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from sens_core import limits
 from sens_core.closed_loop import ClosedLoop, Rollout
 from sens_core.control_law import TASK_DIM, Gains
 from sens_core.dynamics import Dynamics
+from sens_core.friction import PAYLOAD, PAYLOAD_AND_FRICTION, UNCERTAIN_SETS, uncertain_shape
 from sens_core.payload import N_PARAMS, UncertainPayload
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_core.trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
@@ -114,6 +120,7 @@ class PlannerConfig:
     search_starts: int = 2
     max_rotation: float = 1.6
     workers: int = 2
+    uncertain: str = PAYLOAD  # UNCERTAIN_SETS: the payload, or the payload and the friction
 
 
 @dataclass
@@ -135,6 +142,10 @@ class Evaluation:
     tilt: float  # largest tilt of the reference's EE z-axis from its start direction, rad
     p_nominal: np.ndarray  # p_c of the sensitivities
     tilt_ok: bool = True
+    # The nominal run's [r_e - r_d, v_e] at t̄ with friction in the model (dry friction holds
+    # it off the target); None for the paper's frictionless model (on target to ~1e-6 m).
+    bias: np.ndarray | None = None
+    W: np.ndarray | None = None  # the ellipsoid of θ the sensitivities are for
 
     @property
     def tube_at_tbar(self) -> np.ndarray:
@@ -187,11 +198,24 @@ class Planner:
     def __init__(self, config: PlannerConfig | None = None, dynamics: Dynamics | None = None):
         self.config = config or PlannerConfig()
         objective_named(self.config.objective)
+        if self.config.uncertain not in UNCERTAIN_SETS:
+            raise PlanningError(
+                f"uncertain must be one of {list(UNCERTAIN_SETS)}, got {self.config.uncertain!r}"
+            )
         self.dynamics = dynamics or Dynamics(
             Robot(self.config.robot), payload_placement=self.config.payload.placement
         )
         self.robot = self.dynamics.robot
-        self.exec_loop = ClosedLoop(self.dynamics)  # the controller's 1 kHz
+        friction = self.config.uncertain == PAYLOAD_AND_FRICTION
+        self.exec_loop = ClosedLoop(  # the controller's 1 kHz
+            self.dynamics,
+            friction=self.robot.friction if friction else None,
+            uncertain_friction=friction,
+        )
+        # W_θ of the uncertain set (the payload's W, or with the Coulomb box beside it)
+        self.W = uncertain_shape(
+            self.config.payload.W, self.robot.coulomb_delta if friction else None
+        )
         self.plan_loop = self.exec_loop.at_step(self.config.plan_dt)  # the same Functions
         self._workers: Workers | None = None
 
@@ -311,8 +335,14 @@ class Planner:
     def _law_inputs(self):
         return self.config.payload.nominal, self.config.gains.vector()
 
+    def _theta_c(self) -> np.ndarray:
+        """θ_c: the nominal payload, and the nominal Coulomb friction when it is uncertain."""
+        if self.exec_loop.uncertain_friction:
+            return np.r_[self.config.payload.nominal, self.robot.friction.coulomb]
+        return self.config.payload.nominal
+
     def _evaluation(self, ro: Rollout, k_bar: int, traj: Trajectory) -> Evaluation:
-        W = self.config.payload.W
+        W = self.W
         robot, spec = self.robot, traj.spec
         torque_tube = tube_radii(ro.Theta, W)
         joint_tube = tube_radii(ro.Pi[:, : robot.nq], W)
@@ -327,13 +357,16 @@ class Planner:
         S = ro.XPi[k_bar]
         weights = objective_named(EXPECTED).weights(spec, self.config.velocity_time_scale)
         tilt = traj.max_tilt(ro.t[1] - ro.t[0])
+        bias = None
+        if self.exec_loop.friction is not None:  # where the nominal run stops
+            bias = ro.X[k_bar] - np.r_[spec.target, np.zeros(3)]
         return Evaluation(
             rollout=ro,
             tbar_index=k_bar,
             norm=float(sensitivity_norm(S[rows], W)),
             expected=float(expected_squared_error(weights[:, None] * S[rows], W)),
-            mean_error=mean_error(S[:3], W),
-            mean_velocity_error=mean_error(S[3:6], W),
+            mean_error=mean_error(S[:3], W, bias=None if bias is None else bias[:3]),
+            mean_velocity_error=mean_error(S[3:6], W, bias=None if bias is None else bias[3:]),
             ee_tube=tube_radii(ro.XPi, W),
             torque_tube=torque_tube,
             joint_tube=joint_tube,
@@ -343,6 +376,8 @@ class Planner:
             tilt=tilt,
             p_nominal=self.config.payload.nominal,
             tilt_ok=spec.max_tilt is None or tilt <= spec.max_tilt + TILT_TOLERANCE,
+            bias=bias,
+            W=W,
         )
 
     def plan(
@@ -449,7 +484,7 @@ class Planner:
         exceeds them 6-fold diverges (peak 5.4) and 20 of 30 of its runs aborted.
         """
         robot, loop, ro = self.robot, self.exec_loop, ev.rollout
-        W = self.config.payload.W
+        W = self.W
         p_c, gains = self._law_inputs()
         v, S = ro.v, ro.Pi[:, robot.nq : 2 * robot.nq]
         reach = (np.abs(v) + tube_radii(S, W)) / robot.v_max
@@ -461,10 +496,9 @@ class Planner:
             s = S[int(np.argmax(reach[:, i])), i]
             dp = W @ s / np.sqrt(s @ W @ s + 1e-300)
             for sign in (1.0, -1.0):
+                theta = self._theta_c() + sign * dp
                 xs = np.asarray(
-                    run(
-                        x0, refs.T, traj.reference_orientation, p_c + sign * dp, p_c, gains, loop.dt
-                    )[0]
+                    run(x0, refs.T, traj.reference_orientation, theta, p_c, gains, loop.dt)[0]
                 )
                 speeds = np.abs(xs[robot.nq : 2 * robot.nq]).T / robot.v_max
                 peak = max(peak, float(np.max(speeds)) if np.all(np.isfinite(xs)) else np.inf)
@@ -522,11 +556,13 @@ class Planner:
                 raise PlanningError("stopped")
             q_bar.append(loop.nominal_states(x0, r[:-1], R_ref, p_c, gains)[-1, : self.robot.nq])
         S = self._static_offsets(np.array(q_bar), R_ref)
-        W = cfg.payload.W
         finite = np.all(np.isfinite(S), axis=(1, 2))  # a nominal run that diverged: no
         objective = objective_named(cfg.objective)
-        static = np.array(
-            [objective.value(s, W) if f else np.inf for s, f in zip(S, finite, strict=True)]
+        static = np.array(  # the payload's static offset only (the ranking's cheap proxy)
+            [
+                objective.value(s, cfg.payload.W) if f else np.inf
+                for s, f in zip(S, finite, strict=True)
+            ]
         )
         best = list(np.argsort(static)[: cfg.search_rollouts])
         ranked = [candidates[i] for i in (best if 0 in best else [0, *best])]
@@ -540,7 +576,7 @@ class Planner:
                 continue
             S_bar = weights[:, None] * ev.rollout.XPi[ev.tbar_index, norm_rows(spec)]
             if traj is init or ev.constraints_ok:
-                scored.append((objective.value(S_bar, W), traj))
+                scored.append((objective.value(S_bar, self.W), traj))
         init_value = next((v for v, t in scored if t is init), None)
         if init_value is None:  # INIT diverges at plan_dt: nothing to rank against
             return [(init, 1.0)]
