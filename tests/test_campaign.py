@@ -229,20 +229,24 @@ def test_with_friction_in_the_uncertain_set_the_prediction_holds_on_a_plant_with
     tmp_path,
 ):
     """The FR3 on MuJoCo with its joints' dry friction (franky-sim's, exact, not the model's
-    smooth one), INIT planned --uncertain payload+friction: the predicted mean final error is
-    within 25 % of the measured one, and the tube at t̄ holds every run (the frictionless
-    prediction misses by 4x: test_plant_friction_...)."""
-    argv = ["--robot", "fr3", "--cases", "init", "--runs", "6", "--workers", "1", "--no-record"]
-    argv += ["--plant-friction", "--uncertain", "payload+friction", "--out", str(tmp_path)]
-    summary = run_campaign(build_parser().parse_args(argv), log=lambda *a: None)
+    smooth one), INIT and OPT planned --uncertain payload+friction: each predicted mean final
+    error is within 25 % of the measured one, the tube at t̄ holds every run (the frictionless
+    prediction misses by 4x: test_plant_friction_...), and OPT, which now also minimises the
+    nominal run's friction bias, lands at less than half of INIT's error."""
+    argv = ["--robot", "fr3", "--cases", "init,opt", "--runs", "6", "--workers", "1"]
+    argv += ["--no-record", "--plant-friction", "--uncertain", "payload+friction"]
+    summary = run_campaign(build_parser().parse_args([*argv, "--out", str(tmp_path)]), len)
     assert summary["uncertain"] == "payload+friction" and summary["plant_friction"]
-    (case,) = summary["cases"]
-    measured, predicted = case["position_error_mean"], case["predicted_position_error_mean"]
-    assert abs(predicted / measured - 1) <= 0.25, (predicted, measured)
-    assert np.linalg.norm(case["nominal_error_tbar"]) > 0.5 * measured  # friction's bias
-    assert case["tube_coverage_tbar_xyz"] == [1.0, 1.0, 1.0]
-    # Not vacuous: each radius at t̄ within 3x the largest error seen on its axis.
-    largest = np.abs([r["position"] for r in case["errors"]]).max(axis=0)
-    assert np.all(np.array(case["tube_radius_tbar"]) <= 3 * largest)
+    init, opt = summary["cases"]
+    for case in (init, opt):
+        measured, predicted = case["position_error_mean"], case["predicted_position_error_mean"]
+        assert abs(predicted / measured - 1) <= 0.25, (case["case"], predicted, measured)
+        assert case["tube_coverage_tbar_xyz"] == [1.0, 1.0, 1.0], case["case"]
+        # Not vacuous: each radius at t̄ within 3x the largest error seen on its axis.
+        largest = np.abs([r["position"] for r in case["errors"]]).max(axis=0)
+        assert np.all(np.array(case["tube_radius_tbar"]) <= 3 * largest), case["case"]
+    bias = np.linalg.norm(init["nominal_error_tbar"])
+    assert bias > 0.5 * init["position_error_mean"]  # friction's, on INIT's nominal run
+    assert opt["position_error_mean"] < 0.5 * init["position_error_mean"]
     with pytest.raises(SystemExit):  # the service plans the paper's set only, so far
         campaign_main(["--ros", "--uncertain", "payload+friction"])

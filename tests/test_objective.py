@@ -42,13 +42,8 @@ def test_expected_objective_is_the_monte_carlo_mean_of_the_linear_map(rng):
     assert mean_error(S, payload.W) == pytest.approx(norms.mean(), rel=0.01)
 
 
-@pytest.mark.parametrize(
-    "objective, preset", [(EXPECTED, "traj1"), (WORST_CASE, "traj1"), (EXPECTED, "traj3")]
-)
-def test_opt_cost_gradient_equals_central_differences(objective, preset, rng):
-    planner = Planner(PlannerConfig(objective=objective, **SEARCH))
-    init = planner.init(_spec(planner, preset), READY_JOINTS)
-    problem = OptProblem(planner, init)
+def assert_cost_gradient_is_central_differences(problem: OptProblem, rng) -> None:
+    """OPT's cost gradient along 3 random directions at a random point near its start."""
     z = 0.05 * rng.normal(size=problem.n_z) * problem.z_bound
     _, grad = problem.cost(z, True)
     for _ in range(3):
@@ -56,6 +51,34 @@ def test_opt_cost_gradient_equals_central_differences(objective, preset, rng):
         d *= 1e-4 * problem.z_bound[0] / np.linalg.norm(d)
         fd = (problem.cost(z + d, False)[0] - problem.cost(z - d, False)[0]) / 2
         assert abs(grad @ d - fd) <= 1e-4 * abs(fd) + 1e-12
+
+
+@pytest.mark.parametrize(
+    "objective, preset", [(EXPECTED, "traj1"), (WORST_CASE, "traj1"), (EXPECTED, "traj3")]
+)
+def test_opt_cost_gradient_equals_central_differences(objective, preset, rng):
+    planner = Planner(PlannerConfig(objective=objective, **SEARCH))
+    init = planner.init(_spec(planner, preset), READY_JOINTS)
+    problem = OptProblem(planner, init)
+    assert_cost_gradient_is_central_differences(problem, rng)
+
+
+def test_with_friction_the_expected_cost_adds_the_nominal_bias_and_its_gradient_holds(rng):
+    """payload+friction (the FR3, franky-sim's friction): the nominal run stops off the target
+    by e, the expected objective is ‖e‖² + tr(X W Xᵀ)/(n_θ + 2), and OPT's gradient of it
+    (the bias riding on the direction sweep) equals central differences."""
+    from sens_core.robot import Robot
+
+    q0 = Robot("fr3").ready_joints
+    planner = Planner(PlannerConfig("fr3", uncertain="payload+friction", **SEARCH))
+    init = planner.init(TrajectorySpec.preset("traj1", planner.start_pose(q0)[0]), q0)
+    problem = OptProblem(planner, init)
+    assert problem.with_bias
+    XPi, *_, e = problem._eval(np.zeros(problem.n_z))
+    spread = expected_squared_error(XPi, planner.W)
+    assert e @ e > spread  # friction's bias dominates INIT's expected error
+    assert problem.cost_start == pytest.approx(e @ e + spread, rel=1e-12)
+    assert_cost_gradient_is_central_differences(problem, rng)
 
 
 @pytest.mark.parametrize("max_tilt", [None, 0.5])

@@ -48,7 +48,7 @@ import numpy as np
 from .compiled import CASADI_LOCK, Accumulator, Batch, Call, compiled
 from .control_law import N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
 from .dynamics import Dynamics
-from .friction import SMOOTHING, JointFriction
+from .friction import PAYLOAD, PAYLOAD_AND_FRICTION, SMOOTHING, UNCERTAIN_SETS, JointFriction
 from .payload import N_PARAMS
 from .robot import CONTROL_PERIOD_S
 
@@ -237,6 +237,17 @@ class ClosedLoop:
         self._rollouts: dict[tuple, cs.Function] = {}
         self._build_lock = threading.Lock()  # guards _piece_locks
         self._piece_locks: dict[str, threading.Lock] = {}
+
+    @classmethod
+    def for_uncertain(
+        cls, dynamics: Dynamics, uncertain: str = PAYLOAD, dt: float = CONTROL_PERIOD_S
+    ) -> ClosedLoop:
+        """The loop an uncertain set plans with (friction.UNCERTAIN_SETS): the paper's
+        frictionless one, or the arm's friction with its Coulomb values in θ."""
+        if uncertain not in UNCERTAIN_SETS:
+            raise ValueError(f"uncertain must be one of {list(UNCERTAIN_SETS)}, got {uncertain!r}")
+        friction = uncertain == PAYLOAD_AND_FRICTION
+        return cls(dynamics, dt, dynamics.robot.friction if friction else None, friction)
 
     def at_step(self, dt: float) -> ClosedLoop:
         """This closed loop at time step dt, sharing everything built so far and later (no

@@ -17,12 +17,17 @@ from .closed_loop import ClosedLoop, compile_loops
 from .compiled import cache_dir
 from .dynamics import Dynamics
 from .environment import batch, configure
+from .friction import PAYLOAD, UNCERTAIN_SETS
 from .robot import Robot, robot_names
 
 
-def compile_arms(names: list[str], threads: int = 2) -> None:
-    """Every compiled piece of these arms' closed loops (planner, controller, campaigns)."""
-    compile_loops([ClosedLoop(Dynamics(Robot(name))) for name in names], threads)
+def compile_arms(names: list[str], threads: int = 2, uncertain: tuple = (PAYLOAD,)) -> None:
+    """Every compiled piece of these arms' closed loops (planner, controller, campaigns),
+    for each uncertain set (the friction model's pieces are others)."""
+    loops = [
+        ClosedLoop.for_uncertain(Dynamics(Robot(name)), u) for u in uncertain for name in names
+    ]
+    compile_loops(loops, threads)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,15 +40,26 @@ def main(argv: list[str] | None = None) -> int:
         choices=robot_names(),
         help="an arm to compile for (repeatable; default: every arm)",
     )
+    parser.add_argument(
+        "--uncertain",
+        action="append",
+        choices=UNCERTAIN_SETS,
+        help=f"the uncertain sets to plan with (repeatable; default {PAYLOAD}; "
+        "payload+friction: the friction model's pieces, another minute or two of gcc per arm)",
+    )
     parser.add_argument("--threads", type=int, default=2, help="gcc at a time (default 2)")
     args = parser.parse_args(argv)
     if args.threads < 1:
         parser.error("--threads must be at least 1")
     names = args.robot or robot_names()
     start = time.perf_counter()
-    compile_arms(names, args.threads)
+    uncertain = tuple(args.uncertain or (PAYLOAD,))
+    compile_arms(names, args.threads, uncertain)
     took = time.perf_counter() - start
-    print(f"sens-compile: {', '.join(names)} ready in {took:.1f} s ({cache_dir()})")
+    print(
+        f"sens-compile: {', '.join(names)} ({', '.join(uncertain)}) ready in {took:.1f} s "
+        f"({cache_dir()})"
+    )
     return 0
 
 

@@ -121,7 +121,22 @@ class OptProblem:
         self._nominal_gradient = cs.Function(
             "opt_nominal_gradient", [z], [nominal, cs.gradient(nominal, z)]
         )
-        self._forward = cs.Function("opt_forward", [z], [XPi_bar, tube, nominal_constraint(xs)])
+        self.objective = objective_named(cfg.objective)
+        self.weights = self.objective.weights(spec, cfg.velocity_time_scale)
+        # With friction in the model the nominal run stops off the target: its weighted error
+        # e at t̄ (rows of the norm), which the expected objective adds as ‖e‖².
+        x_sym = cs.SX.sym("x", loop.nx)
+        ee_state = cs.Function("ee_state", [x_sym], [loop.ee_state_sx(x_sym)])
+        goal = cs.DM(np.r_[spec.target, np.zeros(3)][norm_rows(spec)])
+        self.with_bias = loop.friction is not None and self.objective.bias_weight > 0
+
+        def weighted_bias(x_k):
+            return cs.DM(self.weights) * (ee_state(x_k)[norm_rows(spec)] - goal)
+
+        outputs = [XPi_bar, tube, nominal_constraint(xs)]
+        if self.with_bias:  # the state after k_bar steps: x_{k_bar}
+            outputs.append(weighted_bias(xs[:, k_bar - 1] if k_bar > 0 else x0))
+        self._forward = cs.Function("opt_forward", [z], outputs)
         self._tube_reverse = None  # built at the first tube gradient (often none is needed)
         # Gradient of the cost: ∂λmax = 2 vᵀ ∂ᵡΠ(t̄) W ᵡΠᵀ v, with v and b = W ᵡΠᵀ v held
         # fixed, is the gradient of vᵀ ᵡΠ(t̄) b = vᵀ (∂X/∂x) Π b: the adjoint on Π is rank
@@ -136,29 +151,34 @@ class OptProblem:
                 x0, zeros, refs[:, :k_bar], *step_ins, b_sym
             )
         Xpi = loop.ee_direction(x_bar, pi_bar)[norm_rows(spec)]
+        # c ‖e‖² rides on the same sweep (x_bar does not depend on b): c = 0 but for one term
+        c_sym = cs.MX.sym("c")
         value = cs.dot(v_sym, Xpi)
+        if self.with_bias:
+            value += c_sym * cs.sumsqr(weighted_bias(x_bar))
         self._cost_gradient = cs.Function(
-            "opt_cost_gradient", [z, v_sym, b_sym], [cs.gradient(value, z)]
+            "opt_cost_gradient", [z, v_sym, b_sym, c_sym], [cs.gradient(value, z)]
         )
         self.W = W
-        self.objective = objective_named(cfg.objective)
-        self.weights = self.objective.weights(spec, cfg.velocity_time_scale)
         self._cache: dict = {}
-        self.cost_start = self._value(self._eval(np.zeros(self.n_z))[0])
+        XPi, *_, e = self._eval(np.zeros(self.n_z))
+        self.cost_start = self._value(XPi, e)
 
     def coeffs(self, z: np.ndarray) -> np.ndarray:
         return self.a_init + self.N @ z
 
     def _eval(self, z: np.ndarray):
-        """(ᵡΠ(t̄), tube constraint, nominal constraint) at z, the last z's kept."""
+        """(ᵡΠ(t̄), tube constraint, nominal constraint, weighted bias e or None) at z, the
+        last z's kept."""
         key = z.tobytes()
         if key not in self._cache:
-            XPi, tube, nominal = (np.asarray(o) for o in self._forward(z))
-            self._cache = {key: (XPi, tube.item(), nominal.item())}
+            XPi, tube, nominal, *e = (np.asarray(o) for o in self._forward(z))
+            e = e[0].ravel() if e else None
+            self._cache = {key: (XPi, tube.item(), nominal.item(), e)}
         return self._cache[key]
 
-    def _value(self, XPi: np.ndarray) -> float:
-        return self.objective.value(self.weights[:, None] * XPi, self.W)
+    def _value(self, XPi: np.ndarray, e: np.ndarray | None = None) -> float:
+        return self.objective.total(self.weights[:, None] * XPi, self.W, e)
 
     def cost(self, z: np.ndarray, with_grad: bool):
         """The objective at t̄ relative to the start's, and its gradient.
@@ -166,18 +186,20 @@ class OptProblem:
         Both are sums of terms vᵀ X b with X = diag(weights) ᵡΠ(t̄): λmax = vᵀ X W Xᵀ v
         (∂λ = 2 vᵀ ∂X W Xᵀ v, v its eigenvector), tr(X W Xᵀ) = Σ_i e_iᵀ X W Xᵀ e_i.
         """
-        XPi = self._eval(z)[0]
+        XPi, *_, e = self._eval(z)
         if not np.all(np.isfinite(XPi)):  # the loop diverged: far outside the feasible set
             return 1e6, (np.zeros(self.n_z) if with_grad else None)
         X = self.weights[:, None] * XPi
-        cost = self._value(XPi) / self.cost_start
+        cost = self._value(XPi, e) / self.cost_start
         if not with_grad:
             return cost, None
         rows, scale = self.objective.gradient_terms(X, self.W)
         grad = np.zeros(self.n_z)
+        c = self.objective.bias_weight / self.cost_start  # ‖e‖²'s, with the first term
         for v in rows:
             b = 2.0 * scale * self.W @ X.T @ v / self.cost_start
-            grad += np.asarray(self._cost_gradient(z, self.weights * v, b)).ravel()
+            grad += np.asarray(self._cost_gradient(z, self.weights * v, b, c)).ravel()
+            c = 0.0
         return cost, grad
 
     def smoothness(self, z: np.ndarray, with_grad: bool):
@@ -193,15 +215,16 @@ class OptProblem:
         drops the constraint from the solver's local model and saves a reverse sweep of the
         full sensitivity rollout; once a step brings it near, its exact gradient is computed.
         """
-        XPi, tube, nominal = self._eval(z)
+        XPi, tube, nominal, e = self._eval(z)
         if not with_grad:
             return tube, None
         if tube < -ACTIVE_MARGIN:
             return tube, np.zeros(self.n_z)
         if self._tube_reverse is None:
             self._tube_reverse = self._forward.reverse(1)
-        seeds = (np.zeros_like(XPi), 1.0, 0.0)
-        grad = self._tube_reverse(z, XPi, tube, nominal, *seeds)
+        outs = (XPi, tube, nominal, *([] if e is None else [e]))
+        seeds = (np.zeros_like(XPi), 1.0, 0.0, *([] if e is None else [np.zeros_like(e)]))
+        grad = self._tube_reverse(z, *outs, *seeds)
         return tube, np.asarray(grad).ravel()
 
     def nominal_constraint(self, z: np.ndarray, with_grad: bool):

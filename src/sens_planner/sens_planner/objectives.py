@@ -33,15 +33,24 @@ class Objective:
     """What OPT minimises of the sensitivity at t̄, ᵡΠ(t̄)'s rows `norm_rows`: its name (the
     one requests, files and the CLI use), the rows' weights, its value for a weighted
     sensitivity X, and the directions of its gradient (every objective here is a sum of
-    terms vᵀ X W Xᵀ v, scaled)."""
+    terms vᵀ X W Xᵀ v, scaled).
+
+    With friction in the model the nominal run stops off the target by e (weighted like X);
+    `bias_weight` says how much of ‖e‖² the objective adds to its value (`total`)."""
 
     name: str
+    bias_weight = 0.0
 
     def weights(self, spec: TrajectorySpec, time_scale: float) -> np.ndarray:
         return np.ones(norm_rows(spec).stop)
 
     def value(self, X: np.ndarray, W: np.ndarray) -> float:
         raise NotImplementedError
+
+    def total(self, X: np.ndarray, W: np.ndarray, e: np.ndarray | None = None) -> float:
+        """`value`, and the nominal run's weighted error e at t̄ (if any) as it counts."""
+        value = self.value(X, W)
+        return value if e is None else value + self.bias_weight * float(e @ e)
 
     def of(self, evaluation: Evaluation) -> float:
         """Its value at t̄ of an evaluated trajectory."""
@@ -53,7 +62,8 @@ class Objective:
 
 
 class WorstCase(Objective):
-    """The paper's norm (14): λmax of X W Xᵀ, position and velocity as they are."""
+    """The paper's norm (14): λmax of X W Xᵀ, position and velocity as they are (a friction
+    bias left out: the norm is of the spread alone)."""
 
     name = WORST_CASE
 
@@ -70,9 +80,11 @@ class WorstCase(Objective):
 
 class Expected(Objective):
     """The first-order expected squared error over the ellipsoid, tr(X W Xᵀ)/(n + 2); at t_w
-    E(‖Δr‖² + τ²‖Δv‖²): the velocity rows weighted by τ (s)."""
+    E(‖Δr‖² + τ²‖Δv‖²): the velocity rows weighted by τ (s). With a friction bias e it is
+    E‖e + X Δθ‖² = ‖e‖² + tr(X W Xᵀ)/(n + 2) (Δθ has zero mean)."""
 
     name = EXPECTED
+    bias_weight = 1.0
 
     def weights(self, spec, time_scale):
         w = super().weights(spec, time_scale)

@@ -46,11 +46,11 @@ from sens_core import limits
 from sens_core.closed_loop import ClosedLoop, Rollout
 from sens_core.control_law import TASK_DIM, Gains
 from sens_core.dynamics import Dynamics
-from sens_core.friction import PAYLOAD, PAYLOAD_AND_FRICTION, UNCERTAIN_SETS, uncertain_shape
+from sens_core.friction import PAYLOAD, UNCERTAIN_SETS, uncertain_shape
 from sens_core.payload import N_PARAMS, UncertainPayload
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_core.trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
-from sens_core.tubes import expected_squared_error, mean_error, sensitivity_norm, tube_radii
+from sens_core.tubes import mean_error, sensitivity_norm, tube_radii
 
 from .errors import PlanningError
 from .local_opt import OptProblem
@@ -206,13 +206,10 @@ class Planner:
             Robot(self.config.robot), payload_placement=self.config.payload.placement
         )
         self.robot = self.dynamics.robot
-        friction = self.config.uncertain == PAYLOAD_AND_FRICTION
-        self.exec_loop = ClosedLoop(  # the controller's 1 kHz
-            self.dynamics,
-            friction=self.robot.friction if friction else None,
-            uncertain_friction=friction,
-        )
+        # the controller's 1 kHz, with the friction the uncertain set models
+        self.exec_loop = ClosedLoop.for_uncertain(self.dynamics, self.config.uncertain)
         # W_θ of the uncertain set (the payload's W, or with the Coulomb box beside it)
+        friction = self.exec_loop.uncertain_friction
         self.W = uncertain_shape(
             self.config.payload.W, self.robot.coulomb_delta if friction else None
         )
@@ -341,6 +338,13 @@ class Planner:
             return np.r_[self.config.payload.nominal, self.robot.friction.coulomb]
         return self.config.payload.nominal
 
+    def _bias(self, ro: Rollout, k_bar: int, spec: TrajectorySpec) -> np.ndarray | None:
+        """The nominal run's [r_e - r_d, v_e] at t̄ with friction in the model (dry friction
+        holds it off the target); None for the frictionless model."""
+        if self.exec_loop.friction is None:
+            return None
+        return ro.X[k_bar] - np.r_[spec.target, np.zeros(3)]
+
     def _evaluation(self, ro: Rollout, k_bar: int, traj: Trajectory) -> Evaluation:
         W = self.W
         robot, spec = self.robot, traj.spec
@@ -355,16 +359,16 @@ class Planner:
         speed_margin = np.min(1 - self.config.speed_margin - np.abs(v) / robot.v_max)
         rows = norm_rows(spec)
         S = ro.XPi[k_bar]
-        weights = objective_named(EXPECTED).weights(spec, self.config.velocity_time_scale)
+        expected = objective_named(EXPECTED)
+        weights = expected.weights(spec, self.config.velocity_time_scale)
         tilt = traj.max_tilt(ro.t[1] - ro.t[0])
-        bias = None
-        if self.exec_loop.friction is not None:  # where the nominal run stops
-            bias = ro.X[k_bar] - np.r_[spec.target, np.zeros(3)]
+        bias = self._bias(ro, k_bar, spec)
+        e = None if bias is None else weights * bias[rows]
         return Evaluation(
             rollout=ro,
             tbar_index=k_bar,
             norm=float(sensitivity_norm(S[rows], W)),
-            expected=float(expected_squared_error(weights[:, None] * S[rows], W)),
+            expected=expected.total(weights[:, None] * S[rows], W, e),
             mean_error=mean_error(S[:3], W, bias=None if bias is None else bias[:3]),
             mean_velocity_error=mean_error(S[3:6], W, bias=None if bias is None else bias[3:]),
             ee_tube=tube_radii(ro.XPi, W),
@@ -574,9 +578,11 @@ class Planner:
                 ev = self._evaluate_on(traj, loop)
             except PlanningError:  # diverges
                 continue
-            S_bar = weights[:, None] * ev.rollout.XPi[ev.tbar_index, norm_rows(spec)]
+            rows = norm_rows(spec)
+            S_bar = weights[:, None] * ev.rollout.XPi[ev.tbar_index, rows]
+            e = None if ev.bias is None else weights * ev.bias[rows]
             if traj is init or ev.constraints_ok:
-                scored.append((objective.value(S_bar, self.W), traj))
+                scored.append((objective.total(S_bar, self.W, e), traj))
         init_value = next((v for v, t in scored if t is init), None)
         if init_value is None:  # INIT diverges at plan_dt: nothing to rank against
             return [(init, 1.0)]
