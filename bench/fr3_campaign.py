@@ -1,6 +1,7 @@
 """An FR3 campaign on franky-sim: INIT vs OPT with the payload varied, recorded to MCAP.
 
-Run by `make bench` (or `.venv/bin/python bench/fr3_campaign.py [--runs N] [--out DIR]`);
+Run by `make bench` (or `.venv/bin/python bench/fr3_campaign.py [--runs N] [--cases C]
+[--uncertain payload|payload+friction] [--out DIR]`);
 skipped when pylibfranka or franky-sim is not installed. The project's version of the
 paper's real-world rows: franky-sim is an independent FR3 simulator behind the libfranka
 protocol, with friction and a model that is not ours.
@@ -8,9 +9,10 @@ protocol, with friction and a model that is not ours.
 It is `sens-campaign --robot fr3 --franky-sim --cases init,opt` (sens_experiments/
 fr3_campaign.py: one simulator per run with the run's payload in its hand, a controller
 node owning it, the live topics recorded), timed; the campaign's summary goes to
-`bench/results/fr3_campaign.json` and its report is printed, with, from the bags, the robot
-states no command answered, and from the controllers' logs, their loops' wall-clock periods
-(`torque control loop: {...}`, one line per run).
+`bench/results/fr3_campaign.json` (`fr3_campaign_friction.json` with `--uncertain
+payload+friction`: the arm's friction in the model) and its report is printed, with, from
+the bags, the robot states no command answered, and from the controllers' logs, their
+loops' wall-clock periods (`torque control loop: {...}`, one line per run).
 """
 
 from __future__ import annotations
@@ -28,13 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results" / "fr3_campaign.json"
+RESULTS = Path(__file__).resolve().parent / "results"
 BIN = Path(sys.executable).parent
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=10, help="payload draws per case (10)")
+    parser.add_argument("--cases", default="init,opt", help="sens-campaign's (init,opt)")
+    parser.add_argument("--uncertain", default="payload", help="sens-campaign's (payload)")
     parser.add_argument("--out", type=Path, help="keep the bags here (default: a temporary dir)")
     args = parser.parse_args()
     missing = [m for m in ("pylibfranka", "franky_sim") if importlib.util.find_spec(m) is None]
@@ -44,7 +48,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         cmd = [str(BIN / "sens-campaign"), "--robot", "fr3", "--franky-sim"]
-        cmd += ["--cases", "init,opt", "--runs", str(args.runs), "--out", str(out)]
+        cmd += ["--cases", args.cases, "--runs", str(args.runs), "--out", str(out)]
+        cmd += ["--uncertain", args.uncertain]
         env = {"ROS_DOMAIN_ID": str(random.SystemRandom().randint(150, 199))}
         start = time.monotonic()
         done = subprocess.run(cmd, env={**os.environ, **env})
@@ -54,15 +59,17 @@ def main() -> int:
         summary["seconds"] = time.monotonic() - start
         summary["cycles"] = answered_cycles(sorted(out.glob("*/run_*.mcap")))
         summary["loop"] = loop_periods(sorted(out.glob("controller_*.log")))
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(summary, indent=1) + "\n")
+    name = "fr3_campaign" + ("" if args.uncertain == "payload" else "_friction")
+    results = RESULTS / f"{name}.json"
+    RESULTS.mkdir(exist_ok=True)
+    results.write_text(json.dumps(summary, indent=1) + "\n")
     c, loop = summary["cycles"], summary["loop"]
     print(
         f"{summary['seconds']:.0f} s; {len(summary['failed'])} runs failed; robot states "
         f"without a command {c['unanswered_share']:.2%} ({c['unanswered']}/{c['states']}), "
         f"worst run {c['unanswered_share_max']:.2%}; loop period p99 median "
         f"{loop['period_p99_ms_median']:.2f} ms (max {loop['period_p99_ms_max']:.2f}), longest "
-        f"{loop['period_max_ms_max']:.1f} ms, over {loop['runs']} controllers; wrote {RESULTS}"
+        f"{loop['period_max_ms_max']:.1f} ms, over {loop['runs']} controllers; wrote {results}"
     )
     return 0
 
