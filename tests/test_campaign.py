@@ -248,5 +248,3 @@ def test_with_friction_in_the_uncertain_set_the_prediction_holds_on_a_plant_with
     bias = np.linalg.norm(init["nominal_error_tbar"])
     assert bias > 0.5 * init["position_error_mean"]  # friction's, on INIT's nominal run
     assert opt["position_error_mean"] < 0.5 * init["position_error_mean"]
-    with pytest.raises(SystemExit):  # the service plans the paper's set only, so far
-        campaign_main(["--ros", "--uncertain", "payload+friction"])

@@ -11,6 +11,7 @@ nominal and the draws must all be the file's for the runs to agree.
 import json
 
 import numpy as np
+import pytest
 import yaml
 from outside_reader import SAME_STATE_M, final_error
 from rclpy.serialization import deserialize_message
@@ -122,3 +123,28 @@ def test_ros_campaign_attaches_to_running_nodes(tmp_path, log_dir):
     payload = UncertainPayload().sample(1, np.random.default_rng(0))[0]
     local = simulate_run(CASES["init"], traj, 0, payload)
     assert np.abs(np.subtract(e["position"], local.position_error)).max() <= 1e-6
+
+
+def test_ros_campaign_plans_and_runs_with_friction_through_the_nodes(tmp_path, log_dir):
+    """--ros --plant-friction --uncertain payload+friction on the FR3: the sim node's joints
+    carry the arm's friction (the stack's plant_friction), the service plans for the set
+    (its `uncertain` field), and every run equals the in-process run on the same plant."""
+    (domain,) = claim_domains(1)
+    out = tmp_path / "campaign"
+    argv = ["--ros", "--robot", "fr3", "--plant-friction", "--uncertain", "payload+friction"]
+    argv += ["--cases", "init", "--runs", str(RUNS), "--out", str(out), "--no-record"]
+    campaign(domain, log_dir / "campaign.log", *argv)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["path"] == "ros" and summary["plant_friction"]
+    (case,) = summary["cases"]
+    traj = Trajectory.load(out / "init.traj.json")
+    # The service planned for the set: its prediction is the in-process planner's (with the
+    # payload only it would be 4x smaller).
+    assert traj.info["expected_error"] == pytest.approx(case["predicted_position_error_mean"])
+    samples = UncertainPayload().sample(RUNS, np.random.default_rng(0))
+    for e in case["errors"]:
+        p = samples[e["sample"]]
+        local = simulate_run(CASES["init"], traj, e["sample"], p, plant_friction=True)
+        assert np.abs(np.subtract(e["position"], local.position_error)).max() <= 1e-6
+        assert np.linalg.norm(e["position"]) > 1e-3  # friction's millimetres, not the payload's
+    assert abs(case["predicted_position_error_mean"] / case["position_error_mean"] - 1) <= 0.25

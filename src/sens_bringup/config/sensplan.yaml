@@ -61,6 +61,7 @@ sens_planner:             # planner_node: /sens_planner/plan
     degree: 7
     solver: gradient      # gradient (SLSQP) | mma | ccsaq | cobyla
     objective: expected   # expected (mean error) | worst-case (the paper's norm (14)), docs/planning.md
+    uncertain: payload    # payload | payload+friction (the arm's friction in the model), docs/planning.md
     workers: 2            # processes for OPT's local searches (0: in the node's process)
     time_budget: 60.0     # s per OPT solve, unless the request gives one
     max_iterations: 20    # per local search of OPT (3 times that for a t_w trajectory)

@@ -211,15 +211,16 @@ def node_parameters(role: str, config: StackConfig) -> dict:
     """The parameters of one node that the command line (or the launch arguments) sets over
     the parameter file: the arm always; the sim's mode; the robot's backend (the bridge's, or
     the controller's `hardware` when it hosts the robot), and its address and torque enable
-    when given; the payload file's nominal and ellipsoid when given."""
+    when given; the payload file's nominal and ellipsoid when given; the sim's joint
+    friction when asked for."""
     values: dict = {"robot": config.robot}
     if role == "sim":
         values["mode"] = config.mode
     hosted = role == "controller" and hosts_plant(config.plant, config.split, config.mode)
-    if hosted and config.plant == "sim":  # its panda_sim node in the controller's process
-        values.update(hardware="sim", mode="lockstep")
     if config.plant_friction and (role == "sim" or (hosted and config.plant == "sim")):
         values["plant_friction"] = True
+    if hosted and config.plant == "sim":  # its panda_sim node in the controller's process
+        values.update(hardware="sim", mode="lockstep")
     elif hosted or role == "bridge":
         backend = bridge_backend(config.plant, config.robot)
         values["backend" if role == "bridge" else "hardware"] = backend

@@ -198,17 +198,29 @@ def plan_case(
 
 
 def plan_case_ros(
-    client, case: Case, spec: TrajectorySpec, q0, solver: str, payload: UncertainPayload
+    client,
+    case: Case,
+    spec: TrajectorySpec,
+    q0,
+    solver: str,
+    payload: UncertainPayload,
+    uncertain: str = PAYLOAD,
 ) -> tuple[Trajectory, dict, str]:
     """plan_case through the planner service, whose stack plans for `payload` (its
     payload_file); the tubes are evaluated here from the answer."""
     objective = case.objective or EXPECTED
-    traj, response = client.plan(spec, q0, case.method, case.integral, solver, objective)
+    args = (case.method, case.integral, solver, objective, uncertain)
+    traj, response = client.plan(spec, q0, *args)
     traj.method = case.method
-    traj.info["payload"] = payload.to_record()  # what the message does not carry
+    # what the message does not carry: the payload and set asked for, the service's prediction
+    traj.info.update(
+        payload=payload.to_record(),
+        uncertain=uncertain,
+        expected_error=response.expected_error_opt,
+    )
     errors = (response.expected_error_init, response.expected_error_opt)
     line = _plan_line(case, *errors, response.solve_seconds) + " (service)"
-    planner = _planner(case.integral, objective, traj.robot, payload)
+    planner = _planner(case.integral, objective, traj.robot, payload, uncertain)
     return traj, predicted_tubes(planner.evaluate(traj), traj.spec), line
 
 
@@ -420,7 +432,10 @@ def run_campaign(args, log=print) -> dict:
             resources.callback(client.close)
             client.configure(cases[0].integral, cases[0].extra_time)  # the sim stops now
             planned = (
-                ((u, c.name), plan_case_ros(client, c, units[u][1], q0, args.solver, payload))
+                (
+                    (u, c.name),
+                    plan_case_ros(client, c, units[u][1], q0, args.solver, payload, args.uncertain),
+                )
                 for u, c in keys
             )
         else:
@@ -693,7 +708,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=PAYLOAD,
         help="what the plans are robust to and the tubes bound: the payload (the paper: a "
         "frictionless model), or the payload and each joint's Coulomb friction (the arm's "
-        "friction in the model; in process and with --franky-sim) (default payload)",
+        "friction in the model) (default payload)",
     )
     p.add_argument(
         "--plant-friction",
@@ -720,8 +735,6 @@ def main(argv=None) -> int:
         parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
     if args.attach and not args.ros:
         parser.error("--attach needs --ros")
-    if args.uncertain != PAYLOAD and args.ros:
-        parser.error("--uncertain payload+friction plans in process: not yet through --ros")
     if args.plant_friction and (args.franky_sim or args.attach):
         parser.error("--plant-friction is for the MuJoCo plant this campaign starts")
     if args.ray and args.ros:

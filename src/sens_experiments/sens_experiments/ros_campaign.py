@@ -188,7 +188,16 @@ class CampaignClient(StackClient):
         self._configured = (integral, extra_time)
 
     # ---- planning --------------------------------------------------------------------------
-    def plan(self, spec: TrajectorySpec, q0, method: str, integral: bool, solver: str, objective):
+    def plan(
+        self,
+        spec: TrajectorySpec,
+        q0,
+        method: str,
+        integral: bool,
+        solver: str,
+        objective: str,
+        uncertain: str = "",
+    ):
         """(trajectory, response) from /sens_planner/plan."""
         request = PlanTrajectory.Request(
             start_joints=np.asarray(q0, float).tolist(),
@@ -197,6 +206,7 @@ class CampaignClient(StackClient):
             method=method,
             solver=solver,
             objective=objective,
+            uncertain=uncertain,
         )
         if spec.max_tilt is not None:
             request.limit_tilt, request.max_tilt = True, spec.max_tilt

@@ -15,6 +15,7 @@ import numpy as np
 from sens_core import limits
 from sens_core.control_law import Gains
 from sens_core.environment import batch, configure
+from sens_core.friction import UNCERTAIN_SETS
 from sens_core.payload import InvalidPayload, UncertainPayload, read_payload_file
 from sens_core.robot import DEFAULT_ROBOT, robot_names
 from sens_core.trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
@@ -82,6 +83,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=PlannerConfig.objective,
         help="OPT minimises the expected (mean) error at t̄, or the paper's worst case (14) "
         f"(default {PlannerConfig.objective})",
+    )
+    p.add_argument(
+        "--uncertain",
+        choices=UNCERTAIN_SETS,
+        default=PlannerConfig.uncertain,
+        help="robust to the payload (the paper: a frictionless model), or to the payload and "
+        "each joint's Coulomb friction, with the arm's friction in the model "
+        f"(default {PlannerConfig.uncertain})",
     )
     p.add_argument(
         "--max-tilt",
@@ -160,6 +169,7 @@ def run(args) -> dict:
         time_budget=args.time_budget,
         max_iterations=args.max_iterations,
         workers=args.workers,
+        uncertain=args.uncertain,
     )
     with Planner(config) as planner:
         return _plan(args, planner)
@@ -215,6 +225,7 @@ def _plan(args, planner: Planner) -> dict:
         "iterations": result.trajectory.info.get("iterations", 0),
         "trajectory_file": str(path),
         "payload_nominal": planner.config.payload.nominal.tolist(),
+        "uncertain": planner.config.uncertain,
         "payload_file": None if args.payload_file is None else str(args.payload_file),
     }
 

@@ -425,6 +425,7 @@ class Planner:
             solve_seconds=solve_seconds,
             constraints_ok=ev.constraints_ok,
             payload=self.config.payload.to_record(),  # p_c and the ellipsoid planned for
+            uncertain=self.config.uncertain,  # and what else: the joints' friction
         )
         return PlanResult(init, traj, init_ev, ev, solve_seconds)
 

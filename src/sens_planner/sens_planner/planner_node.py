@@ -53,6 +53,7 @@ class PlannerNode(Node):
         self.declare_parameter("degree", TrajectorySpec.degree)
         self.declare_parameter("solver", "gradient")
         self.declare_parameter("objective", PlannerConfig.objective)
+        self.declare_parameter("uncertain", PlannerConfig.uncertain)
         self.declare_parameter("workers", PlannerConfig.workers)
         self.declare_parameter("time_budget", PlannerConfig.time_budget)
         self.declare_parameter("max_iterations", PlannerConfig.max_iterations)
@@ -75,7 +76,8 @@ class PlannerNode(Node):
         self._count_lock, self._in_progress = threading.Lock(), 0
         self._progress = self.create_publisher(PlanProgress, "~/progress", 10)
         # The default configuration's code loaded and OPT's workers started before serving.
-        self._planner(False, self.payload, self._param("objective")).warm_up()
+        default = (self.payload, self._param("objective"), self._param("uncertain"))
+        self._planner(False, *default).warm_up()
         self.create_service(
             PlanTrajectory, "~/plan", self._on_plan, callback_group=ReentrantCallbackGroup()
         )
@@ -97,9 +99,11 @@ class PlannerNode(Node):
     def _param(self, name):
         return self.get_parameter(name).value
 
-    def _planner(self, integral: bool, payload: UncertainPayload, objective: str) -> Planner:
-        """One Planner per (integral, payload, objective) configuration, built on first use."""
-        key = (integral, payload.nominal.tobytes(), payload.W.tobytes(), objective)
+    def _planner(
+        self, integral: bool, payload: UncertainPayload, objective: str, uncertain: str
+    ) -> Planner:
+        """One Planner per (integral, payload, objective, uncertain set), built on first use."""
+        key = (integral, payload.nominal.tobytes(), payload.W.tobytes(), objective, uncertain)
         if key not in self._planners:
             if len(self._planners) >= MAX_PLANNERS:  # requests can name any number of payloads
                 self._planners.pop(next(iter(self._planners))).close()
@@ -111,6 +115,7 @@ class PlannerNode(Node):
                 objective=objective,
                 max_iterations=self._param("max_iterations"),
                 workers=self._param("workers"),
+                uncertain=uncertain,
             )
             self._planners[key] = Planner(config)
         return self._planners[key]
@@ -139,8 +144,9 @@ class PlannerNode(Node):
     def _solve(self, request, response):
         kind = plan_request_kind(request)
         payload = self._payload(request)
-        objective = request.objective or self._param("objective")  # Planner checks it
-        planner = self._planner(request.integral, payload, objective)
+        objective = request.objective or self._param("objective")  # Planner checks them
+        uncertain = request.uncertain or self._param("uncertain")
+        planner = self._planner(request.integral, payload, objective, uncertain)
         q0 = request.start_joints if len(request.start_joints) else self.robot.ready_joints
         q0 = np.asarray(q0)
         start, _ = planner.start_pose(q0)
