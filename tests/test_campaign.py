@@ -234,7 +234,7 @@ def test_with_friction_in_the_uncertain_set_the_prediction_holds_on_a_plant_with
     prediction misses by 4x: test_plant_friction_...), and OPT, which now also minimises the
     nominal run's friction bias, lands at less than half of INIT's error."""
     argv = ["--robot", "fr3", "--cases", "init,opt", "--runs", "6", "--workers", "1"]
-    argv += ["--no-record", "--plant-friction", "--uncertain", "payload+friction"]
+    argv += ["--plant-friction", "--uncertain", "payload+friction"]
     summary = run_campaign(build_parser().parse_args([*argv, "--out", str(tmp_path)]), len)
     assert summary["uncertain"] == "payload+friction" and summary["plant_friction"]
     init, opt = summary["cases"]
@@ -248,3 +248,8 @@ def test_with_friction_in_the_uncertain_set_the_prediction_holds_on_a_plant_with
     bias = np.linalg.norm(init["nominal_error_tbar"])
     assert bias > 0.5 * init["position_error_mean"]  # friction's, on INIT's nominal run
     assert opt["position_error_mean"] < 0.5 * init["position_error_mean"]
+    # sens-tubes, from the bags and the plan's file (its uncertain set), finds the same tubes.
+    traj = Trajectory.load(tmp_path / "opt.traj.json")
+    table, _, _ = compare(sorted((tmp_path / "opt").glob("*.mcap")), traj)
+    for axis, fraction in zip("xyz", opt["tube_coverage_xyz"], strict=True):
+        assert abs(table[axis]["inside"] - fraction) < 0.01

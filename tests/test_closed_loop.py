@@ -10,7 +10,8 @@ import pytest
 from panda_sim.mujoco_model import PandaSim
 from sens_core.closed_loop import ClosedLoop, _pipelined
 from sens_core.control_law import Gains
-from sens_core.robot import READY_JOINTS
+from sens_core.friction import JointFriction
+from sens_core.robot import READY_JOINTS, Robot
 from sens_core.trajectory import Trajectory, TrajectorySpec
 
 DT = 1e-3
@@ -242,7 +243,8 @@ def test_a_failing_pass_stops_both_threads_of_the_pipeline():
 # ---- joint friction: the plant's dry and viscous friction and armature (sens_core.friction)
 def symbolic_runs(loop, x0, refs, R, p_c, gains, thetas):
     """The uncompiled step's runs (CasADi's own mapaccum, no gcc): states and EE states of
-    the plant carrying each θ of `thetas`, and the nominal run's Π, Θ and ᵡΠ."""
+    the plant carrying each θ of `thetas`, and the nominal run's Π, Θ and ᵡΠ (p_c: the loop's
+    `nominal_inputs`)."""
     N, args = len(refs), (refs.T, R)
     runs = []
     for theta in thetas:
@@ -261,18 +263,21 @@ def symbolic_runs(loop, x0, refs, R, p_c, gains, thetas):
 def test_with_friction_the_sensitivity_to_payload_and_coulomb_equals_finite_differences(
     dynamics, robot, uncertain_payload, dt
 ):
-    """With the arm's friction in the plant and its Coulomb values in θ: Π of the nominal run
-    equals central differences of runs with each θ_j perturbed, at the controller's period
-    and at the planner's 5 ms (where only the linearly implicit friction is stable), and the
-    one-direction recursion is one column of it."""
+    """With friction in the plant and its Coulomb values in θ: Π of the nominal run equals
+    central differences of runs with each θ_j perturbed, at the controller's period and at
+    the planner's 5 ms (where only the linearly implicit friction is stable), and the
+    one-direction recursion is one column of it. The nominal friction is an input (here
+    half the FR3's, not the Panda's own: every term of it non-zero)."""
     loop = ClosedLoop(dynamics, dt, friction=robot.friction, uncertain_friction=True)
     assert loop.n_theta == 10 + robot.nq
     traj = make_trajectory(dynamics, duration=0.4, segments=2)
     refs, R = traj.references(dt), traj.reference_orientation
     gains = Gains.paper(True).vector()
-    p_c = uncertain_payload.nominal
-    theta_c = np.r_[p_c, robot.friction.coulomb]
-    scale = np.r_[np.maximum(uncertain_payload.delta, 0.1), robot.coulomb_delta]
+    fr3 = Robot("fr3").friction
+    friction = JointFriction(0.5 * fr3.coulomb, fr3.viscous, 0.5 * fr3.armature)
+    p_c = loop.nominal_inputs(uncertain_payload.nominal, friction)
+    theta_c = p_c[: loop.n_theta]
+    scale = np.r_[np.maximum(uncertain_payload.delta, 0.1), 0.3 * friction.coulomb]
     # Smaller steps than the frictionless test's: near rest tanh(q̇/ε) bends the runs, and
     # the central difference's error (∝ step², measured) is 100x larger at 1e-3.
     steps = 1e-4 * scale
@@ -312,7 +317,6 @@ def test_with_friction_the_closed_loop_stops_where_mujocos_dry_friction_does(nam
     miss, at least twice as close as the frictionless model's."""
     from sens_core.dynamics import Dynamics
     from sens_core.payload import UncertainPayload
-    from sens_core.robot import Robot
 
     robot = Robot(name)
     dynamics = Dynamics(robot)
@@ -328,8 +332,9 @@ def test_with_friction_the_closed_loop_stops_where_mujocos_dry_friction_does(nam
     finals = {}
     for friction in (robot.friction, None):
         loop = ClosedLoop(dynamics, DT, friction=friction)
-        runs, *_ = symbolic_runs(loop, x0_of(loop, robot.ready_joints), refs, R,
-                                 payload.nominal, gains, thetas)  # fmt: skip
+        p_c = loop.nominal_inputs(payload.nominal)
+        runs, *_ = symbolic_runs(loop, x0_of(loop, robot.ready_joints), refs, R, p_c, gains,
+                                 thetas)  # fmt: skip
         # X is at the last step's start; the sim's state is after it
         finals[friction is None] = [X[-1, :3] + DT * X[-1, 3:] - spec.target for _, X in runs]
     sim = PandaSim(robot, robot.friction)
@@ -346,3 +351,18 @@ def test_with_friction_the_closed_loop_stops_where_mujocos_dry_friction_does(nam
         assert np.linalg.norm(miss) > 3e-4  # friction holds the arm off the target
         assert gap <= FRICTION_MODEL_GAP[name] * np.linalg.norm(miss), (finals[False][k], miss)
         assert frictionless_gap > 2 * gap
+
+
+def test_a_loop_with_zero_friction_is_the_papers_loop(dynamics, robot, uncertain_payload):
+    """The friction's values are inputs of the loop's functions (an identified friction needs
+    no code of its own): with all of them zero it runs the frictionless loop's states."""
+    traj = make_trajectory(dynamics, duration=0.3, segments=2)
+    refs, R = traj.references(DT), traj.reference_orientation
+    gains, p = Gains.paper().vector(), uncertain_payload.sample(1, np.random.default_rng(5))[0]
+    x0 = x0_of(ClosedLoop(dynamics), READY_JOINTS)
+    states = []
+    for friction in (None, JointFriction.none(robot.nq)):
+        loop = ClosedLoop(dynamics, DT, friction=None if friction is None else robot.friction)
+        p_c = loop.nominal_inputs(uncertain_payload.nominal, friction)
+        states.append(symbolic_runs(loop, x0, refs, R, p_c, gains, [p])[0][0][0])
+    assert np.abs(states[0] - states[1]).max() <= 1e-12

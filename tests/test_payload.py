@@ -20,6 +20,7 @@ from sens_core.payload import (
     check_physical,
     default_delta,
     physical_violation,
+    read_friction_file,
     read_payload_file,
 )
 from sens_core.tubes import mean_error
@@ -214,3 +215,30 @@ def test_a_payload_record_gives_back_the_payload(rng):
         assert (back.ellipsoid is None) == (payload.ellipsoid is None)
     with pytest.raises(InvalidPayload, match="needs its nominal"):
         UncertainPayload.from_record({"delta": box.delta.tolist()})
+
+
+def test_a_payload_files_friction_is_the_identified_one_the_rest_the_arms(tmp_path):
+    """`friction:` as sens-identify --friction writes it (null: a joint it left out): those
+    joints keep the arm's own values; a file without it has none; a malformed one is refused
+    naming the file."""
+    from sens_core.friction import JointFriction
+    from sens_core.robot import Robot
+
+    arm = Robot("fr3").friction
+    named = {n: float(x) for n, x in zip(PARAM_NAMES, NOMINAL, strict=True)}
+    identified = {
+        "coulomb": [1.0, 1.1, None, 1.2, 0.7, 0.4, 0.2],
+        "viscous": [0.2] * 6 + [None],
+        "armature": [0.19] * 7,
+        "coulomb_std": [0.01] * 7,
+    }
+    f = _write(tmp_path / "id.yaml", {"payload": named, "friction": identified})
+    friction = read_friction_file(f, arm)
+    assert isinstance(friction, JointFriction)
+    np.testing.assert_array_equal(friction.coulomb, [1.0, 1.1, arm.coulomb[2], 1.2, 0.7, 0.4, 0.2])
+    assert friction.viscous[6] == arm.viscous[6] and friction.armature[0] == 0.19
+    assert read_friction_file(_write(tmp_path / "none.yaml", {"payload": named}), arm) is None
+    for bad in ({"coulomb": [1.0] * 3}, {**identified, "viscous": [-0.1] * 7}, [1, 2]):
+        path = _write(tmp_path / "bad.yaml", {"payload": named, "friction": bad})
+        with pytest.raises(InvalidPayload, match="bad.yaml: "):
+            read_friction_file(path, arm)

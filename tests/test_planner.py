@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
+from sens_core.friction import JointFriction
 from sens_core.payload import NOMINAL, PARAM_NAMES
 from sens_core.robot import READY_JOINTS
 from sens_core.trajectory import PRESETS, TBAR_WAYPOINT, Trajectory, TrajectorySpec
@@ -171,3 +172,10 @@ def test_the_uncertain_set_is_the_payload_or_with_each_joints_coulomb_friction(r
     assert paper.exec_loop.friction is None and paper.W.shape == (10, 10)
     with pytest.raises(PlanningError, match="uncertain must be one of"):
         Planner(PlannerConfig(uncertain="friction"))
+    # An identified friction is the model's nominal: the loop's input, not its code.
+    identified = JointFriction(0.8 * robot.friction.coulomb, np.full(robot.nq, 0.1), np.zeros(7))
+    config = PlannerConfig(uncertain="payload+friction", workers=0, friction=identified)
+    p_c, _ = Planner(config)._law_inputs()
+    np.testing.assert_array_equal(p_c, np.r_[config.payload.nominal, identified.vector])
+    with pytest.raises(PlanningError, match="friction nominal is for"):
+        Planner(PlannerConfig(friction=identified))

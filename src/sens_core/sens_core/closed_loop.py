@@ -26,7 +26,9 @@ the planner's 5 ms, where explicit Euler with ε = 5 mrad/s is not), so that at 
 The parameters θ are the payload's p, and with `uncertain_friction` also each joint's F_c.
 The plant's residual G(q, v, q̈, θ) = ID(q, v, q̈, p) + (I_a + h D) q̈ + τ_f(v) is linear in
 θ, so F_θ = -h M_h⁻¹ ∂G/∂θ as above (with friction None, G = ID and M_h = B: the paper's
-loop, the same expressions as before friction existed).
+loop, the same expressions as before friction existed). With friction the nominal model's
+input p_c is [p_c, F_c, F_v, I_a] (`nominal_inputs`): the friction's values are inputs, not
+constants of the compiled code, so an identified friction needs no compile of its own.
 
 `direction_step` is the same recursion for one column π = Π b (a direction b of parameter
 space), with directional derivatives: what a gradient of vᵀ ᵡΠ b needs (the planner's λmax).
@@ -229,9 +231,11 @@ class ClosedLoop:
             raise ValueError(f"friction of {friction.nq} joints for an arm of {self.nq}")
         if uncertain_friction and friction is None:
             raise ValueError("uncertain friction needs the joints' nominal friction")
-        self.friction = friction
+        self.friction = friction  # the default nominal friction of `nominal_inputs`
         self.uncertain_friction = uncertain_friction
         self.n_theta = N_PARAMS + (self.nq if uncertain_friction else 0)  # θ = [p, F_c]
+        # the nominal model's parameters p_c: the payload's, and [F_c, F_v, I_a] with friction
+        self.n_nominal = N_PARAMS + (3 * self.nq if friction is not None else 0)
         # What this loop builds (Functions, C loops, rollouts), shared with its `at_step` copies.
         self._built: dict[str, object] = {}
         self._rollouts: dict[tuple, cs.Function] = {}
@@ -263,7 +267,7 @@ class ClosedLoop:
             cs.SX.sym("x", self.nx),
             cs.SX.sym("ref", REF_DIM),
             cs.SX.sym("R_ref", 3, 3),
-            cs.SX.sym("p_c", N_PARAMS),
+            cs.SX.sym("p_c", self.n_nominal),
             cs.SX.sym("gains", N_GAINS),
             cs.SX.sym("dt"),
         )
@@ -274,62 +278,73 @@ class ClosedLoop:
         z_next = self.law.integral_step_sx(x[2 * n :], ref, s, h)
         return cs.vertcat(x[:n] + h * v_next, v_next, z_next)
 
-    def _friction_sx(self, v, coulomb, h):
-        """(τ_f(v), I_a + h D(v)) of the joints' friction with Coulomb values `coulomb`."""
-        f = self.friction
-        slope = cs.tanh(v / SMOOTHING)
-        D = coulomb * (1 - slope**2) / SMOOTHING + f.viscous
-        return coulomb * slope + f.viscous * v, f.armature + h * D
+    def nominal_inputs(
+        self, payload: np.ndarray, friction: JointFriction | None = None
+    ) -> np.ndarray:
+        """The input p_c of this loop's Functions: the payload's nominal, and with friction
+        the joints' [F_c, F_v, I_a] (`friction`, default the loop's own)."""
+        if self.friction is None:
+            return np.asarray(payload, dtype=float)
+        return np.r_[payload, (friction or self.friction).vector]
 
-    def _plant_qdd(self, q, v, u, p, h):
-        """The plant's q̈ under torque u, carrying θ = p (payload, and F_c when uncertain)."""
+    def _payload(self, p_c):
+        """The payload's part of p_c (all of it without friction: the paper's graphs)."""
+        return p_c if self.friction is None else p_c[:N_PARAMS]
+
+    def _friction_sx(self, v, p_c, h, coulomb=None):
+        """(τ_f(v), I_a + h D(v)) of the nominal friction in p_c, its Coulomb replaced by
+        `coulomb` (the plant's, when it is uncertain)."""
+        n = self.nq
+        F_c, F_v, I_a = (p_c[N_PARAMS + k * n : N_PARAMS + (k + 1) * n] for k in range(3))
+        F_c = F_c if coulomb is None else coulomb
+        slope = cs.tanh(v / SMOOTHING)
+        D = F_c * (1 - slope**2) / SMOOTHING + F_v
+        return F_c * slope + F_v * v, I_a + h * D
+
+    def _coulomb(self, theta):
+        """The plant's Coulomb friction in θ when uncertain (None: the nominal's)."""
+        return theta[N_PARAMS:] if self.uncertain_friction else None
+
+    def _plant_qdd(self, q, v, u, p, p_c, h):
+        """The plant's q̈ under torque u, carrying θ = p (payload, and F_c when uncertain;
+        the rest of its friction is the nominal's)."""
         dyn = self.dynamics
         if self.friction is None:
             return dyn.forward_dynamics_sx(q, v, u, p)
-        coulomb = p[N_PARAMS:] if self.uncertain_friction else self.friction.coulomb
-        tau_f, extra = self._friction_sx(v, coulomb, h)
+        tau_f, extra = self._friction_sx(v, p_c, h, self._coulomb(p))
         M_h = dyn.mass_matrix_sx(q, p[:N_PARAMS]) + cs.diag(extra)
         return cs.solve(M_h, u - dyn.nonlinear_sx(q, v, p[:N_PARAMS]) - tau_f)
 
     def _nominal_qdd(self, q, v, qdd_c, p_c, h):
         """(q̈, R): the plant's q̈ at θ = θ_c under the law's torque, whose q̈_c is the
         nominal rigid body's, and the Cholesky factor R of M_h (B without friction)."""
-        B = self.dynamics.mass_matrix_sx(q, p_c)
+        B = self.dynamics.mass_matrix_sx(q, self._payload(p_c))
         if self.friction is None:
             return qdd_c, cs.chol(B)
-        tau_f, extra = self._friction_sx(v, self.friction.coulomb, h)
+        tau_f, extra = self._friction_sx(v, p_c, h)
         R = cs.chol(B + cs.diag(extra))
         return qdd_c - chol_solve(R, extra * qdd_c + tau_f), R
 
-    def _residual_sx(self, q, v, qdd, theta, h):
+    def _residual_sx(self, q, v, qdd, theta, p_c, h):
         """G(q, v, q̈, θ): the torque the plant carrying θ needs for q̈ (linear in θ)."""
         G = self.dynamics.rnea_sx(q, v, qdd, theta[:N_PARAMS])
         if self.friction is None:
             return G
-        coulomb = theta[N_PARAMS:] if self.uncertain_friction else self.friction.coulomb
-        tau_f, extra = self._friction_sx(v, coulomb, h)
+        tau_f, extra = self._friction_sx(v, p_c, h, self._coulomb(theta))
         return G + extra * qdd + tau_f
 
-    def _theta_c(self, p_c):
-        """θ_c: the nominal payload, and the nominal Coulomb friction when it is uncertain."""
-        if self.uncertain_friction:
-            return cs.vertcat(p_c, cs.DM(self.friction.coulomb))
-        return p_c
-
     def _qdd_theta(self, q, v, qdd, R, p_c, h):
-        """q̈_θ = -M_h⁻¹ ∂G/∂θ at θ_c (n, n_theta)."""
+        """q̈_θ = -M_h⁻¹ ∂G/∂θ at θ_c = p_c[:n_theta] (n, n_theta): [p_c, F_c] or p_c."""
         theta = cs.SX.sym("theta", self.n_theta)
-        dG = cs.substitute(
-            cs.jacobian(self._residual_sx(q, v, qdd, theta, h), theta), theta, self._theta_c(p_c)
-        )
+        G = self._residual_sx(q, v, qdd, theta, p_c, h)
+        dG = cs.substitute(cs.jacobian(G, theta), theta, p_c[: self.n_theta])
         return -chol_solve(R, dG)
 
     def _qdd_direction(self, q, v, qdd, R, p_c, h, b):
         """q̈_θ b, by a directional derivative."""
         theta = cs.SX.sym("theta", self.n_theta)
-        dG = cs.substitute(
-            cs.jtimes(self._residual_sx(q, v, qdd, theta, h), theta, b), theta, self._theta_c(p_c)
-        )
+        G = self._residual_sx(q, v, qdd, theta, p_c, h)
+        dG = cs.substitute(cs.jtimes(G, theta, b), theta, p_c[: self.n_theta])
         return -chol_solve(R, dG)
 
     def ee_state_sx(self, x):
@@ -346,8 +361,8 @@ class ClosedLoop:
         p = cs.SX.sym("p", self.n_theta)
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, _ = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, dt)
-        qdd = self._plant_qdd(q, v, u, p, dt)
+        u, s, _ = self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, dt)
+        qdd = self._plant_qdd(q, v, u, p, p_c, dt)
         x_next = self._advance(x, qdd, s, ref, dt)
         return cs.Function(
             "closed_loop_step",
@@ -367,7 +382,7 @@ class ClosedLoop:
         Pi = cs.SX.sym("Pi", self.nx, self.n_theta)
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, h)
         qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         x_next = self._advance(x, qdd, s, ref, h)
         # (∂/∂x) Π for y = (u, q̈), as ∂y/∂q Π_q + ∂y/∂q̇ Π_v + ∂y/∂z Π_z: 7 + 7 cheap + 6
@@ -407,7 +422,7 @@ class ClosedLoop:
         b = cs.SX.sym("b", self.n_theta)
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, h)
         qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         x_next = self._advance(x, qdd, s, ref, h)
         pi_q0, pi_v0, pi_z0 = pi[:n], pi[n : 2 * n], pi[2 * n :]
@@ -432,7 +447,7 @@ class ClosedLoop:
         x, ref, R_ref, p_c, gains, h = self._symbols()
         n = self.nq
         q, v = x[:n], x[n : 2 * n]
-        u, s, qdd_c = self.law.torque_sx(q, v, x[2 * n :], ref, R_ref, p_c, gains, h)
+        u, s, qdd_c = self.law.torque_sx(q, v, x[2 * n :], ref, R_ref, self._payload(p_c), gains, h)
         qdd, _ = self._nominal_qdd(q, v, qdd_c, p_c, h)
         return cs.Function(
             "nominal_step",
@@ -452,7 +467,7 @@ class ClosedLoop:
         x, ref, R_ref, p_c, gains, h = self._symbols()
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, p_c, gains, h)
+        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, h)
         qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         y = cs.vertcat(u, qdd)
         qdd_p = self._qdd_theta(q, v, qdd, R, p_c, h)

@@ -18,6 +18,7 @@ import numpy as np
 import pinocchio as pin
 
 from .files import read_regular_file
+from .friction import TERMS, JointFriction
 
 PARAM_NAMES = ("m", "rcx", "rcy", "rcz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
 N_PARAMS = len(PARAM_NAMES)
@@ -204,6 +205,44 @@ _FILE_KEYS = {"robot", "payload", "delta", "covariance", "std", "friction", "ide
 MAX_FILE_BYTES = 1 << 20  # a payload file is a few hundred bytes (and its bags' names)
 
 
+def _read_file(path) -> object:
+    """A payload file's YAML, or InvalidPayload naming the file and what is wrong."""
+    import yaml  # a payload file is the only YAML of this package
+
+    try:
+        return yaml.safe_load(read_regular_file(Path(path), MAX_FILE_BYTES))
+    except UnicodeDecodeError:
+        raise InvalidPayload(f"{path}: not text (UTF-8)") from None
+    except OSError as err:
+        raise InvalidPayload(f"{path}: {err.strerror or str(err)}") from None
+    except yaml.YAMLError as err:
+        raise InvalidPayload(f"{path}: not YAML ({str(err).splitlines()[0]})") from None
+
+
+def read_friction_file(path, nominal: JointFriction) -> JointFriction | None:
+    """The joints' friction a payload file carries (`sens-identify --friction`'s `friction:`),
+    None when it has none. A joint the identification left out (null: it did not move
+    enough) keeps `nominal`'s values (the arm's description entry). InvalidPayload naming
+    the file and what is wrong."""
+    text = _read_file(path)
+    table = text.get("friction") if isinstance(text, dict) else None
+    if table is None:
+        return None
+    try:
+        if not isinstance(table, dict):
+            raise ValueError("`friction:` must map coulomb, viscous, armature to lists")
+        filled = {}
+        for term in TERMS:
+            values = table.get(term)
+            if not isinstance(values, list) or len(values) != nominal.nq:
+                raise ValueError(f"`friction: {term}:` must be {nominal.nq} numbers or nulls")
+            fallback = getattr(nominal, term)
+            filled[term] = [fallback[j] if v is None else v for j, v in enumerate(values)]
+        return JointFriction.of(filled, nominal.nq)
+    except ValueError as err:
+        raise InvalidPayload(f"{path}: {err}") from None
+
+
 def read_payload_file(path, robot: str | None = None) -> UncertainPayload:
     """The uncertain payload of a payload file (YAML, as `sens-identify --out` writes it):
 
@@ -212,24 +251,16 @@ def read_payload_file(path, robot: str | None = None) -> UncertainPayload:
         delta: {m: 0.4, ...}         # the paper's box half-widths, or
         covariance: [[...], ...]     # 10 x 10: the ellipsoid holding p with 95 %
 
-    With neither, the paper's box around the nominal (`default_delta`). `std`, `friction`
-    (each joint's, `sens-identify --friction`) and `identified_from` are read by people, not
-    here. Raises InvalidPayload naming the file
+    With neither, the paper's box around the nominal (`default_delta`). `friction` (each
+    joint's, `sens-identify --friction`) is `read_friction_file`'s; `std` and
+    `identified_from` are read by people. Raises InvalidPayload naming the file
     and what is wrong.
     """
-    import yaml  # a payload file is the only YAML of this package
 
     def fail(why: str):
         return InvalidPayload(f"{path}: {why}")
 
-    try:
-        text = yaml.safe_load(read_regular_file(Path(path), MAX_FILE_BYTES))
-    except UnicodeDecodeError:
-        raise fail("not text (UTF-8)") from None
-    except OSError as err:
-        raise fail(err.strerror or str(err)) from None
-    except yaml.YAMLError as err:
-        raise fail(f"not YAML ({str(err).splitlines()[0]})") from None
+    text = _read_file(path)
     if not isinstance(text, dict) or "payload" not in text:
         raise fail("no `payload:` mapping of the ten parameters")
     unknown = sorted(set(map(str, text)) - _FILE_KEYS)

@@ -32,9 +32,9 @@ from sens_controller.torque_controller import RUNNING, ControllerConfig, TorqueC
 from sens_core.control_law import Gains
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
-from sens_core.friction import PAYLOAD, UNCERTAIN_SETS
+from sens_core.friction import PAYLOAD, UNCERTAIN_SETS, JointFriction
 from sens_core.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
-from sens_core.payload import N_PARAMS, UncertainPayload, read_payload_file
+from sens_core.payload import N_PARAMS, UncertainPayload, read_friction_file, read_payload_file
 from sens_core.robot import (
     CONTROL_PERIOD_NS,
     CONTROL_PERIOD_S,
@@ -153,10 +153,13 @@ def _planner(
     robot: str = DEFAULT_ROBOT,
     payload: UncertainPayload | None = None,
     uncertain: str = PAYLOAD,
+    friction: JointFriction | None = None,
 ) -> Planner:
-    """One planner per configuration and process (the paper's box unless `payload`)."""
+    """One planner per configuration and process (the paper's box unless `payload`; the
+    description's friction unless `friction`)."""
     payload = payload or UncertainPayload()
     key = (integral, objective, robot, payload.nominal.tobytes(), payload.W.tobytes(), uncertain)
+    key += (None if friction is None else friction.vector.tobytes(),)
     if key not in _PLANNERS:
         # workers=0: the campaign's own workers plan the cases side by side.
         config = PlannerConfig(
@@ -166,6 +169,7 @@ def _planner(
             objective=objective,
             workers=0,
             uncertain=uncertain,
+            friction=friction,
         )
         _PLANNERS[key] = Planner(config)
     return _PLANNERS[key]
@@ -187,10 +191,13 @@ def plan_case(
     robot: str = DEFAULT_ROBOT,
     payload: UncertainPayload | None = None,
     uncertain: str = PAYLOAD,
+    friction: JointFriction | None = None,
 ) -> tuple[Trajectory, dict, str]:
     """The case's trajectory for `robot`, planned for its gains, `payload` (the paper's box
-    by default) and `uncertain` set, its predicted tubes (1 kHz), a summary."""
-    planner = _planner(case.integral, case.objective or EXPECTED, robot, payload, uncertain)
+    by default), `uncertain` set and `friction` nominal, its predicted tubes (1 kHz), a
+    summary."""
+    objective = case.objective or EXPECTED
+    planner = _planner(case.integral, objective, robot, payload, uncertain, friction)
     result = planner.plan(spec, q0, case.method, solver)
     ev = result.evaluation
     line = _plan_line(case, result.init_evaluation.mean_error, ev.mean_error, result.solve_seconds)
@@ -205,9 +212,10 @@ def plan_case_ros(
     solver: str,
     payload: UncertainPayload,
     uncertain: str = PAYLOAD,
+    friction: JointFriction | None = None,
 ) -> tuple[Trajectory, dict, str]:
     """plan_case through the planner service, whose stack plans for `payload` (its
-    payload_file); the tubes are evaluated here from the answer."""
+    payload_file, and that file's `friction`); the tubes are evaluated here from the answer."""
     objective = case.objective or EXPECTED
     args = (case.method, case.integral, solver, objective, uncertain)
     traj, response = client.plan(spec, q0, *args)
@@ -220,7 +228,7 @@ def plan_case_ros(
     )
     errors = (response.expected_error_init, response.expected_error_opt)
     line = _plan_line(case, *errors, response.solve_seconds) + " (service)"
-    planner = _planner(case.integral, objective, traj.robot, payload, uncertain)
+    planner = _planner(case.integral, objective, traj.robot, payload, uncertain, friction)
     return traj, predicted_tubes(planner.evaluate(traj), traj.spec), line
 
 
@@ -401,6 +409,9 @@ def run_campaign(args, log=print) -> dict:
         if args.attach:  # that stack's planner and controller have a nominal of their own
             raise ValueError("--payload-file starts its own stack: drop --attach")
         payload = read_payload_file(args.payload_file, args.robot)
+    friction = None  # the friction model's nominal: an identification's, or the description's
+    if args.payload_file is not None and args.uncertain != PAYLOAD:
+        friction = read_friction_file(args.payload_file, Robot(args.robot).friction)
     units, q0 = _specs(args)  # unit u: one target's campaign, in its own folder
     samples = payload.sample(args.runs, np.random.default_rng(args.seed))
     keys = [(u, c) for u in range(len(units)) for c in cases]
@@ -434,13 +445,15 @@ def run_campaign(args, log=print) -> dict:
             planned = (
                 (
                     (u, c.name),
-                    plan_case_ros(client, c, units[u][1], q0, args.solver, payload, args.uncertain),
+                    plan_case_ros(
+                        client, c, units[u][1], q0, args.solver, payload, args.uncertain, friction
+                    ),
                 )
                 for u, c in keys
             )
         else:
             pool = resources.enter_context(open_pool(args.workers, args.ray))
-            job = (q0, args.solver, args.robot, payload, args.uncertain)
+            job = (q0, args.solver, args.robot, payload, args.uncertain, friction)
             futures = {(u, c.name): pool.submit(plan_case, c, units[u][1], *job) for u, c in keys}
             planned = ((key, future.result()) for key, future in futures.items())
         plans = {}
@@ -456,13 +469,13 @@ def run_campaign(args, log=print) -> dict:
             resources.callback(client.close)
         markers = {key: tube_markers(tubes, traj) for key, (traj, tubes) in plans.items()}
         run = (plans, markers, samples, bags, args.seed)
-        friction = " with joint friction" if args.plant_friction else ""
+        with_friction = " with joint friction" if args.plant_friction else ""
         if args.ros or args.franky_sim:
-            plant = "on franky-sim (real time)" if args.franky_sim else f"(lockstep{friction})"
+            plant = "on franky-sim (real time)" if args.franky_sim else f"(lockstep{with_friction})"
             log(f"running {len(jobs)} runs through the nodes {plant} ...")
             runs, cancel = _runs_through(client, jobs, *run), None
         else:
-            log(f"running {len(jobs)} simulations{friction} {where} ...")
+            log(f"running {len(jobs)} simulations{with_friction} {where} ...")
             runs, cancel = _runs_on(pool, jobs, *run, args.plant_friction), pool.cancel
         results, failures, interrupted = _collect(runs, plans, len(jobs), cancel)
     if interrupted:
@@ -660,7 +673,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="FILE",
         help="plan for this file's nominal payload and draw the runs' payloads in its "
-        "ellipsoid (YAML, as sens-identify --out writes it; default: the paper's box)",
+        "ellipsoid (YAML, as sens-identify --out writes it; default: the paper's box); with "
+        "--uncertain payload+friction its joints' friction (if any) is the model's nominal",
     )
     p.add_argument("--target-seed", type=seed, default=1, help="seed of --random-targets")
     p.add_argument("--solver", default="gradient")

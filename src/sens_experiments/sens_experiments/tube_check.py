@@ -17,6 +17,7 @@ import numpy as np
 
 from sens_core.control_law import Gains
 from sens_core.environment import configure
+from sens_core.friction import PAYLOAD
 from sens_core.payload import UncertainPayload
 from sens_core.trajectory import Trajectory, TrajectorySpec
 from sens_planner.planner import Evaluation, Planner, PlannerConfig
@@ -102,7 +103,11 @@ def compare(
     # The payload the plan was made for (a payload file's), the paper's box for older files.
     record = traj.info.get("payload")
     payload = UncertainPayload() if record is None else UncertainPayload.from_record(record)
-    planner = Planner(PlannerConfig(traj.robot, Gains.paper(integral), payload))
+    # ... and its uncertain set (the friction model's, if so; older files: the payload's)
+    uncertain = traj.info.get("uncertain", PAYLOAD)
+    planner = Planner(
+        PlannerConfig(traj.robot, Gains.paper(integral), payload, uncertain=uncertain)
+    )
     tubes = predicted_tubes(planner.evaluate(traj), traj.spec)
     ee_in, ee_over = coverage(runs, tubes, slice(0, 6))
     tau_in, tau_over = coverage(runs, tubes, slice(0, 7), "tau")

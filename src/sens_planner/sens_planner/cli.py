@@ -15,9 +15,14 @@ import numpy as np
 from sens_core import limits
 from sens_core.control_law import Gains
 from sens_core.environment import batch, configure
-from sens_core.friction import UNCERTAIN_SETS
-from sens_core.payload import InvalidPayload, UncertainPayload, read_payload_file
-from sens_core.robot import DEFAULT_ROBOT, robot_names
+from sens_core.friction import PAYLOAD, UNCERTAIN_SETS
+from sens_core.payload import (
+    InvalidPayload,
+    UncertainPayload,
+    read_friction_file,
+    read_payload_file,
+)
+from sens_core.robot import DEFAULT_ROBOT, Robot, robot_names
 from sens_core.trajectory import PRESETS, TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 
 from .errors import PlanningError
@@ -73,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="FILE",
         help="the nominal payload and its uncertainty (YAML, as sens-identify --out writes "
-        "it; default: the paper's box)",
+        "it; default: the paper's box), and with --uncertain payload+friction its joints' "
+        "friction, if it has any, as the friction model's nominal",
     )
     p.add_argument("--method", choices=["init", "opt"], default="opt")
     p.add_argument("--solver", choices=sorted(SOLVERS), default="gradient")
@@ -170,6 +176,12 @@ def run(args) -> dict:
         max_iterations=args.max_iterations,
         workers=args.workers,
         uncertain=args.uncertain,
+        # the friction model's nominal: the payload file's identified friction, if it has one
+        friction=(
+            read_friction_file(args.payload_file, Robot(args.robot).friction)
+            if args.payload_file and args.uncertain != PAYLOAD
+            else None
+        ),
     )
     with Planner(config) as planner:
         return _plan(args, planner)

@@ -46,7 +46,7 @@ from sens_core import limits
 from sens_core.closed_loop import ClosedLoop, Rollout
 from sens_core.control_law import TASK_DIM, Gains
 from sens_core.dynamics import Dynamics
-from sens_core.friction import PAYLOAD, UNCERTAIN_SETS, uncertain_shape
+from sens_core.friction import PAYLOAD, UNCERTAIN_SETS, JointFriction, uncertain_shape
 from sens_core.payload import N_PARAMS, UncertainPayload
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_core.trajectory import TBAR_FINAL, Trajectory, TrajectorySpec, tilt_cosine
@@ -121,6 +121,8 @@ class PlannerConfig:
     max_rotation: float = 1.6
     workers: int = 2
     uncertain: str = PAYLOAD  # UNCERTAIN_SETS: the payload, or the payload and the friction
+    # the friction model's nominal (an identification's); None: the arm's description entry
+    friction: JointFriction | None = None
 
 
 @dataclass
@@ -202,6 +204,8 @@ class Planner:
             raise PlanningError(
                 f"uncertain must be one of {list(UNCERTAIN_SETS)}, got {self.config.uncertain!r}"
             )
+        if self.config.friction is not None and self.config.uncertain == PAYLOAD:
+            raise PlanningError("a friction nominal is for uncertain payload+friction")
         self.dynamics = dynamics or Dynamics(
             Robot(self.config.robot), payload_placement=self.config.payload.placement
         )
@@ -330,13 +334,13 @@ class Planner:
         return self._evaluation(ro, int(round(traj.spec.tbar / loop.dt)), traj)
 
     def _law_inputs(self):
-        return self.config.payload.nominal, self.config.gains.vector()
+        """The loop's nominal p_c (the payload's, and the friction model's) and the gains."""
+        p_c = self.exec_loop.nominal_inputs(self.config.payload.nominal, self.config.friction)
+        return p_c, self.config.gains.vector()
 
     def _theta_c(self) -> np.ndarray:
         """θ_c: the nominal payload, and the nominal Coulomb friction when it is uncertain."""
-        if self.exec_loop.uncertain_friction:
-            return np.r_[self.config.payload.nominal, self.robot.friction.coulomb]
-        return self.config.payload.nominal
+        return self._law_inputs()[0][: self.exec_loop.n_theta]
 
     def _bias(self, ro: Rollout, k_bar: int, spec: TrajectorySpec) -> np.ndarray | None:
         """The nominal run's [r_e - r_d, v_e] at t̄ with friction in the model (dry friction

@@ -25,8 +25,9 @@ from rclpy.signals import SignalHandlerOptions
 
 from sens_core.control_law import NULL_SPACE_DAMPING, Gains
 from sens_core.environment import configure
+from sens_core.friction import PAYLOAD
 from sens_core.limits import TIME_BUDGET_S
-from sens_core.payload import UncertainPayload, read_payload_file
+from sens_core.payload import UncertainPayload, read_friction_file, read_payload_file
 from sens_core.robot import DEFAULT_ROBOT, shared_robot
 from sens_core.trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 from sens_msgs.msg import PlanProgress
@@ -70,6 +71,7 @@ class PlannerNode(Node):
         ).value
         # InvalidPayload naming the file and why, before serving
         self.payload = read_payload_file(Path(path), robot) if path else UncertainPayload()
+        self.payload_file = Path(path) if path else None
         self._planners: dict[tuple, Planner] = {}
         self._solve_lock = threading.Lock()
         self._stopping = threading.Event()
@@ -77,7 +79,7 @@ class PlannerNode(Node):
         self._progress = self.create_publisher(PlanProgress, "~/progress", 10)
         # The default configuration's code loaded and OPT's workers started before serving.
         default = (self.payload, self._param("objective"), self._param("uncertain"))
-        self._planner(False, *default).warm_up()
+        self._planner(False, *default, self.payload_file).warm_up()
         self.create_service(
             PlanTrajectory, "~/plan", self._on_plan, callback_group=ReentrantCallbackGroup()
         )
@@ -100,10 +102,17 @@ class PlannerNode(Node):
         return self.get_parameter(name).value
 
     def _planner(
-        self, integral: bool, payload: UncertainPayload, objective: str, uncertain: str
+        self,
+        integral: bool,
+        payload: UncertainPayload,
+        objective: str,
+        uncertain: str,
+        payload_file: Path | None = None,
     ) -> Planner:
-        """One Planner per (integral, payload, objective, uncertain set), built on first use."""
+        """One Planner per (integral, payload, objective, uncertain set, payload file: its
+        friction is the friction model's nominal), built on first use."""
         key = (integral, payload.nominal.tobytes(), payload.W.tobytes(), objective, uncertain)
+        key += (payload_file,)
         if key not in self._planners:
             if len(self._planners) >= MAX_PLANNERS:  # requests can name any number of payloads
                 self._planners.pop(next(iter(self._planners))).close()
@@ -116,21 +125,28 @@ class PlannerNode(Node):
                 max_iterations=self._param("max_iterations"),
                 workers=self._param("workers"),
                 uncertain=uncertain,
+                friction=(
+                    read_friction_file(payload_file, self.robot.friction)
+                    if payload_file is not None and uncertain != PAYLOAD
+                    else None
+                ),
             )
             self._planners[key] = Planner(config)
         return self._planners[key]
 
-    def _payload(self, request) -> UncertainPayload:
-        """The request's payload: its fields, its file, or the node's."""
+    def _payload(self, request) -> tuple[UncertainPayload, Path | None]:
+        """The request's payload and the file it comes from: its fields (no file), its
+        file, or the node's."""
         fields = np.any(request.payload.values) or np.any(request.payload.delta)
         if fields and request.payload_file:
             raise ValueError("a request gives payload or payload_file, not both")
         if fields:
             nominal, delta = payload_from_msg(request.payload, self.robot.ee_frame)
-            return UncertainPayload(nominal=nominal, delta=delta)
+            return UncertainPayload(nominal=nominal, delta=delta), None
         if request.payload_file:
-            return read_payload_file(Path(request.payload_file), self.robot.name)
-        return self.payload
+            path = Path(request.payload_file)
+            return read_payload_file(path, self.robot.name), path
+        return self.payload, self.payload_file
 
     def _on_plan(self, request, response):
         with self._count_lock:
@@ -143,10 +159,10 @@ class PlannerNode(Node):
 
     def _solve(self, request, response):
         kind = plan_request_kind(request)
-        payload = self._payload(request)
+        payload, path = self._payload(request)
         objective = request.objective or self._param("objective")  # Planner checks them
         uncertain = request.uncertain or self._param("uncertain")
-        planner = self._planner(request.integral, payload, objective, uncertain)
+        planner = self._planner(request.integral, payload, objective, uncertain, path)
         q0 = request.start_joints if len(request.start_joints) else self.robot.ready_joints
         q0 = np.asarray(q0)
         start, _ = planner.start_pose(q0)
