@@ -18,8 +18,9 @@ Steps:
    uv's cache).
 2. Per package, drop ``build/<package>`` if it was configured for another venv or built
    with other wheels (``build/<package>/sensplan-wheels.txt``).
-3. Configure the package with plain CMake into ``build/<package>`` (Release), build with
-   ``-j2`` and install into the venv (``sys.prefix``).
+3. Configure the package with plain CMake into ``build/<package>`` (Release; the C and
+   Python interfaces only, which is what rclpy loads), build with ``-j2`` and install into the
+   venv (``sys.prefix``).
 """
 
 import os
@@ -150,6 +151,7 @@ def main() -> int:
                     f"-DCMAKE_PREFIX_PATH={prefix}",
                     f"-DCMAKE_INSTALL_PREFIX={prefix}",
                     f"-DPython3_EXECUTABLE={python}",
+                    "-DSENSPLAN_C_AND_PYTHON=ON",  # what rclpy loads, not the C++ interfaces
                 ],
                 env,
             )
