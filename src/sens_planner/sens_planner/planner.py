@@ -400,6 +400,8 @@ class Planner:
     ) -> PlanResult:
         """INIT, then OPT when method is "opt"; both evaluated, the result's info filled in."""
         self.check(spec, start_joints, method, solver)
+        if method == "opt":  # gcc, the first time on a machine (a minute), is not OPT's budget
+            self.plan_loop.compile()
         start = time.perf_counter()
         init = self.init(spec, start_joints)
         init_ev = self.evaluate(init)
