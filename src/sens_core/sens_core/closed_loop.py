@@ -199,10 +199,11 @@ def _compiled_once(build):
 LONGEST_FIRST = ("compiled_sensitivity_step", "_jacobians_batch", "compiled_direction_step")
 
 
-def compile_loops(loops: list[ClosedLoop], threads: int = 2) -> None:
-    """Every compiled piece of every loop, `threads` gcc at a time, the longest first."""
+def compile_loops(loops: list[ClosedLoop], threads: int = 2, names=COMPILED) -> None:
+    """Every compiled piece (or those `names`) of every loop, `threads` gcc at a time, the
+    longest first."""
     rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
-    order = sorted(COMPILED, key=lambda name: rank.get(name, len(rank)))
+    order = sorted(names, key=lambda name: rank.get(name, len(rank)))
     with ThreadPoolExecutor(threads) as pool:
         for done in [pool.submit(getattr, loop, name) for name in order for loop in loops]:
             done.result()

@@ -43,7 +43,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from sens_core import limits
-from sens_core.closed_loop import ClosedLoop, Rollout
+from sens_core.closed_loop import ClosedLoop, Rollout, compile_loops
 from sens_core.control_law import TASK_DIM, Gains
 from sens_core.dynamics import Dynamics
 from sens_core.friction import PAYLOAD, UNCERTAIN_SETS, JointFriction, uncertain_shape
@@ -184,6 +184,9 @@ class PlanResult:
     evaluation: Evaluation
     solve_seconds: float
 
+
+# What local OPT runs of the loop's compiled code (OptProblem: the rollouts and their reverse)
+OPT_PIECES = ("compiled_sensitivity_step", "compiled_direction_step")
 
 # The tilt limit's check on the 1 kHz reference allows this much over the planned bound
 # (rad): the optimizer keeps it on the 5 ms samples of the reference.
@@ -401,7 +404,7 @@ class Planner:
         """INIT, then OPT when method is "opt"; both evaluated, the result's info filled in."""
         self.check(spec, start_joints, method, solver)
         if method == "opt":  # gcc, the first time on a machine (a minute), is not OPT's budget
-            self.plan_loop.compile()
+            compile_loops([self.plan_loop], names=OPT_PIECES)
         start = time.perf_counter()
         init = self.init(spec, start_joints)
         init_ev = self.evaluate(init)
