@@ -415,3 +415,20 @@ def test_shipped_parameters_are_the_code_defaults():
         assert planner[key] == getattr(PlannerConfig, key), key
     for key in ("duration", "segments", "degree"):
         assert planner[key] == getattr(TrajectorySpec, key), key
+
+
+def test_bringup_compiles_the_uncertain_set_its_planner_plans_with(tmp_path):
+    """Before any node starts, sens-compile builds the paper's set and, when the parameter
+    file's planner plans with friction (`uncertain: payload+friction`), the friction model's
+    pieces too: a first plan then compiles nothing beside the 1 kHz loop."""
+    assert bringup.planner_uncertain(PARAMS) == "payload"
+    assert bringup.compile_argv("fr3", "payload")[-2:] == ["--uncertain", "payload"]
+    sections = yaml.safe_load(PARAMS.read_text())
+    sections["sens_planner"]["ros__parameters"]["uncertain"] = "payload+friction"
+    params = tmp_path / "friction.yaml"
+    params.write_text(yaml.safe_dump(sections))
+    uncertain = bringup.planner_uncertain(params)
+    assert uncertain == "payload+friction"
+    argv = bringup.compile_argv("fr3", uncertain)
+    assert argv[-4:] == ["--uncertain", "payload", "--uncertain", "payload+friction"]
+    assert argv[argv.index("--robot") + 1] == "fr3"

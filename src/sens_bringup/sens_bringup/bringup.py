@@ -21,9 +21,10 @@ runs as `<prefix>/lib/<package>/<executable> --ros-args --params-file FILE` (whe
 `ros2 run` finds them; prefixes from AMENT_PREFIX_PATH, then this Python's), with
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST forced.
 
-Before any node starts, the arm's compiled code is built (`sens-compile --robot ARM`, in a
-child process; seconds when cached, a few minutes on a new machine) unless `--no-compile`:
-no node then compiles beside the 1 kHz loop. Then it waits, bounded, until the planner
+Before any node starts, the arm's compiled code is built (`sens-compile --robot ARM`, with
+the friction model's when the parameter file's planner plans with it, in a child process;
+seconds when cached, a few minutes on a new machine) unless `--no-compile`: no node then
+compiles beside the 1 kHz loop. Then it waits, bounded, until the planner
 service, the controller's action server and `/joint_states` are discoverable, prints
 "ready in S s" with the processes and the ROS node list, and then waits. Ctrl-C / SIGTERM,
 or any child ending, stops all of them (SIGINT, then SIGKILL after `--stop-timeout`).
@@ -337,11 +338,38 @@ def wait_ready(
         client.close()
 
 
-def compile_arm(robot: str, stop: threading.Event, stop_timeout: float) -> int | None:
-    """`sens-compile --robot ROBOT` in a child process, before any node starts: a first
-    goal or plan then compiles nothing beside the 1 kHz loop (the FR3's sensitivity code is
-    37 s of gcc at 1.2 GB). Seconds when cached. None when done, else the exit code."""
+def planner_uncertain(params: Path) -> str:
+    """The uncertain set the planner node plans with by default (its `uncertain` in the
+    parameter file; the payload's when it names none)."""
+    import yaml
+
+    from sens_core.friction import PAYLOAD
+
+    try:
+        sections = yaml.safe_load(params.read_text()) or {}
+        value = sections.get("sens_planner", {}).get("ros__parameters", {}).get("uncertain")
+    except (OSError, yaml.YAMLError, AttributeError):
+        return PAYLOAD  # the node itself reports a bad file
+    return value if isinstance(value, str) and value else PAYLOAD
+
+
+def compile_argv(robot: str, uncertain: str) -> list[str]:
+    """sens-compile of the arm's code for the paper's set and the planner's `uncertain`."""
+    from sens_core.friction import PAYLOAD, UNCERTAIN_SETS
+
+    sets = [PAYLOAD] + ([uncertain] if uncertain != PAYLOAD and uncertain in UNCERTAIN_SETS else [])
     argv = [sys.executable, "-m", "sens_core.precompile", "--robot", robot]
+    return argv + [arg for u in sets for arg in ("--uncertain", u)]
+
+
+def compile_arm(
+    robot: str, uncertain: str, stop: threading.Event, stop_timeout: float
+) -> int | None:
+    """`sens-compile --robot ROBOT` (and the planner's uncertain set) in a child process,
+    before any node starts: a first goal or plan then compiles nothing beside the 1 kHz loop
+    (the FR3's sensitivity code is 37 s of gcc at 1.2 GB). Seconds when cached. None when
+    done, else the exit code."""
+    argv = compile_argv(robot, uncertain)
     child = Child("sens-compile", argv)
     supervisor = Supervisor([child], child_env(), stop_timeout)
     _say(f"building the {robot}'s compiled code (once per machine; seconds when cached) ...")
@@ -463,7 +491,7 @@ def main(argv=None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     t0 = time.monotonic()
     if not args.no_compile:
-        code = compile_arm(args.robot, stop, args.stop_timeout)
+        code = compile_arm(args.robot, planner_uncertain(args.params), stop, args.stop_timeout)
         if code is not None:
             return code
     supervisor = Supervisor(children, child_env(), args.stop_timeout)
