@@ -10,8 +10,10 @@ of the first plan, the first goal and every process that owns a 1 kHz loop. `mak
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 from .closed_loop import ClosedLoop, compile_loops
 from .compiled import cache_dir
@@ -23,11 +25,18 @@ from .robot import Robot, robot_names
 
 def compile_arms(names: list[str], threads: int = 2, uncertain: tuple = (PAYLOAD,)) -> None:
     """Every compiled piece of these arms' closed loops (planner, controller, campaigns),
-    for each uncertain set (the friction model's pieces are others)."""
-    loops = [
-        ClosedLoop.for_uncertain(Dynamics(Robot(name)), u) for u in uncertain for name in names
-    ]
-    compile_loops(loops, threads)
+    for each uncertain set (the friction model's pieces are others). One process per arm:
+    building a piece's CasADi graph holds a process-wide lock (compiled.CASADI_LOCK), so the
+    arms' graphs are built side by side only in processes of their own (the warm check of
+    both arms: 7.5 s in one process, measured)."""
+    if len(names) == 1:
+        loops = [ClosedLoop.for_uncertain(Dynamics(Robot(names[0])), u) for u in uncertain]
+        compile_loops(loops, threads)
+        return
+    spawn = multiprocessing.get_context("spawn")  # no fork of a process with threads
+    with ProcessPoolExecutor(len(names), mp_context=spawn) as pool:
+        for done in [pool.submit(compile_arms, [n], threads, uncertain) for n in names]:
+            done.result()
 
 
 def main(argv: list[str] | None = None) -> int:
