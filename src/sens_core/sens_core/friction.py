@@ -93,9 +93,5 @@ class JointFriction:
         """[F_c, F_v, I_a] (3 nq): the closed loop's friction input."""
         return np.concatenate([self.coulomb, self.viscous, self.armature])
 
-    def torque(self, v: np.ndarray) -> np.ndarray:
-        """τ_f(q̇), smoothed (numpy)."""
-        return self.coulomb * np.tanh(np.asarray(v) / SMOOTHING) + self.viscous * np.asarray(v)
-
     def to_record(self) -> dict:
         return {t: getattr(self, t).tolist() for t in TERMS}

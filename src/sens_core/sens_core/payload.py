@@ -243,6 +243,16 @@ def read_friction_file(path, nominal: JointFriction) -> JointFriction | None:
         raise InvalidPayload(f"{path}: {err}") from None
 
 
+def model_friction(path, uncertain: str, nominal: JointFriction) -> JointFriction | None:
+    """The friction model's nominal a plan robust to `uncertain` takes from payload file
+    `path` (None: no file, no `friction:` in it, or a payload-only plan: the arm's own)."""
+    from .friction import PAYLOAD
+
+    if path is None or uncertain == PAYLOAD:
+        return None
+    return read_friction_file(path, nominal)
+
+
 def read_payload_file(path, robot: str | None = None) -> UncertainPayload:
     """The uncertain payload of a payload file (YAML, as `sens-identify --out` writes it):
 

@@ -34,7 +34,7 @@ from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
 from sens_core.friction import PAYLOAD, UNCERTAIN_SETS, JointFriction
 from sens_core.limits import MAX_TILT_DEG, N_SAMPLES, SEED, Range, argument
-from sens_core.payload import N_PARAMS, UncertainPayload, read_friction_file, read_payload_file
+from sens_core.payload import N_PARAMS, UncertainPayload, model_friction, read_payload_file
 from sens_core.robot import (
     CONTROL_PERIOD_NS,
     CONTROL_PERIOD_S,
@@ -331,8 +331,7 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
     fraction, excess = coverage(runs, tubes, slice(0, 3))
     # The runs' plants have the nominal friction (if any): their draws differ in p only.
     S, bias, p_c = tubes["S_tbar"], tubes["bias_tbar"][:3], tubes["p_nominal"]
-    final = np.array([r.position_error for r in runs])
-    radius = tubes["tube_at_tbar"][:3]
+    final, radius = np.array([r.position_error for r in runs]), tubes["tube_at_tbar"][:3]
     return {
         "case": case.name,
         "method": case.method,
@@ -364,7 +363,7 @@ def _case_summary(case: Case, runs: list[RunResult], tubes: dict) -> dict:
         "predicted_velocity_error_mean": tubes["mean_velocity_error"],
         "closest_error_mean": float(np.mean([r.closest_error for r in runs])),
         "norm": tubes["norm"],
-        "tube_radius_tbar": tubes["tube_at_tbar"][:3].tolist(),
+        "tube_radius_tbar": radius.tolist(),
         "tube_coverage_xyz": fraction.tolist(),  # of every sample of every run
         # of the runs at t̄: |e - bias| within the tube's radius there, per axis
         "tube_coverage_tbar_xyz": np.mean(np.abs(final - bias) <= radius + 1e-12, axis=0).tolist(),
@@ -409,9 +408,8 @@ def run_campaign(args, log=print) -> dict:
         if args.attach:  # that stack's planner and controller have a nominal of their own
             raise ValueError("--payload-file starts its own stack: drop --attach")
         payload = read_payload_file(args.payload_file, args.robot)
-    friction = None  # the friction model's nominal: an identification's, or the description's
-    if args.payload_file is not None and args.uncertain != PAYLOAD:
-        friction = read_friction_file(args.payload_file, Robot(args.robot).friction)
+    # the friction model's nominal: an identification's, or (None) the description's
+    friction = model_friction(args.payload_file, args.uncertain, Robot(args.robot).friction)
     units, q0 = _specs(args)  # unit u: one target's campaign, in its own folder
     samples = payload.sample(args.runs, np.random.default_rng(args.seed))
     keys = [(u, c) for u in range(len(units)) for c in cases]

@@ -15,11 +15,11 @@ import numpy as np
 from sens_core import limits
 from sens_core.control_law import Gains
 from sens_core.environment import batch, configure
-from sens_core.friction import PAYLOAD, UNCERTAIN_SETS
+from sens_core.friction import UNCERTAIN_SETS
 from sens_core.payload import (
     InvalidPayload,
     UncertainPayload,
-    read_friction_file,
+    model_friction,
     read_payload_file,
 )
 from sens_core.robot import DEFAULT_ROBOT, Robot, robot_names
@@ -177,11 +177,7 @@ def run(args) -> dict:
         workers=args.workers,
         uncertain=args.uncertain,
         # the friction model's nominal: the payload file's identified friction, if it has one
-        friction=(
-            read_friction_file(args.payload_file, Robot(args.robot).friction)
-            if args.payload_file and args.uncertain != PAYLOAD
-            else None
-        ),
+        friction=model_friction(args.payload_file, args.uncertain, Robot(args.robot).friction),
     )
     with Planner(config) as planner:
         return _plan(args, planner)

@@ -25,9 +25,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from sens_core.control_law import NULL_SPACE_DAMPING, Gains
 from sens_core.environment import configure
-from sens_core.friction import PAYLOAD
 from sens_core.limits import TIME_BUDGET_S
-from sens_core.payload import UncertainPayload, read_friction_file, read_payload_file
+from sens_core.payload import UncertainPayload, model_friction, read_payload_file
 from sens_core.robot import DEFAULT_ROBOT, shared_robot
 from sens_core.trajectory import TBAR_FINAL, TBAR_WAYPOINT, TrajectorySpec
 from sens_msgs.msg import PlanProgress
@@ -125,11 +124,7 @@ class PlannerNode(Node):
                 max_iterations=self._param("max_iterations"),
                 workers=self._param("workers"),
                 uncertain=uncertain,
-                friction=(
-                    read_friction_file(payload_file, self.robot.friction)
-                    if payload_file is not None and uncertain != PAYLOAD
-                    else None
-                ),
+                friction=model_friction(payload_file, uncertain, self.robot.friction),
             )
             self._planners[key] = Planner(config)
         return self._planners[key]
