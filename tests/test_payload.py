@@ -242,3 +242,9 @@ def test_a_payload_files_friction_is_the_identified_one_the_rest_the_arms(tmp_pa
         path = _write(tmp_path / "bad.yaml", {"payload": named, "friction": bad})
         with pytest.raises(InvalidPayload, match="bad.yaml: "):
             read_friction_file(path, arm)
+    # NaN, an absurd value, a wrong type: refused naming the entry, not a crash or garbage
+    for value, where in ((float("nan"), r"\[6\]"), (1e300, r"\[6\]"), ("heavy", " must be")):
+        wrong = {**identified, "armature": [0.19] * 6 + [value]}
+        path = _write(tmp_path / "bad.yaml", {"payload": named, "friction": wrong})
+        with pytest.raises(InvalidPayload, match=rf"bad.yaml: friction: armature{where}"):
+            read_friction_file(path, arm)

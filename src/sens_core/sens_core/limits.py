@@ -90,6 +90,9 @@ PAYLOAD_VALUES = (  # (parameters, range of their values, largest delta)
 
 WAIT_S = Range(0.0, 3600.0, "s", low_open=True)  # how long a command-line client waits
 SEED = Range(0, 2**32 - 1)  # numpy's seeds
+# A joint's identified friction: Coulomb (N·m), viscous (N·m·s/rad), armature (kg·m²). Each
+# is under a Franka joint's torque limit (87 N·m) and the arm's own values (≤ 1.2) by far.
+JOINT_FRICTION = Range(0.0, 100.0, "N·m, N·m·s/rad or kg·m²")
 
 
 def argument(allowed: Range, integer: bool = False) -> Callable[[str], float]:

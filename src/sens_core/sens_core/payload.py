@@ -223,7 +223,10 @@ def read_friction_file(path, nominal: JointFriction) -> JointFriction | None:
     """The joints' friction a payload file carries (`sens-identify --friction`'s `friction:`),
     None when it has none. A joint the identification left out (null: it did not move
     enough) keeps `nominal`'s values (the arm's description entry). InvalidPayload naming
-    the file and what is wrong."""
+    the file, the entry and what is wrong (NaN, a negative or an absurd value: above
+    `limits.JOINT_FRICTION`)."""
+    from .limits import JOINT_FRICTION, check_vector  # limits reads this module's layout
+
     text = _read_file(path)
     table = text.get("friction") if isinstance(text, dict) else None
     if table is None:
@@ -237,7 +240,8 @@ def read_friction_file(path, nominal: JointFriction) -> JointFriction | None:
             if not isinstance(values, list) or len(values) != nominal.nq:
                 raise ValueError(f"`friction: {term}:` must be {nominal.nq} numbers or nulls")
             fallback = getattr(nominal, term)
-            filled[term] = [fallback[j] if v is None else v for j, v in enumerate(values)]
+            values = [fallback[j] if v is None else v for j, v in enumerate(values)]
+            filled[term] = check_vector(f"friction: {term}", values, nominal.nq, JOINT_FRICTION)
         return JointFriction.of(filled, nominal.nq)
     except ValueError as err:
         raise InvalidPayload(f"{path}: {err}") from None
