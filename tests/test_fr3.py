@@ -67,10 +67,11 @@ from sens_ros.messages import trajectory_to_msg  # noqa: E402
 SLOWDOWN = 4.0  # wall ms per simulated ms
 WATCHDOG_S = 0.5  # the bridge's command_timeout here (wall time: 125 robot cycles)
 _DOMAINS = claim_domains(3)
-# How old the latest state a busy recorder has taken may be when it logs a controller row:
-# machine load, not a property (200 ms seen beside a full test suite); bound loosely, it
-# still tells robot time from the epoch or another clock.
-LAG_NS = 1_000_000_000
+# How far a controller row's log time (the latest state before it in publication order) may
+# be from its own t: machine load, not a property. The controller's outbox thread publishes
+# behind its loop when the machine is busy (2.4 s seen beside a full test suite). Bound
+# loosely, it still tells robot time (seconds since the simulator started) from the epoch.
+LAG_NS = 10_000_000_000
 
 
 def _min_snap(robot: Robot, offset, duration: float, q0=None) -> Trajectory:
