@@ -1,7 +1,8 @@
 """An FR3 campaign on franky-sim: INIT vs OPT with the payload varied, recorded to MCAP.
 
 Run by `make bench` (or `.venv/bin/python bench/fr3_campaign.py [--runs N] [--cases C]
-[--uncertain payload|payload+friction] [--sim-priority N] [--out DIR]`);
+[--uncertain payload|payload+friction] [--friction-compensation] [--sim-priority N]
+[--out DIR]`);
 skipped when pylibfranka or franky-sim is not installed. The project's version of the
 paper's real-world rows: franky-sim is an independent FR3 simulator behind the libfranka
 protocol, with friction and a model that is not ours.
@@ -10,7 +11,8 @@ It is `sens-campaign --robot fr3 --franky-sim --cases init,opt` (sens_experiment
 fr3_campaign.py: one simulator per run with the run's payload in its hand, a controller
 node owning it, the live topics recorded), timed; the campaign's summary goes to
 `bench/results/fr3_campaign.json` (`fr3_campaign_friction.json` with `--uncertain
-payload+friction`: the arm's friction in the model; `_simfifo` added with `--sim-priority`:
+payload+friction`: the arm's friction in the model; `_compensated` added with
+`--friction-compensation`: the controllers' law compensates it; `_simfifo` with `--sim-priority`:
 franky-sim under SCHED_FIFO, as a robot's controller on a computer of its own) and its report
 is printed, with, from the bags, the robot states no command answered, and from the
 controllers' logs, their loops' wall-clock periods (`torque control loop: {...}`, one line
@@ -43,6 +45,9 @@ def main() -> int:
     parser.add_argument("--cases", default="init,opt", help="sens-campaign's (init,opt)")
     parser.add_argument("--uncertain", default="payload", help="sens-campaign's (payload)")
     parser.add_argument("--sim-priority", type=int, default=0, help="sens-campaign's (0)")
+    parser.add_argument(
+        "--friction-compensation", action="store_true", help="sens-campaign's (off)"
+    )
     parser.add_argument("--out", type=Path, help="keep the bags here (default: a temporary dir)")
     args = parser.parse_args()
     missing = [m for m in ("pylibfranka", "franky_sim") if importlib.util.find_spec(m) is None]
@@ -56,6 +61,7 @@ def main() -> int:
         cmd = [str(BIN / "sens-campaign"), "--robot", "fr3", "--franky-sim"]
         cmd += ["--cases", args.cases, "--runs", str(args.runs), "--out", str(out)]
         cmd += ["--uncertain", args.uncertain, "--sim-priority", str(args.sim_priority)]
+        cmd += ["--friction-compensation"] if args.friction_compensation else []
         env = {"ROS_DOMAIN_ID": str(random.SystemRandom().randint(150, 199))}
         start = time.monotonic()
         done = subprocess.run(cmd, env={**os.environ, **env})
@@ -73,6 +79,7 @@ def main() -> int:
         elif args.out is None:
             print(f"kept {out}: the logs of what failed")
     name = "fr3_campaign" + ("" if args.uncertain == "payload" else "_friction")
+    name += "_compensated" if args.friction_compensation else ""
     name += "_simfifo" if args.sim_priority else ""
     results = RESULTS / f"{name}.json"
     RESULTS.mkdir(exist_ok=True)

@@ -53,6 +53,7 @@ TIERS = {
             "test_imports.py::test_importing_every_module_*",
             "test_identification.py::test_sens_identify_*",
             "test_closed_loop.py::test_with_friction_the_closed_loop_stops_where_*",
+            "test_closed_loop.py::test_with_friction_compensated_*",
             "test_objective.py::test_with_friction_the_expected_cost_adds_*",
             "test_excitation.py::test_the_*", "test_excitation.py::test_on_mujoco_*",
         ],

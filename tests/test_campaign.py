@@ -245,6 +245,26 @@ def test_sensor_noise_reaches_the_controller_and_the_bags_and_is_the_same_each_t
         campaign_main(["--robot", "fr3", "--franky-sim", "--sensor-noise"])
 
 
+def test_with_the_friction_compensated_the_fr3_lands_closer_and_the_prediction_holds(tmp_path):
+    """The FR3 on MuJoCo with its joints' dry friction, INIT planned for a controller that
+    compensates the nominal friction (--friction-compensation): the mean final error falls
+    under the 1.2 mm asked of franky-sim (2.4 mm uncompensated; measured 0.67 mm over 10
+    draws), the prediction is within 25 % and the tube at t̄ holds every run; the plan says
+    what it compensates, and the controllers compensated that."""
+    argv = ["--robot", "fr3", "--cases", "init", "--runs", "6", "--workers", "1", "--no-record"]
+    argv += ["--plant-friction", "--friction-compensation", "--uncertain", "payload+friction"]
+    summary = run_campaign(parse([*argv, "--out", str(tmp_path)]), len)
+    assert summary["friction_compensation"] and summary["plant_friction"]
+    (init,) = summary["cases"]
+    measured, predicted = init["position_error_mean"], init["predicted_position_error_mean"]
+    assert measured < 1.2e-3
+    assert abs(predicted / measured - 1) <= 0.25, (predicted, measured)
+    assert init["tube_coverage_tbar_xyz"] == [1.0, 1.0, 1.0]
+    friction = Robot("fr3").friction
+    traj = Trajectory.load(tmp_path / "init.traj.json")
+    assert traj.planned_friction_compensation.tolist() == [*friction.coulomb, *friction.viscous]
+
+
 def test_with_friction_in_the_uncertain_set_the_prediction_holds_on_a_plant_with_friction(
     tmp_path,
 ):

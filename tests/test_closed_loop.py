@@ -9,7 +9,7 @@ import pytest
 
 from sens_core.closed_loop import ClosedLoop
 from sens_core.control_law import Gains
-from sens_core.friction import JointFriction
+from sens_core.friction import SMOOTHING, JointFriction
 from sens_core.pipeline import pipelined
 from sens_core.robot import READY_JOINTS, Robot
 from sens_core.trajectory import Trajectory, TrajectorySpec
@@ -47,7 +47,7 @@ def test_law_linearizes_the_task_exactly(dynamics, loop, uncertain_payload, rng,
         q = READY_JOINTS + 0.2 * rng.standard_normal(7)
         v, z = rng.standard_normal(7), 0.01 * rng.standard_normal(6)
         ref, R_ref = rng.standard_normal(18), np.eye(3)
-        out = loop.law.function(q, v, z, ref, R_ref, p_c, gains.vector(), DT)
+        out = loop.law.function(q, v, z, ref, R_ref, p_c, gains.vector(), DT, np.zeros(14))
         tau, z_next, s = (np.asarray(o).ravel() for o in out)
         qdd = np.asarray(dynamics.forward_dynamics(q, v, tau, p_c)).ravel()
         _, J, Jdot_v = (np.asarray(o) for o in dynamics.task(q, v, R_ref))
@@ -102,7 +102,7 @@ def test_mujoco_runs_the_planners_closed_loop(
         sim.reset(READY_JOINTS)
         z = np.zeros(6)
         for ref in refs:
-            tau, z, _ = law(sim.q, sim.v, z, ref, R, p_c, gains, DT)
+            tau, z, _ = law(sim.q, sim.v, z, ref, R, p_c, gains, DT, np.zeros(2 * loop.nq))
             sim.step(np.asarray(tau).ravel())
         pos = np.asarray(dynamics.ee_pose(sim.q)[0]).ravel()
         return sim.q, pos
@@ -260,16 +260,17 @@ def symbolic_runs(loop, x0, refs, R, p_c, gains, thetas):
     return runs, xs.T, Pi, Thetas.reshape(loop.nq, N, n).transpose(1, 0, 2), XPis
 
 
-@pytest.mark.parametrize("dt", [DT, 5e-3])
+@pytest.mark.parametrize(("dt", "compensate"), [(DT, False), (5e-3, False), (5e-3, True)])
 def test_with_friction_the_sensitivity_to_payload_and_coulomb_equals_finite_differences(
-    dynamics, robot, uncertain_payload, dt
+    dynamics, robot, uncertain_payload, dt, compensate
 ):
     """With friction in the plant and its Coulomb values in θ: Π of the nominal run equals
     central differences of runs with each θ_j perturbed, at the controller's period and at
-    the planner's 5 ms (where only the linearly implicit friction is stable), and the
-    one-direction recursion is one column of it. The nominal friction is an input (here
-    half the FR3's, not the Panda's own: every term of it non-zero)."""
-    loop = ClosedLoop(dynamics, dt, friction=robot.friction, uncertain_friction=True)
+    the planner's 5 ms (where only the linearly implicit friction is stable), also with the
+    law compensating the nominal friction, and the one-direction recursion is one column of
+    it. The nominal friction is an input (here half the FR3's, not the Panda's own: every
+    term of it non-zero)."""
+    loop = ClosedLoop(dynamics, dt, robot.friction, uncertain_friction=True, compensate=compensate)
     assert loop.n_theta == 10 + robot.nq
     traj = make_trajectory(dynamics, duration=0.4, segments=2)
     refs, R = traj.references(dt), traj.reference_orientation
@@ -308,6 +309,7 @@ def test_with_friction_the_sensitivity_to_payload_and_coulomb_equals_finite_diff
 # constraint (default solref, solimp) creeps 4 % of the free motion
 # (test_mujoco_arm.py); with a stiff MuJoCo constraint the Panda's gap is 9-28 %.
 FRICTION_MODEL_GAP = {"fr3": 0.12, "panda": 0.6}
+COMPENSATED_GAP_M = 4e-4
 
 
 @pytest.mark.parametrize("name", ["panda", "fr3"])
@@ -345,13 +347,61 @@ def test_with_friction_the_closed_loop_stops_where_mujocos_dry_friction_does(nam
         sim.reset(robot.ready_joints)
         z = np.zeros(6)
         for ref in refs:
-            tau, z, _ = law(sim.q, sim.v, z, ref, R, payload.nominal, gains, DT)
+            tau, z, _ = law(
+                sim.q, sim.v, z, ref, R, payload.nominal, gains, DT, np.zeros(2 * loop.nq)
+            )
             sim.step(np.asarray(tau).ravel())
         miss = np.asarray(dynamics.ee_pose(sim.q)[0]).ravel() - spec.target
         gap, frictionless_gap = (np.linalg.norm(finals[f][k] - miss) for f in (False, True))
         assert np.linalg.norm(miss) > 3e-4  # friction holds the arm off the target
         assert gap <= FRICTION_MODEL_GAP[name] * np.linalg.norm(miss), (finals[False][k], miss)
         assert frictionless_gap > 2 * gap
+
+
+def test_with_friction_compensated_the_arm_lands_where_the_model_says(rng):
+    """The law compensating the FR3's nominal friction adds τ_f(q̇) = F_c tanh(q̇/ε) + F_v q̇
+    to the paper's torque. On MuJoCo with that friction (dry, exact), what friction does to
+    the final error shrinks more than 3x (measured 5-14x: against the frictionless plant
+    under the paper's law), and the compensated closed loop predicts where the arm lands to
+    within COMPENSATED_GAP_M (what still sticks: 0.02-0.27 mm over 8 draws, measured)."""
+    from sens_core.dynamics import Dynamics
+    from sens_core.payload import UncertainPayload
+
+    robot = Robot("fr3")
+    dynamics, friction = Dynamics(robot), robot.friction
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(robot.ready_joints))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + [0.1, 0.25, -0.15], 2.2, segments=4)
+    spline = spec.spline()
+    traj = Trajectory(spline, spline.min_cost(*spec.constraints(spline)), robot.ready_joints,
+                      R, spec)  # fmt: skip
+    refs, gains, payload = traj.references(DT), Gains.paper().vector(), UncertainPayload()
+    loop = ClosedLoop(dynamics, DT, friction, compensate=True)
+    law, compensated = loop.law.function, np.r_[friction.coulomb, friction.viscous]
+    q, v = robot.ready_joints + 0.1, rng.normal(0.0, 0.01, robot.nq)
+    args = (np.zeros(6), refs[0], R, payload.nominal, gains, DT)
+    with_it, without = (np.asarray(law(q, v, *args, c)[0]) for c in (compensated, 0 * compensated))
+    expected = friction.coulomb * np.tanh(v / SMOOTHING) + friction.viscous * v
+    np.testing.assert_allclose((with_it - without).ravel(), expected, rtol=1e-12, atol=1e-12)
+    thetas = payload.sample(3, rng)
+    runs, *_ = symbolic_runs(loop, x0_of(loop, robot.ready_joints), refs, R,
+                             loop.nominal_inputs(payload.nominal), gains, thetas)  # fmt: skip
+    plants = {"friction": MujocoArm(robot, friction), "none": MujocoArm(robot)}
+    for (_, X), p in zip(runs, thetas, strict=True):
+        misses = []
+        for plant, law_adds in (("friction", compensated), ("friction", 0), ("none", 0)):
+            sim = plants[plant]
+            sim.set_payload(p)
+            sim.reset(robot.ready_joints)
+            z, adds = np.zeros(6), law_adds * np.ones(2 * robot.nq)
+            for ref in refs:
+                tau, z, _ = law(sim.q, sim.v, z, ref, R, payload.nominal, gains, DT, adds)
+                sim.step(np.asarray(tau).ravel())
+            misses.append(np.asarray(dynamics.ee_pose(sim.q)[0]).ravel() - spec.target)
+        miss, uncompensated, frictionless = misses
+        by_friction = np.linalg.norm(uncompensated - frictionless)
+        assert np.linalg.norm(miss - frictionless) < by_friction / 3, (miss, frictionless)
+        model = X[-1, :3] + DT * X[-1, 3:] - spec.target
+        assert np.linalg.norm(model - miss) <= COMPENSATED_GAP_M, (model, miss)
 
 
 def test_a_loop_with_zero_friction_is_the_papers_loop(dynamics, robot, uncertain_payload):

@@ -231,6 +231,37 @@ def test_a_trajectory_planned_for_another_nominal_payload_is_refused(dynamics):
     assert core.check(traj) is None
 
 
+def test_a_trajectory_planned_for_another_friction_compensation_is_refused(dynamics, robot):
+    # A plan's predictions hold for the law it was planned for: a compensating controller
+    # takes only plans for its compensation, and the paper's law only plans without one.
+    friction = robot.friction
+    compensated = [*friction.coulomb, *friction.viscous]
+    paper, compensating = (
+        TorqueController(ControllerConfig(friction_compensation=f), dynamics)
+        for f in (None, friction)
+    )
+    traj = _trajectory(dynamics)
+    for core in (paper, compensating):
+        core.update(0, READY_JOINTS, np.zeros(7))
+    assert paper.check(traj) is None
+    assert "compensating no friction, this controller compensates [" in compensating.check(traj)
+    traj.info["friction_compensation"] = compensated
+    assert compensating.check(traj) is None
+    assert "this controller compensates none" in paper.check(traj)
+    traj.info["friction_compensation"] = [0.5 * c for c in compensated]
+    assert "planned for a law compensating the friction [" in compensating.check(traj)
+    with pytest.raises(ValueError, match="fixed when it is built"):
+        paper.configure(ControllerConfig(friction_compensation=friction))
+    # The goal check rolls out the compensated loop: its torques carry the compensation.
+    x0, refs = np.r_[READY_JOINTS, np.zeros(13)], traj.references(DT)
+    args = (traj.reference_orientation, Gains.paper().vector(), NOMINAL)
+    rollouts = [
+        core.loop.simulate(x0, refs, args[0], core.loop.nominal_inputs(NOMINAL), *args[1:])
+        for core in (paper, compensating)
+    ]
+    assert np.abs(rollouts[1].u - rollouts[0].u).max() > 0.5 * friction.coulomb.min()
+
+
 def test_a_curve_that_does_not_start_at_the_hand_is_refused(dynamics):
     core = TorqueController(dynamics=dynamics)
     traj = _trajectory(dynamics)

@@ -122,6 +122,23 @@ def test_a_trajectory_message_carries_the_nominal_payload_it_was_planned_for(tra
             trajectory_from_msg(msg)
 
 
+def test_a_trajectory_message_carries_the_friction_its_law_compensates(traj1):
+    traj = replace(traj1, info={})
+    msg = trajectory_to_msg(traj)
+    assert list(msg.friction_compensation) == [0.0] * 14  # none, filled
+    assert trajectory_from_msg(msg).planned_friction_compensation is None
+    msg.friction_compensation = []  # a sender that leaves it empty: none either
+    assert trajectory_from_msg(msg).planned_friction_compensation is None
+    compensated = np.linspace(0.1, 1.4, 14)
+    traj.info["friction_compensation"] = compensated.tolist()
+    msg = trajectory_to_msg(traj)
+    assert np.array_equal(trajectory_from_msg(msg).planned_friction_compensation, compensated)
+    for bad, reason in (([1.0] * 13, "14"), ([-1.0] * 14, ">= 0|0"), ([math.inf] * 14, "finite")):
+        msg.friction_compensation = bad
+        with pytest.raises(ValueError, match=f"friction_compensation.*({reason})"):
+            trajectory_from_msg(msg)
+
+
 def test_payload_round_trip():
     msg = payload_to_msg(NOMINAL)
     values, delta = payload_from_msg(msg)

@@ -135,6 +135,7 @@ def test_custom_types_round_trip(tmp_path):
     traj.reference_orientation = Quaternion(x=0.0, y=1.0, z=0.0, w=0.0)
     traj.segment_durations, traj.control_points = [0.5, 1.7], [math.pi, -1.0, 2e-9]
     traj.tbar_kind, traj.tbar, traj.integral_action = BezierTrajectory.TBAR_WAYPOINT, 1.2, True
+    traj.friction_compensation = [0.0] * 14  # as trajectory_to_msg fills it (the .msg says why)
     payload = PayloadParameters(frame_id=EE_FRAME, values=NOMINAL.tolist(), delta=[0.1] * 10)
     path = tmp_path / "custom.mcap"
     with BagWriter(path, METADATA) as bag:

@@ -55,6 +55,9 @@ sens_controller:  # controller_node: the law (6)-(7) with the paper's gains
     k_d: 30.0                          # 1/s, >= 0: null-space damping (not given in the paper)
     # kg, m, kg*m^2, 10 values: nominal payload p_c the law uses
     payload_nominal: [2.0, 0.0, 0.0, 0.025, 0.0074, -1.0e-07, 0.0001, 0.0114, -5.0e-06, 0.0075]
+    # joint friction the law adds, F_c tanh(v/eps) + F_v v: none (""), the arm's description entry
+    # (description), or a payload file's friction: (sens-identify --friction)
+    friction_compensation: ""
     stale_timeout: 0.005               # s, > 0: largest gap between joint-state stamps in a run
     # N*m*s/rad, >= 0: damping D of the hold u = g(q, p_c) + K*(q_h - q) - D*v, q_h where the hold
     # began
@@ -94,6 +97,9 @@ sens_planner:  # planner_node: /sens_planner/plan
     # payload | payload+friction: robust to the payload (the paper), or to the payload and each
     # joint's Coulomb friction, with the arm's friction in the model (docs/planning.md)
     uncertain: payload
+    # plan for a controller whose law compensates the friction model's nominal friction (the payload
+    # file's friction:, else the arm's description entry)
+    friction_compensation: false
     workers: 2         # 0..64: processes for OPT's local searches (0: in the planner's own process)
     time_budget: 60.0  # s, (0, 600]: wall time of an OPT solve
     # 1..100000: cost evaluations per local search of OPT (more for a t_w trajectory)

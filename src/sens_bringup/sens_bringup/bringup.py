@@ -207,6 +207,8 @@ class StackConfig:
     payload: object | None = None  # its UncertainPayload: the law's p_c, the robot's setLoad
     plant_friction: bool = False  # the sim's joints with the arm's friction
     sensor_noise: bool = False  # the sim's state through the arm's sensors
+    # the controller's law compensates the joints' friction, and the planner plans for it
+    friction_compensation: bool = False
 
     @classmethod
     def of(cls, args) -> StackConfig:
@@ -241,6 +243,12 @@ def node_parameters(role: str, config: StackConfig) -> dict:
         values["thread_priority"] = config.priority
     if role == "controller" and config.stale_timeout is not None:
         values["stale_timeout"] = config.stale_timeout
+    if config.friction_compensation and role in ("controller", "planner"):
+        from sens_core.payload_file import compensation_source
+
+        # the payload file's friction when it has one (the planner's model), else the arm's
+        source = compensation_source(config.payload_file) if role == "controller" else True
+        values["friction_compensation"] = source
     payload = config.payload  # --payload-file's, read and checked already
     if payload is not None:  # one file: the planner's ellipsoid, the law's p_c, the setLoad
         if role == "planner":
@@ -369,23 +377,26 @@ def params_problems(params: Path) -> list[str]:
     return file_problems(sections if isinstance(sections, dict) else {}, schemas())
 
 
-def compile_argv(robot: str, uncertain: str) -> list[str]:
-    """sens-compile of the arm's code for the paper's set and the planner's `uncertain`."""
+def compile_argv(robot: str, uncertain: str, compensate: bool = False) -> list[str]:
+    """sens-compile of the arm's code for the paper's set and the planner's `uncertain`, and
+    with `compensate` for a law compensating the friction."""
     from sens_core.friction import PAYLOAD, UNCERTAIN_SETS
 
     sets = [PAYLOAD] + ([uncertain] if uncertain != PAYLOAD and uncertain in UNCERTAIN_SETS else [])
     argv = [sys.executable, "-m", "sens_core.precompile", "--robot", robot]
+    argv += ["--friction-compensation"] if compensate else []
     return argv + [arg for u in sets for arg in ("--uncertain", u)]
 
 
 def compile_arm(
-    robot: str, uncertain: str, stop: threading.Event, stop_timeout: float
+    robot: str, uncertain: str, stop: threading.Event, stop_timeout: float, compensate=False
 ) -> int | None:
-    """`sens-compile --robot ROBOT` (and the planner's uncertain set) in a child process,
+    """`sens-compile --robot ROBOT` (and the planner's uncertain set, the friction
+    compensation's pieces with `compensate`) in a child process,
     before any node starts: a first goal or plan then compiles nothing beside the 1 kHz loop
     (the FR3's sensitivity code is 37 s of gcc at 1.2 GB). Seconds when cached. None when
     done, else the exit code."""
-    argv = compile_argv(robot, uncertain)
+    argv = compile_argv(robot, uncertain, compensate)
     child = Child("sens-compile", argv)
     supervisor = Supervisor([child], child_env(), stop_timeout)
     _say(f"building the {robot}'s compiled code (once per machine; seconds when cached) ...")
@@ -452,6 +463,13 @@ def parse_args(argv=None):
     add_flag(parser, stale, "--stale-timeout", default=None, help=gap, default_text=own)
     noise = sim["sensor_noise"]
     add_flag(parser, noise, "--sensor-noise", help=f"{noise.description} (--plant sim)")
+    parser.add_argument(
+        "--friction-compensation",
+        action="store_true",
+        help="the controller's law compensates the joints' friction (the --payload-file's "
+        "friction: when it has one, else the arm's description entry) and the planner plans "
+        "for that law",
+    )
     parser.add_argument(
         "--no-compile", action="store_true", help="skip building the arm's code before the start"
     )
@@ -520,7 +538,9 @@ def main(argv=None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     t0 = time.monotonic()
     if not args.no_compile:
-        code = compile_arm(args.robot, planner_uncertain(args.params), stop, args.stop_timeout)
+        uncertain = planner_uncertain(args.params)
+        compensate = args.friction_compensation
+        code = compile_arm(args.robot, uncertain, stop, args.stop_timeout, compensate)
         if code is not None:
             return code
     supervisor = Supervisor(children, child_env(), args.stop_timeout)

@@ -47,6 +47,8 @@ from std_msgs.msg import Float64MultiArray
 from sens_core.control_law import Gains
 from sens_core.dynamics import Dynamics
 from sens_core.environment import configure
+from sens_core.friction import JointFriction
+from sens_core.payload_file import compensated_friction
 from sens_core.robot import Robot
 from sens_core.trajectory import Trajectory, file_validator
 from sens_msgs.action import ExecuteTrajectory
@@ -65,7 +67,9 @@ NO_STATE_TIMEOUT_S = 1.0  # wall time without joint states that aborts a running
 SPIN_PAUSE_S = 0.002  # hardware: between the executor's passes (goal ticks every 10 ms)
 
 
-def config_from(values: dict) -> ControllerConfig:
+def config_from(values: dict, friction: JointFriction | None = None) -> ControllerConfig:
+    """The core's configuration from the node's parameters, with the `friction` its law
+    compensates (read once, from `friction_compensation`, when the node starts)."""
     gains = Gains(
         K_s=values["K_s"],
         D_s=values["D_s"],
@@ -73,7 +77,7 @@ def config_from(values: dict) -> ControllerConfig:
         k_d=values["k_d"],
     )
     settings = {name: values[name] for name in ControllerConfig.settings()}
-    return ControllerConfig(gains, np.asarray(values["payload_nominal"]), **settings)
+    return ControllerConfig(gains, np.asarray(values["payload_nominal"]), friction, **settings)
 
 
 class ControllerNode(Node):
@@ -82,8 +86,10 @@ class ControllerNode(Node):
         values = declare(self, CONTROLLER)
         self.hardware = values["hardware"]
         file_validator()  # built now, not by a goal's file beside the 1 kHz loop
-        config = self._allowed(config_from(values))
-        self.core = TorqueController(config, Dynamics(Robot(values["robot"])))
+        robot = Robot(values["robot"])
+        self.compensated = compensated_friction(values["friction_compensation"], robot)
+        config = self._allowed(config_from(values, self.compensated))
+        self.core = TorqueController(config, Dynamics(robot))
         self.lock = threading.Lock()  # the core's state: the loop's thread and the executor's
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.names = list(self.core.dynamics.robot.joint_names)
@@ -193,7 +199,7 @@ class ControllerNode(Node):
         values.update({p.name: p.value for p in parameters if p.name in CONTROLLER})
         try:
             with self.lock:
-                self.core.configure(self._allowed(config_from(values)))
+                self.core.configure(self._allowed(config_from(values, self.compensated)))
         except Exception as err:  # noqa: BLE001 - a refused value, never a dead node
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)

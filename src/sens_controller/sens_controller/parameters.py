@@ -7,6 +7,7 @@ from sens_bridge.parameters import COMMAND_TIMEOUT, ENABLE_TORQUE_CONTROL, ROBOT
 from sens_core.control_law import NULL_SPACE_DAMPING, PAPER_D_S, PAPER_K_I, PAPER_K_S
 from sens_core.parameters import ROBOT, THREAD_PRIORITY, Parameter, Schema, above, at_least
 from sens_core.payload import N_PARAMS, NOMINAL
+from sens_core.payload_file import DESCRIPTION
 from sens_plant.backends import BACKENDS
 
 HOSTED_SIM = "sim"  # `hardware`: the lockstep MuJoCo sim hosted in this process (panda_sim)
@@ -24,6 +25,9 @@ def _controller() -> list[Parameter]:
         P("k_d", NULL_SPACE_DAMPING, "null-space damping (not given in the paper)", "1/s", ge0),
         P("payload_nominal", NOMINAL.tolist(), "nominal payload p_c the law uses", "kg, m, kg*m^2",
           size=N_PARAMS),
+        P("friction_compensation", "", "joint friction the law adds, F_c tanh(v/eps) + F_v v: "
+          f'none (""), the arm\'s description entry ({DESCRIPTION}), or a payload file\'s '
+          "friction: (sens-identify --friction)", read_only=True),
         # ControllerConfig's settings
         P("stale_timeout", 0.005, "largest gap between joint-state stamps in a run", "s", gt0),
         P("hold_damping", 5.0, f"damping D of the hold {hold}", "N*m*s/rad", ge0),

@@ -36,6 +36,7 @@ import pinocchio as pin
 from sens_core.closed_loop import ClosedLoop
 from sens_core.control_law import REF_DIM, TASK_DIM, Gains
 from sens_core.dynamics import Dynamics
+from sens_core.friction import JointFriction
 from sens_core.payload import NOMINAL, check_physical
 from sens_core.robot import CONTROL_PERIOD_S
 from sens_core.trajectory import Trajectory
@@ -51,6 +52,12 @@ def _values(p) -> str:
     return "[" + " ".join(f"{x:.6g}" for x in np.asarray(p, float)) + "]"
 
 
+def _compensated(config) -> list | None:
+    """[F_c, F_v] the law of `config` compensates, None for the paper's law."""
+    friction = config.friction_compensation
+    return None if friction is None else [*friction.coulomb, *friction.viscous]
+
+
 def setting(name: str):
     """A ControllerConfig field: controller_node's parameter `name`, its default and what it
     allows the schema's (`parameters.CONTROLLER`)."""
@@ -61,6 +68,8 @@ def setting(name: str):
 class ControllerConfig:
     gains: Gains = field(default_factory=Gains.paper)
     payload_nominal: np.ndarray = field(default_factory=NOMINAL.copy)
+    # the joints' friction the law compensates (None: the paper's law); fixed per controller
+    friction_compensation: JointFriction | None = None
     stale_timeout: float = setting("stale_timeout")
     hold_damping: float = setting("hold_damping")
     hold_stiffness: float = setting("hold_stiffness")
@@ -124,14 +133,22 @@ class TorqueController:
     def __init__(self, config: ControllerConfig | None = None, dynamics: Dynamics | None = None):
         self.config = config or ControllerConfig()
         self.dynamics = dynamics or Dynamics()
-        self.loop = loop = ClosedLoop(self.dynamics, CONTROL_PERIOD_S)
+        # The goal check's nominal closed loop: the paper's, or with the compensated friction
+        # in the plant and in the law (what a plan for this controller was made with).
+        compensated = self.config.friction_compensation
+        self.loop = loop = ClosedLoop(
+            self.dynamics, CONTROL_PERIOD_S, compensated, compensate=compensated is not None
+        )
         self.step = loop.compiled_controller_step  # the one control law (6)-(7), compiled
         self._q, self._v, self._z, self._ref = self.step.inputs[:4]  # written per state
         self.nq = loop.nq
         # The nominal rollout of the goal check, built now (about a second the first time;
         # a build on the checking thread would hold the GIL away from the 1 kHz path).
         x_rest, ref_rest = np.zeros(loop.nx), np.zeros((1, REF_DIM))
-        loop.simulate(x_rest, ref_rest, np.eye(3), NOMINAL, Gains.paper().vector(), NOMINAL)
+        loop.simulate(
+            x_rest, ref_rest, np.eye(3), loop.nominal_inputs(NOMINAL), Gains.paper().vector(),
+            NOMINAL,
+        )  # fmt: skip
         robot = self.dynamics.robot
         # The model's functions the hold and the start check call, built now: built lazily,
         # the first hold built g(q) on the loop's thread (20 ms, the GIL held).
@@ -152,11 +169,14 @@ class TorqueController:
         compiled law: nothing is rebuilt). ValueError while a trajectory runs."""
         if self.run is not None and self.run.status == RUNNING:
             raise ValueError("cannot reconfigure while a trajectory runs")
+        if _compensated(config) != _compensated(self.config):
+            raise ValueError("the friction a controller compensates is fixed when it is built")
         self.config = config
         # Constant inputs of the law (R_ref is the run's: set at its first state).
         self.step.set(5, config.payload_nominal)
         self.step.set(6, config.gains.vector())
         self.step.set(7, CONTROL_PERIOD_S)
+        self.step.set(8, _compensated(config) or np.zeros(2 * self.nq))
 
     def reset(self) -> None:
         """Forget the run and the last state: the next state starts an independent history."""
@@ -194,6 +214,16 @@ class TorqueController:
                 f"controller's p_c is {_values(cfg.payload_nominal)}: plan for it, or give "
                 "the controller that nominal (payload_nominal, sens-bringup --payload-file)"
             )
+        planned, own = traj.planned_friction_compensation, _compensated(cfg)
+        if (planned is None) != (own is None) or (
+            own is not None and not np.allclose(planned, own, rtol=NOMINAL_RTOL, atol=0.0)
+        ):
+            said = "no friction" if planned is None else f"the friction {_values(planned)}"
+            has = "none" if own is None else _values(own)
+            return (
+                f"trajectory was planned for a law compensating {said}, this controller "
+                f"compensates {has}: plan it for this controller (friction_compensation)"
+            )
         start = np.asarray(traj.start_joints, dtype=float).reshape(-1)
         if start.shape != (self.nq,) or not np.all(np.isfinite(start)):
             return f"start joints must be {self.nq} finite values"
@@ -228,8 +258,9 @@ class TorqueController:
         refs = traj.references(CONTROL_PERIOD_S)
         x0 = np.r_[q, v, np.zeros(TASK_DIM)]
         gains = cfg.gains.vector()
+        p_c = self.loop.nominal_inputs(cfg.payload_nominal)  # with the compensated friction
         ro = self.loop.simulate(
-            x0, refs, traj.reference_orientation, cfg.payload_nominal, gains, cfg.payload_nominal
+            x0, refs, traj.reference_orientation, p_c, gains, cfg.payload_nominal
         )
         if not (np.all(np.isfinite(ro.x)) and np.all(np.isfinite(ro.u))):
             return "its nominal run is not finite"

@@ -48,7 +48,7 @@ import numpy as np
 
 from .building import built_once, compile_loops, compiled_on_demand, compiled_once
 from .compiled import CASADI_LOCK, REVERSE_RARELY_USED, Accumulator, Batch, Call, compiled
-from .control_law import N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve
+from .control_law import N_GAINS, REF_DIM, TASK_DIM, ControlLaw, chol_solve, friction_torque_sx
 from .dynamics import Dynamics
 from .friction import PAYLOAD, PAYLOAD_AND_FRICTION, SMOOTHING, UNCERTAIN_SETS, JointFriction
 from .payload import N_PARAMS
@@ -98,9 +98,11 @@ class ClosedLoop:
         dt: float = CONTROL_PERIOD_S,
         friction: JointFriction | None = None,
         uncertain_friction: bool = False,
+        compensate: bool = False,
     ):
         """`friction`: the plant's joint friction (None: the paper's frictionless joints);
-        `uncertain_friction`: each joint's Coulomb friction joins the payload in θ."""
+        `uncertain_friction`: each joint's Coulomb friction joins the payload in θ;
+        `compensate`: the law adds the nominal friction's τ_f(q̇) (`ControlLaw.torque_sx`)."""
         if not dt > 0:
             raise ValueError(f"time step must be positive, got {dt}")
         self.dynamics = dynamics or Dynamics()
@@ -112,6 +114,9 @@ class ClosedLoop:
             raise ValueError(f"friction of {friction.nq} joints for an arm of {self.nq}")
         if uncertain_friction and friction is None:
             raise ValueError("uncertain friction needs the joints' nominal friction")
+        if compensate and friction is None:
+            raise ValueError("friction compensation needs the joints' nominal friction")
+        self.compensate = compensate
         self.friction = friction  # the default nominal friction of `nominal_inputs`
         self.uncertain_friction = uncertain_friction
         self.n_theta = N_PARAMS + (self.nq if uncertain_friction else 0)  # θ = [p, F_c]
@@ -125,16 +130,22 @@ class ClosedLoop:
 
     @classmethod
     def for_uncertain(
-        cls, dynamics: Dynamics, uncertain: str = PAYLOAD, dt: float = CONTROL_PERIOD_S
+        cls,
+        dynamics: Dynamics,
+        uncertain: str = PAYLOAD,
+        dt: float = CONTROL_PERIOD_S,
+        compensate: bool = False,
     ) -> ClosedLoop:
         """The loop an uncertain set plans with (friction.UNCERTAIN_SETS): the paper's
-        frictionless one, or the arm's friction with its Coulomb values in θ."""
+        frictionless one, or the arm's friction with its Coulomb values in θ; with
+        `compensate`, the arm's friction in the plant and compensated by the law."""
         if uncertain not in UNCERTAIN_SETS:
             raise ValueError(
                 f"uncertain must be one of {list(UNCERTAIN_SETS)}, got {reprlib.repr(uncertain)}"
             )
-        friction = uncertain == PAYLOAD_AND_FRICTION
-        return cls(dynamics, dt, dynamics.robot.friction if friction else None, friction)
+        uncertain_friction = uncertain == PAYLOAD_AND_FRICTION
+        friction = dynamics.robot.friction if uncertain_friction or compensate else None
+        return cls(dynamics, dt, friction, uncertain_friction, compensate)
 
     def at_step(self, dt: float) -> ClosedLoop:
         """This closed loop at time step dt, sharing everything built so far and later (no
@@ -174,15 +185,24 @@ class ClosedLoop:
         """The payload's part of p_c (all of it without friction: the paper's graphs)."""
         return p_c if self.friction is None else p_c[:N_PARAMS]
 
+    def _friction_terms(self, p_c):
+        """(F_c, F_v, I_a) of the nominal friction in p_c."""
+        n = self.nq
+        return tuple(p_c[N_PARAMS + k * n : N_PARAMS + (k + 1) * n] for k in range(3))
+
     def _friction_sx(self, v, p_c, h, coulomb=None):
         """(τ_f(v), I_a + h D(v)) of the nominal friction in p_c, its Coulomb replaced by
         `coulomb` (the plant's, when it is uncertain)."""
-        n = self.nq
-        F_c, F_v, I_a = (p_c[N_PARAMS + k * n : N_PARAMS + (k + 1) * n] for k in range(3))
+        F_c, F_v, I_a = self._friction_terms(p_c)
         F_c = F_c if coulomb is None else coulomb
         slope = cs.tanh(v / SMOOTHING)
         D = F_c * (1 - slope**2) / SMOOTHING + F_v
-        return F_c * slope + F_v * v, I_a + h * D
+        return friction_torque_sx(v, F_c, F_v), I_a + h * D
+
+    def _law(self, q, v, z, ref, R_ref, p_c, gains, h):
+        """The law (6)-(7) at the nominal p_c, compensating its friction when `compensate`."""
+        compensated = self._friction_terms(p_c)[:2] if self.compensate else None
+        return self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, h, compensated)
 
     def _coulomb(self, theta):
         """The plant's Coulomb friction in θ when uncertain (None: the nominal's)."""
@@ -206,7 +226,9 @@ class ClosedLoop:
             return qdd_c, cs.chol(B)
         tau_f, extra = self._friction_sx(v, p_c, h)
         R = cs.chol(B + cs.diag(extra))
-        return qdd_c - chol_solve(R, extra * qdd_c + tau_f), R
+        # u = B q̈_c + C q̇ + g (+ τ_f(v) when the law compensates it: at θ_c it cancels)
+        rest = extra * qdd_c if self.compensate else extra * qdd_c + tau_f
+        return qdd_c - chol_solve(R, rest), R
 
     def _residual_sx(self, q, v, qdd, theta, p_c, h):
         """G(q, v, q̈, θ): the torque the plant carrying θ needs for q̈ (linear in θ)."""
@@ -244,7 +266,7 @@ class ClosedLoop:
         p = cs.SX.sym("p", self.n_theta)
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, _ = self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, dt)
+        u, s, _ = self._law(q, v, z, ref, R_ref, p_c, gains, dt)
         qdd = self._plant_qdd(q, v, u, p, p_c, dt)
         x_next = self._advance(x, qdd, s, ref, dt)
         return cs.Function(
@@ -265,7 +287,7 @@ class ClosedLoop:
         Pi = cs.SX.sym("Pi", self.nx, self.n_theta)
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, h)
+        u, s, qdd_c = self._law(q, v, z, ref, R_ref, p_c, gains, h)
         qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         x_next = self._advance(x, qdd, s, ref, h)
         # (∂/∂x) Π for y = (u, q̈), as ∂y/∂q Π_q + ∂y/∂q̇ Π_v + ∂y/∂z Π_z: 7 + 7 cheap + 6
@@ -305,7 +327,7 @@ class ClosedLoop:
         b = cs.SX.sym("b", self.n_theta)
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, h)
+        u, s, qdd_c = self._law(q, v, z, ref, R_ref, p_c, gains, h)
         qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         x_next = self._advance(x, qdd, s, ref, h)
         pi_q0, pi_v0, pi_z0 = pi[:n], pi[n : 2 * n], pi[2 * n :]
@@ -330,7 +352,7 @@ class ClosedLoop:
         x, ref, R_ref, p_c, gains, h = self._symbols()
         n = self.nq
         q, v = x[:n], x[n : 2 * n]
-        u, s, qdd_c = self.law.torque_sx(q, v, x[2 * n :], ref, R_ref, self._payload(p_c), gains, h)
+        u, s, qdd_c = self._law(q, v, x[2 * n :], ref, R_ref, p_c, gains, h)
         qdd, _ = self._nominal_qdd(q, v, qdd_c, p_c, h)
         return cs.Function(
             "nominal_step",
@@ -350,7 +372,7 @@ class ClosedLoop:
         x, ref, R_ref, p_c, gains, h = self._symbols()
         n = self.nq
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        u, s, qdd_c = self.law.torque_sx(q, v, z, ref, R_ref, self._payload(p_c), gains, h)
+        u, s, qdd_c = self._law(q, v, z, ref, R_ref, p_c, gains, h)
         qdd, R = self._nominal_qdd(q, v, qdd_c, p_c, h)
         y = cs.vertcat(u, qdd)
         qdd_p = self._qdd_theta(q, v, qdd, R, p_c, h)
@@ -462,8 +484,9 @@ class ClosedLoop:
 
     @built_once
     def controller_step(self) -> cs.Function:
-        """controller_step(q, v, z, ref, R_ref, p_c, gains, dt) -> (tau, z_next, s, X): the
-        one law (6)-(7) and the EE state X = [r_e, v_e], what the controller runs per state."""
+        """controller_step(q, v, z, ref, R_ref, p_c, gains, dt, friction) -> (tau, z_next, s,
+        X): the one law (6)-(7) (`ControlLaw.function`) and the EE state X = [r_e, v_e], what
+        the controller runs per state."""
         law = self.law.function
         ins = [cs.SX.sym(law.name_in(i), law.sparsity_in(i)) for i in range(law.n_in())]
         X = self.ee_state_sx(cs.vertcat(ins[0], ins[1]))

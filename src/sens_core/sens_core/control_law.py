@@ -21,6 +21,7 @@ import casadi as cs
 import numpy as np
 
 from .dynamics import Dynamics
+from .friction import SMOOTHING
 from .payload import N_PARAMS
 
 TASK_DIM = 6
@@ -93,6 +94,12 @@ def chol_solve(R, b):
     return cs.vertcat(*x)
 
 
+def friction_torque_sx(v, F_c, F_v):
+    """τ_f(q̇) = F_c ⊙ tanh(q̇/ε) + F_v ⊙ q̇: the joints' friction as the closed loop models it
+    and as the law compensates it (sens_core/friction.py)."""
+    return F_c * cs.tanh(v / SMOOTHING) + F_v * v
+
+
 def spd_solve(A, b):
     """A⁻¹ b for a symmetric positive definite A (Cholesky)."""
     return chol_solve(cs.chol(A), b)
@@ -104,8 +111,11 @@ class ControlLaw:
     def __init__(self, dynamics: Dynamics):
         self.dynamics = dynamics
 
-    def torque_sx(self, q, v, z, ref, R_ref, p_c, gains, dt):
+    def torque_sx(self, q, v, z, ref, R_ref, p_c, gains, dt, compensated=None):
         """(u, s, q̈_c): torque of (6), task s(q), and q̈_c = B⁻¹(u - C q̇ - g) at p_c.
+
+        `compensated` (F_c, F_v): the joints' friction the law adds as a feed-forward,
+        u + τ_f(q̇) at the measured q̇ (None: the paper's law; q̈_c stays the rigid body's).
 
         z = ∫(s_d - s)dt is the integral state of (7). q̈_c is the joint acceleration the
         nominal model predicts under u (the plant's when p = p_c); the sensitivity uses it.
@@ -135,6 +145,8 @@ class ControlLaw:
         w_null = spd_solve(J @ Binv_JT, Jv)
         u = Binv_JT @ w_task + n - k_d * (B @ v - J.T @ w_null)
         qdd_c = chol_solve(R_B, Binv_JT @ w_task) + k_d * (Binv_JT @ w_null - v)
+        if compensated is not None:
+            u = u + friction_torque_sx(v, *compensated)
         return u, s, qdd_c
 
     @staticmethod
@@ -144,18 +156,20 @@ class ControlLaw:
 
     @cached_property
     def function(self) -> cs.Function:
-        """control_law(q, v, z, ref, R_ref, p_c, gains, dt) -> (tau, z_next, s)."""
+        """control_law(q, v, z, ref, R_ref, p_c, gains, dt, friction) -> (tau, z_next, s);
+        `friction` = [F_c, F_v] (2 nq) is what the law compensates (zeros: the paper's law)."""
         n = self.dynamics.nq
         q, v = cs.SX.sym("q", n), cs.SX.sym("v", n)
         z, ref = cs.SX.sym("z", TASK_DIM), cs.SX.sym("ref", REF_DIM)
         R_ref = cs.SX.sym("R_ref", 3, 3)
         p_c, gains = cs.SX.sym("p_c", N_PARAMS), cs.SX.sym("gains", N_GAINS)
-        dt = cs.SX.sym("dt")
-        tau, s, _ = self.torque_sx(q, v, z, ref, R_ref, p_c, gains, dt)
+        dt, friction = cs.SX.sym("dt"), cs.SX.sym("friction", 2 * n)
+        compensated = (friction[:n], friction[n:])
+        tau, s, _ = self.torque_sx(q, v, z, ref, R_ref, p_c, gains, dt, compensated)
         return cs.Function(
             "control_law",
-            [q, v, z, ref, R_ref, p_c, gains, dt],
+            [q, v, z, ref, R_ref, p_c, gains, dt, friction],
             [tau, self.integral_step_sx(z, ref, s, dt), s],
-            ["q", "v", "z", "ref", "R_ref", "p_c", "gains", "dt"],
+            ["q", "v", "z", "ref", "R_ref", "p_c", "gains", "dt", "friction"],
             ["tau", "z_next", "s"],
         )

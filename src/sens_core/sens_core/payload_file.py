@@ -106,15 +106,44 @@ class FrictionModel:
     coulomb_delta: np.ndarray | None = None  # each joint's Coulomb half-width in θ's set
 
 
-def friction_model(path, uncertain: str, arm: Robot) -> FrictionModel:
-    """The friction model a plan robust to `uncertain` takes from payload file `path` for
-    `arm`: nothing without a file or for a payload-only plan, else the file's identified
-    friction and Coulomb half-widths where it has them."""
-    if path is None or uncertain == PAYLOAD:
+def friction_model(path, uncertain: str, arm: Robot, compensate: bool = False) -> FrictionModel:
+    """The friction model a plan robust to `uncertain` (for a law that compensates the
+    friction with `compensate`) takes from payload file `path` for `arm`: nothing without a
+    file or for a payload-only plan of the paper's law, else the file's identified friction
+    and, for a plan robust to it, its Coulomb half-widths, where it has them."""
+    if path is None or (uncertain == PAYLOAD and not compensate):
         return FrictionModel()
-    return FrictionModel(
-        read_friction_file(path, arm.friction), read_coulomb_delta(path, arm.coulomb_delta)
-    )
+    delta = None if uncertain == PAYLOAD else read_coulomb_delta(path, arm.coulomb_delta)
+    return FrictionModel(read_friction_file(path, arm.friction), delta)
+
+
+DESCRIPTION = "description"  # `compensated_friction`'s source: the arm's description entry
+
+
+def compensation_source(path) -> str:
+    """What a controller compensates (`compensated_friction`) for a stack whose payload file
+    is `path`: that file when it has a friction (the planner's friction model then is its
+    too), else the arm's description entry."""
+    try:
+        has_friction = path is not None and _friction_table(path) is not None
+    except ValueError as err:
+        raise InvalidPayload(f"{path}: {err}") from None
+    return str(path) if has_friction else DESCRIPTION
+
+
+def compensated_friction(source: str, arm: Robot) -> JointFriction | None:
+    """The joints' friction a controller's law compensates (its `friction_compensation`): none
+    for "" (the paper's law), the arm's description entry for "description", else the
+    `friction:` of the payload file at `source` (a joint it leaves null: the description's).
+    InvalidPayload naming the file when it has no friction or a wrong one."""
+    if not source:
+        return None
+    if source == DESCRIPTION:
+        return arm.friction
+    friction = read_friction_file(source, arm.friction)
+    if friction is None:
+        raise InvalidPayload(f"{source}: no `friction:` to compensate (sens-identify --friction)")
+    return friction
 
 
 def read_payload_file(path, robot: str | None = None) -> UncertainPayload:

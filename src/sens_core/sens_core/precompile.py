@@ -24,19 +24,27 @@ from .friction import PAYLOAD, UNCERTAIN_SETS
 from .robot import Robot, robot_names
 
 
-def compile_arms(names: list[str], threads: int = 2, uncertain: tuple = (PAYLOAD,)) -> None:
+def compile_arms(
+    names: list[str], threads: int = 2, uncertain: tuple = (PAYLOAD,), compensate: bool = False
+) -> None:
     """Every compiled piece of these arms' closed loops (planner, controller, campaigns),
-    for each uncertain set (the friction model's pieces are others). One process per arm:
+    for each uncertain set (the friction model's pieces are others), and with `compensate`
+    also for a law that compensates the friction (others again). One process per arm:
     building a piece's CasADi graph holds a process-wide lock (compiled.CASADI_LOCK), so the
     arms' graphs are built side by side only in processes of their own (the warm check of
     both arms: 7.5 s in one process, measured)."""
     if len(names) == 1:
-        loops = [ClosedLoop.for_uncertain(Dynamics(Robot(names[0])), u) for u in uncertain]
+        dynamics = Dynamics(Robot(names[0]))
+        laws = (False, True) if compensate else (False,)
+        loops = [
+            ClosedLoop.for_uncertain(dynamics, u, compensate=c) for u in uncertain for c in laws
+        ]
         compile_loops(loops, threads)
         return
     spawn = multiprocessing.get_context("spawn")  # no fork of a process with threads
     with ProcessPoolExecutor(len(names), mp_context=spawn) as pool:
-        for done in [pool.submit(compile_arms, [n], threads, uncertain) for n in names]:
+        jobs = [pool.submit(compile_arms, [n], threads, uncertain, compensate) for n in names]
+        for done in jobs:
             done.result()
 
 
@@ -57,6 +65,12 @@ def main(argv: list[str] | None = None) -> int:
         help=f"the uncertain sets to plan with (repeatable; default {PAYLOAD}; "
         "payload+friction: the friction model's pieces, another minute or two of gcc per arm)",
     )
+    parser.add_argument(
+        "--friction-compensation",
+        action="store_true",
+        help="also the pieces of a law that compensates the joints' friction (sens-plan "
+        "--friction-compensation)",
+    )
     parser.add_argument("--threads", type=int, default=2, help="gcc at a time (default 2)")
     args = parser.parse_args(argv)
     if args.threads < 1:
@@ -64,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     names = args.robot or robot_names()
     start = time.perf_counter()
     uncertain = tuple(args.uncertain or (PAYLOAD,))
-    compile_arms(names, args.threads, uncertain)
+    compile_arms(names, args.threads, uncertain, args.friction_compensation)
     took = time.perf_counter() - start
     print(
         f"sens-compile: {', '.join(names)} ({', '.join(uncertain)}) ready in {took:.1f} s "

@@ -186,6 +186,13 @@ class Trajectory:
         nominal = self.info.get("payload_nominal") if nominal is None else nominal
         return None if nominal is None else np.asarray(nominal, dtype=float)
 
+    @property
+    def planned_friction_compensation(self) -> np.ndarray | None:
+        """[F_c, F_v] of the joints' friction the law it was planned for compensates (the
+        planner's record, or a message's friction_compensation), None for the paper's law."""
+        compensated = self.info.get("friction_compensation")
+        return None if not compensated else np.asarray(compensated, dtype=float)
+
     def sample(self, times: np.ndarray) -> np.ndarray:
         """(len(times), 18): [s_d, ṡ_d, s̈_d] at times; held at rest at s_d(t_f) after t_f."""
         times = np.asarray(times, dtype=float)

@@ -92,8 +92,11 @@ def run_campaign(config: CampaignConfig, log=print) -> dict:
             raise ValueError("--payload-file starts its own stack: drop --attach")
         payload = read_payload_file(config.payload_file, config.robot)
     # the friction model's nominal: an identification's, or (None) the description's
-    friction = friction_model(config.payload_file, config.uncertain, Robot(config.robot))
-    model = PlanModel(config.robot, payload, config.uncertain, friction)
+    compensate = config.friction_compensation
+    friction = friction_model(
+        config.payload_file, config.uncertain, Robot(config.robot), compensate
+    )
+    model = PlanModel(config.robot, payload, config.uncertain, friction, compensate)
     units, q0 = _specs(config)  # unit u: one target's campaign, in its own folder
     samples = payload.sample(config.runs, np.random.default_rng(config.seed))
     keys = [(u, c) for u in range(len(units)) for c in cases]
@@ -129,6 +132,8 @@ def run_campaign(config: CampaignConfig, log=print) -> dict:
             "uncertain": config.uncertain,
             # the plant's joint friction (franky-sim always has its own)
             "plant_friction": path.plant_friction,
+            # the controllers' law compensated the joints' friction (the plans are for it)
+            "friction_compensation": config.friction_compensation,
             # the MuJoCo plant's state as the arm's sensors report it
             "sensor_noise": config.sensor_noise,
             "runs_per_case": config.runs,

@@ -49,6 +49,7 @@ class CampaignConfig:
     attach: bool = False  # ros: to nodes already running
     sim_priority: int = 0  # franky-sim: its SCHED_FIFO priority (0: normal scheduling)
     plant_friction: bool = False  # MuJoCo's joints with the arm's friction
+    friction_compensation: bool = False  # the controllers' law compensates the friction
     sensor_noise: bool = False  # MuJoCo's state through the arm's sensors
     out: Path = Path("bags/campaign")
     record: bool = True  # one bag per run
@@ -104,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="plan for this file's nominal payload and draw the runs' payloads in its "
         "ellipsoid (YAML, as sens-identify --out writes it; default: the paper's box); with "
-        "--uncertain payload+friction its joints' friction (if any) is the model's nominal",
+        "--uncertain payload+friction or --friction-compensation its joints' friction (if "
+        "any) is the model's nominal",
     )
     p.add_argument(
         "--target-seed", type=seed, default=d.target_seed, help="seed of --random-targets"
@@ -170,6 +172,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="MuJoCo's joints with the arm's friction (Coulomb, viscous, armature of its "
         "description entry), in process or with --ros; franky-sim has its own",
     )
+    add_flag(
+        p,
+        PLANNER["friction_compensation"],
+        "--friction-compensation",
+        help="the controllers' law compensates the joints' friction (the --payload-file's "
+        "friction: when it has one, else the arm's description entry), and the plans are "
+        "made for that law",
+    )
     p.add_argument(
         "--sensor-noise",
         action="store_true",
@@ -196,6 +206,8 @@ def parse(argv=None) -> CampaignConfig:
         parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
     if args.attach and not args.ros:
         parser.error("--attach needs --ros")
+    if args.attach and args.friction_compensation:
+        parser.error("--friction-compensation starts its own stack: drop --attach")
     for on, option in (
         (args.plant_friction, "--plant-friction"),
         (args.sensor_noise, "--sensor-noise"),

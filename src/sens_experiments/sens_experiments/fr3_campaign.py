@@ -43,10 +43,16 @@ SETTLE_S = 0.5  # after the result, what is still on its way
 
 
 def _controller(
-    host: str, integral: bool, extra_time: float, payload: UncertainPayload | None = None
+    host: str,
+    integral: bool,
+    extra_time: float,
+    payload: UncertainPayload | None = None,
+    payload_file: Path | None = None,
+    compensate: bool = False,
 ) -> bringup.Child:
     """The controller owning franky-sim's FR3 at `host`, as sens-bringup starts it (with
-    `payload`'s nominal as its p_c and setLoad, as `--payload-file` gives it)."""
+    `payload`'s nominal as its p_c and setLoad, as `--payload-file` gives it, and compensating
+    the friction with `compensate`, as `--friction-compensation`)."""
     search = bringup.prefixes()
     config = bringup.StackConfig(
         ROBOT,
@@ -57,7 +63,9 @@ def _controller(
         priority=bringup.ROBOT_PRIORITY,
         stale_timeout=SHARED_PC_STALE_TIMEOUT_S,
         params=bringup.default_params(search),
+        payload_file=None if payload_file is None else Path(payload_file).resolve(),
         payload=payload,
+        friction_compensation=compensate,
     )
     (child,) = bringup.stack(config, search, roles=["controller"])
     case = [f"integral_action:={value_text(integral)}", f"extra_time:={value_text(extra_time)}"]
@@ -78,10 +86,14 @@ class Fr3Client(CampaignClient):
         ready_timeout: float = READY_TIMEOUT_S,
         payload: UncertainPayload | None = None,
         sim_priority: int = 0,
+        payload_file: Path | None = None,
+        compensate: bool = False,
     ):
         self.log_dir, self.log = log_dir, log
         self.sim_args = ["--priority", str(sim_priority)] if sim_priority else []
         self.payload = payload  # its nominal: the controllers' p_c (None: the paper's)
+        # the controllers' friction compensation (its friction: the payload file's, if any)
+        self.payload_file, self.compensate = payload_file, compensate
         self.plant: list = []  # this run's simulator process and controller supervisor
         self._case = (False, 0.0)  # (integral, extra_time) the next controller starts with
         self.ready_timeout = ready_timeout
@@ -114,7 +126,7 @@ class Fr3Client(CampaignClient):
         values = [f"{v:.20f}" for v in np.asarray(payload, float)]
         sim, host = start_franky_sim(self.log_dir, ["--payload", *values, *self.sim_args])
         self.plant = [sim, None]  # stopped by close() whatever fails from here on
-        child = _controller(host, *self._case, self.payload)
+        child = _controller(host, *self._case, self.payload, self.payload_file, self.compensate)
         self.controllers += 1  # its log beside the bags: its loop's timing, its errors
         child.log = self.log_dir / f"controller_{self.controllers:03d}_sample_{sample:03d}.log"
         controller = bringup.Supervisor([child], child_env())
@@ -172,6 +184,8 @@ class FrankySimPath(PoolPath):
             self.log,
             payload=self.model.payload if config.payload_file else None,
             sim_priority=config.sim_priority,
+            payload_file=config.payload_file,
+            compensate=config.friction_compensation,
         )
         self.resources.callback(client.close)
         return runs_through(client, jobs, batch)

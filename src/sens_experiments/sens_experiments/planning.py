@@ -8,10 +8,10 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from sens_core.control_law import Gains
-from sens_core.friction import PAYLOAD
+from sens_core.friction import PAYLOAD, JointFriction
 from sens_core.payload import UncertainPayload
 from sens_core.payload_file import FrictionModel
-from sens_core.robot import DEFAULT_ROBOT
+from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_core.trajectory import Trajectory, TrajectorySpec
 from sens_planner.config import PlannerConfig
 from sens_planner.evaluation import Evaluation
@@ -32,6 +32,14 @@ class PlanModel:
     payload: UncertainPayload = field(default_factory=UncertainPayload)
     uncertain: str = PAYLOAD
     friction: FrictionModel = field(default_factory=FrictionModel)
+    compensate: bool = False  # the controller's law compensates the friction model's nominal
+
+    def compensated(self) -> JointFriction | None:
+        """The friction the controllers compensate: the model's nominal (the payload file's,
+        else the arm's description entry), None for the paper's law."""
+        if not self.compensate:
+            return None
+        return self.friction.nominal or Robot(self.robot).friction
 
     def key(self) -> tuple:
         payload, friction = self.payload, self.friction
@@ -43,6 +51,7 @@ class PlanModel:
             self.uncertain,
             None if nominal is None else nominal.vector.tobytes(),
             None if delta is None else delta.tobytes(),
+            self.compensate,
         )
 
 
@@ -66,6 +75,7 @@ def case_planner(
             uncertain=model.uncertain,
             friction=model.friction.nominal,
             coulomb_delta=model.friction.coulomb_delta,
+            friction_compensation=model.compensate,
         )
         _PLANNERS[key] = Planner(config)
     return _PLANNERS[key]

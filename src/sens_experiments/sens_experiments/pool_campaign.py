@@ -35,7 +35,9 @@ class PoolPath(CampaignPath):
         return f"running {n_jobs} simulations{self.plant_with()} {self.where} ..."
 
     def runs(self, jobs, batch: RunBatch):
-        plant = (self.config.plant_friction, self.config.sensor_noise)
+        compensated = self.model.compensated()  # what the controllers' law compensates
+        compensated = None if compensated is None else tuple(compensated.vector)
+        plant = (self.config.plant_friction, self.config.sensor_noise, compensated)
         futures = {}
         for job in jobs:
             u, c, _ = job

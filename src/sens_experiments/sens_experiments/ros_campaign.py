@@ -78,10 +78,12 @@ def node_stack(
     ready_timeout: float = 60.0,
     plant_friction: bool = False,
     sensor_noise: bool = False,
+    friction_compensation: bool = False,
 ):
     """sim (lockstep) + controller + planner of `robot` as processes, as `sens-bringup`
     starts them; with `payload_file` (read already: `payload`) as its --payload-file, and
-    `plant_friction`, `sensor_noise` as its --plant-friction, --sensor-noise."""
+    `plant_friction`, `sensor_noise`, `friction_compensation` as its --plant-friction,
+    --sensor-noise, --friction-compensation."""
     search = bringup.prefixes()
     config = bringup.StackConfig(
         robot,
@@ -90,6 +92,7 @@ def node_stack(
         payload=None if payload_file is None else payload,
         plant_friction=plant_friction,
         sensor_noise=sensor_noise,
+        friction_compensation=friction_compensation,
     )
     children = bringup.stack(config, search)
     for child in children:  # per-goal INFO lines would bury the progress
@@ -387,6 +390,7 @@ class LockstepPath(CampaignPath):
                 self.model.payload,
                 plant_friction=config.plant_friction,
                 sensor_noise=config.sensor_noise,
+                friction_compensation=config.friction_compensation,
             )
             resources.enter_context(stack)
         self.client = CampaignClient()

@@ -14,6 +14,7 @@ import numpy as np
 from sens_controller.torque_controller import RUNNING, ControllerConfig, TorqueController
 from sens_core.control_law import Gains
 from sens_core.dynamics import Dynamics
+from sens_core.friction import JointFriction
 from sens_core.robot import CONTROL_PERIOD_NS, CONTROL_PERIOD_S, DEFAULT_ROBOT, Robot, shared_robot
 from sens_core.sensors import Sensors
 from sens_core.trajectory import Trajectory
@@ -66,12 +67,19 @@ def _worker_sim(robot: str = DEFAULT_ROBOT, friction: bool = False) -> MujocoArm
 
 @cache
 def _worker_controller(
-    integral: bool, extra_time: float, robot: str = DEFAULT_ROBOT, nominal: tuple | None = None
+    integral: bool,
+    extra_time: float,
+    robot: str = DEFAULT_ROBOT,
+    nominal: tuple | None = None,
+    compensated: tuple | None = None,
 ) -> TorqueController:
     """One controller per configuration and worker: building one costs ~75 ms, a run ~300."""
     config = ControllerConfig(gains=Gains.paper(integral), extra_time=extra_time)
     if nominal is not None:
         config = replace(config, payload_nominal=np.array(nominal))
+    if compensated is not None:
+        friction = JointFriction(*np.reshape(compensated, (3, -1)))
+        config = replace(config, friction_compensation=friction)
     return TorqueController(config, Dynamics(Robot(robot)))
 
 
@@ -94,18 +102,23 @@ def simulate_run(
     nominal: np.ndarray | None = None,
     plant_friction: bool = False,
     sensor_noise: bool = False,
+    compensated: tuple | None = None,
 ) -> RunResult:
     """One run: MuJoCo with `payload` (and the arm's joint friction with `plant_friction`),
     the controller core with the nominal model (`nominal`, the paper's by default: the p_c
-    the trajectory was planned for); with `sensor_noise` the controller and the bag get the
-    state as the arm's sensors report it (the sim node's `sensor_noise`, its default seed).
+    the trajectory was planned for) and compensating the friction `compensated` ([F_c, F_v,
+    I_a], JointFriction.vector; None: the paper's law); with `sensor_noise` the controller
+    and the bag get the state as the arm's sensors report it (the sim node's `sensor_noise`,
+    its default seed).
 
     With `bag`, the whole 1 kHz run is recorded there as the live nodes publish it, with the
     robot and the plan's `markers` for viewers.
     """
     sim = _worker_sim(traj.robot, plant_friction)
     nominal = None if nominal is None else tuple(map(float, nominal))
-    controller = _worker_controller(case.integral, case.extra_time, traj.robot, nominal)
+    controller = _worker_controller(
+        case.integral, case.extra_time, traj.robot, nominal, compensated
+    )
     controller.reset()
     sim.set_payload(payload)
     sensors = Sensors(sim.robot.sensor_noise if sensor_noise else None)

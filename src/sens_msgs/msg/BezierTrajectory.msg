@@ -33,3 +33,8 @@ bool integral_action
 # Nominal payload p_c the trajectory was planned for (PayloadParameters' layout, 10 values);
 # empty: not stated. A controller whose own p_c differs refuses the trajectory.
 float64[] payload_nominal
+# Joint friction the tracking law compensates, [F_c (one per joint, N*m), F_v (N*m*s/rad)];
+# zeros or empty: none (the paper's law). A controller compensating other values refuses the
+# trajectory. (Senders fill it: an empty float64[] can end the message where rmw_fastrtps's
+# rmw_serialize counts 4 bytes of alignment it never writes, which rosbags then refuses.)
+float64[] friction_compensation

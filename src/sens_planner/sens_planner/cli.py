@@ -75,8 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="FILE",
         help="the nominal payload and its uncertainty (YAML, as sens-identify --out writes "
-        "it; default: the paper's box), and with --uncertain payload+friction its joints' "
-        "friction, if it has any, as the friction model's nominal",
+        "it; default: the paper's box), and with --uncertain payload+friction or "
+        "--friction-compensation its joints' friction, if it has any, as the friction "
+        "model's nominal",
     )
     p.add_argument("--method", choices=["init", "opt"], help="INIT or OPT (default opt)")
     p.add_argument(
@@ -88,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     for name in ("solver", "objective", "uncertain"):
         add_flag(p, PLANNER[name], f"--{name}")
+    add_flag(p, PLANNER["friction_compensation"], "--friction-compensation")
     p.add_argument(
         "--max-tilt",
         type=float,
@@ -153,7 +155,9 @@ def run(args) -> dict:
     payload = UncertainPayload()
     if args.payload_file:
         payload = read_payload_file(args.payload_file, args.robot)
-    friction = friction_model(args.payload_file, args.uncertain, Robot(args.robot))
+    friction = friction_model(
+        args.payload_file, args.uncertain, Robot(args.robot), args.friction_compensation
+    )
     config = PlannerConfig(
         robot=args.robot,
         gains=Gains.paper(integral=args.integral),
@@ -167,6 +171,7 @@ def run(args) -> dict:
         # the payload file's identified friction and Coulomb half-widths, where it has them
         friction=friction.nominal,
         coulomb_delta=friction.coulomb_delta,
+        friction_compensation=args.friction_compensation,
     )
     with Planner(config) as planner:
         return _plan(args, planner)

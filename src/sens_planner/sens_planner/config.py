@@ -80,3 +80,5 @@ class PlannerConfig:
     # each joint's Coulomb half-width in θ's ellipsoid (an identification's, N·m); None: the
     # description's `coulomb_delta`
     coulomb_delta: np.ndarray | None = None
+    # the controller's law compensates the friction model's nominal τ_f(q̇) (the plan's loop too)
+    friction_compensation: bool = False

@@ -43,6 +43,13 @@ def _planner() -> list[Parameter]:
             choices=UNCERTAIN_SETS,
         ),
         Parameter(
+            "friction_compensation",
+            config.friction_compensation,
+            "plan for a controller whose law compensates the friction model's nominal friction "
+            "(the payload file's friction:, else the arm's description entry)",
+            read_only=True,
+        ),
+        Parameter(
             "workers",
             config.workers,
             "processes for OPT's local searches (0: in the planner's own process)",

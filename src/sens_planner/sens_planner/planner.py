@@ -89,16 +89,22 @@ class Planner:
                 f"uncertain must be one of {list(UNCERTAIN_SETS)}, "
                 f"got {reprlib.repr(self.config.uncertain)}"
             )
-        if self.config.friction is not None and self.config.uncertain == PAYLOAD:
-            raise PlanningError("a friction nominal is for uncertain payload+friction")
+        compensate = self.config.friction_compensation
+        if self.config.friction is not None and self.config.uncertain == PAYLOAD and not compensate:
+            raise PlanningError(
+                "a friction nominal is for uncertain payload+friction or friction compensation"
+            )
         if self.config.coulomb_delta is not None and self.config.uncertain == PAYLOAD:
             raise PlanningError("a Coulomb half-width is for uncertain payload+friction")
         self.dynamics = dynamics or Dynamics(
             Robot(self.config.robot), payload_placement=self.config.payload.placement
         )
         self.robot = self.dynamics.robot
-        # the controller's 1 kHz, with the friction the uncertain set models
-        self.exec_loop = ClosedLoop.for_uncertain(self.dynamics, self.config.uncertain)
+        # the controller's 1 kHz, with the friction the uncertain set models or the law
+        # compensates
+        self.exec_loop = ClosedLoop.for_uncertain(
+            self.dynamics, self.config.uncertain, compensate=compensate
+        )
         # W_θ of the uncertain set (the payload's W, or with the Coulomb box beside it)
         delta = self.config.coulomb_delta
         delta = (
@@ -230,6 +236,13 @@ class Planner:
         p_c = self.exec_loop.nominal_inputs(self.config.payload.nominal, self.config.friction)
         return p_c, self.config.gains.vector()
 
+    def compensated_friction(self) -> list | None:
+        """[F_c, F_v] the controller's law compensates in this planner's loop, or None."""
+        if not self.exec_loop.compensate:
+            return None
+        friction = self.config.friction or self.robot.friction
+        return [*friction.coulomb, *friction.viscous]
+
     def _theta_c(self) -> np.ndarray:
         """θ_c: the nominal payload, and the nominal Coulomb friction when it is uncertain."""
         return self._law_inputs()[0][: self.exec_loop.n_theta]
@@ -322,6 +335,7 @@ class Planner:
             constraints_ok=ev.constraints_ok,
             payload=self.config.payload.to_record(),  # p_c and the ellipsoid planned for
             uncertain=self.config.uncertain,  # and what else: the joints' friction
+            friction_compensation=self.compensated_friction(),  # what the law adds
         )
         return PlanResult(init, traj, init_ev, ev, solve_seconds)
 

@@ -96,7 +96,8 @@ class PlannerNode(Node):
         key = (integral, payload.nominal.tobytes(), payload.W.tobytes(), objective, uncertain)
         key += (payload_file,)
         if key not in self._planners:
-            friction = friction_model(payload_file, uncertain, self.robot)
+            compensate = self._param("friction_compensation")
+            friction = friction_model(payload_file, uncertain, self.robot, compensate)
             config = PlannerConfig(
                 robot=self.robot.name,
                 gains=Gains.paper(integral, k_d=self._param("k_d")),
@@ -108,6 +109,7 @@ class PlannerNode(Node):
                 uncertain=uncertain,
                 friction=friction.nominal,
                 coulomb_delta=friction.coulomb_delta,
+                friction_compensation=compensate,
             )
             planner = Planner(config)  # a refused configuration evicts nothing
             if len(self._planners) >= MAX_PLANNERS:  # requests can name any number of payloads

@@ -59,6 +59,9 @@ def trajectory_to_msg(traj: Trajectory, stamp=None) -> BezierTrajectory:
     msg.integral_action = bool(traj.integral)
     nominal = traj.planned_nominal
     msg.payload_nominal = [] if nominal is None else nominal.tolist()
+    compensated = traj.planned_friction_compensation
+    none = np.zeros(2 * robot.nq)  # the paper's law (filled: see BezierTrajectory.msg)
+    msg.friction_compensation = (none if compensated is None else compensated).tolist()
     return msg
 
 
@@ -126,6 +129,12 @@ def trajectory_from_msg(
     if len(msg.payload_nominal):
         nominal, _ = limits.check_payload(msg.payload_nominal)
         info["payload_nominal"] = nominal.tolist()
+    if len(msg.friction_compensation):
+        compensated = limits.check_vector(
+            "friction_compensation", msg.friction_compensation, 2 * arm.nq, limits.JOINT_FRICTION
+        )
+        if np.any(compensated):  # zeros: the paper's law
+            info["friction_compensation"] = compensated.tolist()
     return Trajectory(
         spline,
         coeffs,
