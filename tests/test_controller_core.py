@@ -342,3 +342,52 @@ def test_the_hold_keeps_the_arm_where_it_began_against_a_wrong_payload(dynamics,
         sag[stiffness] = largest
     # 1 kg more at ~0.6 m: ~6 N·m on the shoulder, 50 N·m/rad: ~0.12 rad (the wrist less).
     assert sag[50.0] < 0.2 and sag[0.0] > 3 * sag[50.0], sag
+
+
+@pytest.mark.parametrize("name", ["panda", "fr3"])
+def test_a_joint_move_brings_the_arm_back_to_a_start_slowly_and_checked(name):
+    """A robot that is never reset gets back to a run's start by a joint move: from where a
+    run left it (joints 0.1-0.5 rad off), on MuJoCo with the arm's dry friction and a payload
+    that is not the nominal, every joint lands within start_tolerance / 2 of the goal, no
+    joint goes faster than the move's speed, and a trajectory from those joints may start
+    there. A goal outside the limits, a speed beyond a quarter of the slowest joint's limit,
+    or a move during a run is refused before anything moves."""
+    from sens_core.dynamics import Dynamics
+    from sens_core.robot import Robot
+
+    robot = Robot(name)
+    dynamics = Dynamics(robot)
+    core = TorqueController(dynamics=dynamics)
+    sim = MujocoArm(robot, robot.friction)
+    sim.set_payload(NOMINAL * np.r_[1.2, 1, 1, 1.05, [1.1] * 6])
+    goal = robot.ready_joints
+    sim.reset(goal + np.array([0.3, -0.2, 0.25, 0.3, -0.3, 0.4, 0.5])[: robot.nq])
+    stamp = _drive(core, sim, 3)
+    move = core.move_to(goal, speed=0.2)
+    assert move.duration == pytest.approx(1.875 * 0.5 / 0.2)
+    peak = 0.0
+    for k in range(round(move.end_time / DT) + 1):
+        tau, ref, _ = core.update(stamp + k * STEP_NS, sim.q, sim.v)
+        assert ref is None  # no task-space rows: a move is not a run
+        sim.step(tau)
+        peak = max(peak, float(np.abs(sim.v).max()))
+        if move.status != RUNNING:
+            break
+    assert move.status == SUCCEEDED, move.outcome
+    assert np.abs(sim.q - goal).max() <= core.config.start_tolerance / 2
+    assert peak <= 0.2 * 1.1
+    pos, R = (np.asarray(o) for o in dynamics.ee_pose(goal))
+    spec = TrajectorySpec(pos.ravel(), pos.ravel() + [0.05, 0.05, 0.0], 1.0)
+    spline = spec.spline()
+    traj = Trajectory(spline, spline.min_cost(*spec.constraints(spline)), goal, R, spec,
+                      robot=name)  # fmt: skip
+    core.update(stamp + (k + 1) * STEP_NS, sim.q, sim.v)
+    assert core.check(traj) is None
+    beyond = goal.copy()
+    beyond[1] = robot.q_max[1] - 0.01
+    for args, words in (((beyond,), "joint 2's goal"), ((goal, 1.0), "speed must be in")):
+        with pytest.raises(ValueError, match=words):
+            core.move_to(*args)
+    core.start(traj)
+    with pytest.raises(ValueError, match="another trajectory is running"):
+        core.move_to(goal)

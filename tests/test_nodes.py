@@ -386,6 +386,27 @@ def test_invalid_goals_are_rejected(controller, dynamics, tmp_path):
     assert status == GoalStatus.STATUS_CANCELED and "canceled" in result.message
 
 
+@pytest.mark.timeout(30)
+def test_joint_moves_are_checked_before_they_begin_and_can_be_canceled(controller, robot):
+    """~/move_joints: a goal outside the joint limits, of the wrong size, or too fast is
+    refused before anything moves; a valid one (joints named in another order) is accepted,
+    commands torques while it runs, and is canceled on request."""
+    client, fake = controller
+    beyond = READY_JOINTS.copy()
+    beyond[3] = robot.q_max[3]
+    for positions, speed in ((beyond, 0.0), (READY_JOINTS[:6], 0.0), (READY_JOINTS, 5.0)):
+        assert not client.send_move(positions, 5.0, speed).accepted
+        fake.offer()
+    names = list(robot.joint_names)[::-1]
+    handle = client.send_move((READY_JOINTS + 0.05)[::-1], 5.0, joint_names=names)
+    assert handle.accepted
+    assert all(fake.offer() is not None for _ in range(5))
+    client.answer(handle.cancel_goal_async(), 5.0, "cancel response")
+    status, result = client.result(handle, 5.0, drive=fake.offer)
+    assert status == GoalStatus.STATUS_CANCELED and "canceled" in result.message
+    assert len(result.final_positions) == 7
+
+
 def _hostile_files(traj: Trajectory, tmp_path: Path) -> dict[str, Path]:
     """Trajectory files from issue #10 that crashed (segfault, exit 1) or stalled the node."""
     good = traj.to_dict()

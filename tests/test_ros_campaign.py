@@ -20,6 +20,7 @@ from std_msgs.msg import Float64MultiArray
 
 from sens_core.payload import PARAM_NAMES, UncertainPayload
 from sens_core.payload_file import read_payload_file
+from sens_core.robot import Robot
 from sens_core.trajectory import Trajectory
 from sens_experiments.cases import CASES
 from sens_experiments.runs import simulate_run
@@ -128,25 +129,35 @@ def test_ros_campaign_attaches_to_running_nodes(tmp_path, log_dir):
 
 
 def test_ros_campaign_plans_and_runs_with_friction_through_the_nodes(tmp_path, log_dir):
-    """--ros --plant-friction --uncertain payload+friction on the FR3: the sim node's joints
-    carry the arm's friction (the stack's plant_friction), the service plans for the set
-    (its `uncertain` field), and every run equals the in-process run on the same plant."""
+    """--ros --plant-friction --uncertain payload+friction --friction-compensation on the FR3:
+    the sim node's joints carry the arm's friction (the stack's plant_friction), the service
+    plans for the set (its `uncertain` field) and for the compensating law (the planner's
+    friction_compensation), the controller compensates it (its friction_compensation), and
+    every run equals the in-process run on the same plant with the same law."""
     (domain,) = claim_domains(1)
     out = tmp_path / "campaign"
     argv = ["--ros", "--robot", "fr3", "--plant-friction", "--uncertain", "payload+friction"]
+    argv += ["--friction-compensation"]
     argv += ["--cases", "init", "--runs", str(RUNS), "--out", str(out), "--no-record"]
     campaign(domain, log_dir / "campaign.log", *argv)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["path"] == "ros" and summary["plant_friction"]
+    assert summary["friction_compensation"]
     (case,) = summary["cases"]
     traj = Trajectory.load(out / "init.traj.json")
-    # The service planned for the set: its prediction is the in-process planner's (with the
-    # payload only it would be 4x smaller).
+    # The service planned for the set and the law: its prediction is the in-process
+    # planner's, and the plan says what the law compensates (the FR3's description entry).
     assert traj.info["expected_error"] == pytest.approx(case["predicted_position_error_mean"])
+    friction = Robot("fr3").friction
+    assert traj.planned_friction_compensation.tolist() == [*friction.coulomb, *friction.viscous]
     samples = UncertainPayload().sample(RUNS, np.random.default_rng(0))
     for e in case["errors"]:
         p = samples[e["sample"]]
-        local = simulate_run(CASES["init"], traj, e["sample"], p, plant_friction=True)
+        local = simulate_run(
+            CASES["init"], traj, e["sample"], p, plant_friction=True,
+            compensated=tuple(friction.vector),
+        )  # fmt: skip
         assert np.abs(np.subtract(e["position"], local.position_error)).max() <= 1e-6
-        assert np.linalg.norm(e["position"]) > 1e-3  # friction's millimetres, not the payload's
-    assert abs(case["predicted_position_error_mean"] / case["position_error_mean"] - 1) <= 0.25
+    assert case["position_error_mean"] < 1.2e-3  # uncompensated: 2.4 mm
+    # on these draws (two: the payload's spread, not friction's bias, dominates now)
+    assert abs(case["predicted_position_error_on_draws"] / case["position_error_mean"] - 1) <= 0.25

@@ -21,6 +21,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/PlanTrajectory.srv"
   "srv/SetPayload.srv"
   "action/ExecuteTrajectory.action"
+  "action/MoveJoints.action"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

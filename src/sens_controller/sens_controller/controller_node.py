@@ -51,15 +51,16 @@ from sens_core.friction import JointFriction
 from sens_core.payload_file import compensated_friction
 from sens_core.robot import Robot
 from sens_core.trajectory import Trajectory, file_validator
-from sens_msgs.action import ExecuteTrajectory
+from sens_msgs.action import ExecuteTrajectory, MoveJoints
 from sens_ros.messages import effort_command, joint_state, stamp_of, trajectory_from_msg
 from sens_ros.outbox import Outbox
 from sens_ros.parameters import declare
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS, REALTIME_HISTORY_QOS
 from sens_ros.spinning import spin_node
 
+from .joint_move import check_move
 from .parameters import CONTROLLER, HOSTED_SIM
-from .torque_controller import ControllerConfig, TorqueController
+from .torque_controller import MOVE_SPEED, ControllerConfig, TorqueController
 
 TICK_S = 0.01  # running goals wake at 100 Hz: a run's end is answered within 10 ms
 FEEDBACK_EVERY = 5  # ticks between feedback messages: 20 Hz
@@ -120,6 +121,14 @@ class ControllerNode(Node):
             "~/execute",
             self.execute,
             goal_callback=self.on_goal,
+            cancel_callback=lambda _: CancelResponse.ACCEPT,
+        )
+        self.move_action = ActionServer(
+            self,
+            MoveJoints,
+            "~/move_joints",
+            self.move,
+            goal_callback=self.on_move_goal,
             cancel_callback=lambda _: CancelResponse.ACCEPT,
         )
         self.tick = Future()  # completed (and renewed) every TICK_S: wakes running goals
@@ -190,6 +199,7 @@ class ControllerNode(Node):
         # so the process's DDS participant outlived it; Fast DDS then tore it down among the
         # exit handlers and corrupted the heap (docs/real-robot.md, the exit crash).
         self.action.destroy()
+        self.move_action.destroy()
         return super().destroy_node()
 
     def on_set_parameters(self, parameters) -> SetParametersResult:
@@ -352,7 +362,29 @@ class ControllerNode(Node):
             self.get_logger().warning(
                 "trajectory was planned for the other integral_action setting"
             )
-        feedback = ExecuteTrajectory.Feedback()
+
+        def feedback():
+            return ExecuteTrajectory.Feedback(
+                progress=run.progress, time_from_start=run.t, tracking_error=run.tracking_error
+            )
+
+        outcome = await self._until_done(goal_handle, run, feedback)
+        result.success, result.message = outcome.success, outcome.message
+        dr, dv = outcome.position_error, outcome.velocity_error
+        (
+            result.final_position_error.x,
+            result.final_position_error.y,
+            result.final_position_error.z,
+        ) = dr.tolist()
+        result.velocity_error.x, result.velocity_error.y, result.velocity_error.z = dv.tolist()
+        result.position_error_norm = float(np.linalg.norm(dr))
+        result.velocity_error_norm = float(np.linalg.norm(dv))
+        self._end(goal_handle, outcome)
+        return result
+
+    async def _until_done(self, goal_handle, run, feedback):
+        """The outcome of a started run or move: it ends, its client cancels it, or the joint
+        states stop (it is aborted); `feedback()` is published at 20 Hz meanwhile."""
         for ticks in itertools.count(1):
             await self.tick
             if run.outcome is not None:
@@ -366,20 +398,10 @@ class ControllerNode(Node):
                     self.core.abort(f"no joint state for {NO_STATE_TIMEOUT_S} s")
                 break
             if ticks % FEEDBACK_EVERY == 0:
-                feedback.progress, feedback.time_from_start = run.progress, run.t
-                feedback.tracking_error = run.tracking_error
-                goal_handle.publish_feedback(feedback)
-        outcome = run.outcome
-        result.success, result.message = outcome.success, outcome.message
-        dr, dv = outcome.position_error, outcome.velocity_error
-        (
-            result.final_position_error.x,
-            result.final_position_error.y,
-            result.final_position_error.z,
-        ) = dr.tolist()
-        result.velocity_error.x, result.velocity_error.y, result.velocity_error.z = dv.tolist()
-        result.position_error_norm = float(np.linalg.norm(dr))
-        result.velocity_error_norm = float(np.linalg.norm(dv))
+                goal_handle.publish_feedback(feedback())
+        return run.outcome
+
+    def _end(self, goal_handle, outcome) -> None:
         if outcome.success:
             goal_handle.succeed()
         elif goal_handle.is_cancel_requested:
@@ -387,6 +409,70 @@ class ControllerNode(Node):
         else:
             goal_handle.abort()
         self.get_logger().info(f"goal {'done' if outcome.success else 'ended'}: {outcome.message}")
+
+    # ---- joint moves -----------------------------------------------------------------------
+    def _move_goal(self, goal) -> tuple[np.ndarray, float]:
+        """The goal's joints in the controller's order and its speed; ValueError if wrong."""
+        names, positions = list(goal.joint_names), np.asarray(goal.positions, dtype=float)
+        if names:
+            if sorted(names) != sorted(self.names) or len(positions) != len(names):
+                raise ValueError(f"joint_names must be {self.names}, with one position each")
+            positions = positions[[names.index(n) for n in self.names]]
+        speed = float(goal.max_speed) or MOVE_SPEED
+        with self.lock:
+            q = self.core.last_q
+        if q is None:
+            raise ValueError("no joint state received yet")
+        core = self.core
+        reason = check_move(q, positions, speed, core.q_min, core.q_max, core.v_max)
+        if reason is not None:
+            raise ValueError(reason)
+        return positions, speed
+
+    def on_move_goal(self, goal) -> GoalResponse:
+        """Accept a move whose goal and speed pass `check_move` (cheap: no rollout)."""
+        try:
+            self._move_goal(goal)
+            reason = self.fault
+        except ValueError as err:
+            reason = str(err)
+        if reason is not None:
+            self.get_logger().warning(f"move rejected: {reason}")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    async def move(self, goal_handle):
+        self._executing += 1
+        try:
+            return await self._move(goal_handle)
+        except Exception as err:  # noqa: BLE001 - the goal ends, the node goes on
+            self.get_logger().error(f"move failed:\n{traceback.format_exc()}")
+            with self.lock:
+                self.core.abort(f"controller error: {err!r}")
+            goal_handle.abort()
+            return MoveJoints.Result(message=f"controller error: {err!r}")
+        finally:
+            self._executing -= 1
+
+    async def _move(self, goal_handle):
+        result = MoveJoints.Result()
+        try:
+            goal, speed = self._move_goal(goal_handle.request)
+            with self.lock:
+                if self.fault:
+                    raise ValueError(self.fault)
+                move = self.core.move_to(goal, speed)
+        except ValueError as err:
+            goal_handle.abort()
+            result.message = str(err)
+            return result
+        outcome = await self._until_done(
+            goal_handle, move, lambda: MoveJoints.Feedback(progress=move.progress)
+        )
+        result.success, result.message = outcome.success, outcome.message
+        with self.lock:
+            result.final_positions = self.core.last_q.tolist()
+        self._end(goal_handle, outcome)
         return result
 
 

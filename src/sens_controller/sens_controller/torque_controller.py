@@ -34,17 +34,19 @@ import numpy as np
 import pinocchio as pin
 
 from sens_core.closed_loop import ClosedLoop
-from sens_core.control_law import REF_DIM, TASK_DIM, Gains
+from sens_core.control_law import REF_DIM, TASK_DIM, Gains, friction_torque_sx
 from sens_core.dynamics import Dynamics
 from sens_core.friction import JointFriction
 from sens_core.payload import NOMINAL, check_physical
 from sens_core.robot import CONTROL_PERIOD_S
 from sens_core.trajectory import Trajectory
 
+from .joint_move import MAX_ERROR_RAD, JointMove, check_move
 from .parameters import CONTROLLER
 
 RUNNING, SUCCEEDED, ABORTED, CANCELED = "running", "succeeded", "aborted", "canceled"
 _ON_GRID_S = 1e-9  # a reference time this close to k·period uses the precomputed row
+MOVE_SPEED = 0.2  # rad/s: a joint move's default peak speed on any joint
 NOMINAL_RTOL = 1e-9  # a plan's p_c and the law's are the same numbers, up to their printing
 
 
@@ -355,6 +357,8 @@ class TorqueController:
             self.abort(f"stale joint state: {gap * 1e3:.1f} ms since the previous one")
         if self.run is None or self.run.status != RUNNING:
             return self._idle(q, v)
+        if isinstance(self.run, JointMove):
+            return self._move(self.run, stamp_ns, q, v)
         return self._track(self.run, stamp_ns, q, v)
 
     def _idle(self, q: np.ndarray, v: np.ndarray):
@@ -370,6 +374,51 @@ class TorqueController:
         g = np.asarray(self.dynamics.gravity(q, cfg.payload_nominal)).ravel()
         u = g + cfg.hold_stiffness * (self._hold_q - q) - cfg.hold_damping * v
         return np.clip(u, -self.tau_max, self.tau_max)
+
+    def move_to(self, goal, speed: float = MOVE_SPEED) -> JointMove:
+        """Begin a slow joint move to `goal` at the next joint state (joint_move.py: a
+        minimum-jerk path at most `speed` rad/s, then settling within start_tolerance / 2 of
+        it); ValueError with the reason if it must not begin."""
+        if self.run is not None and self.run.status == RUNNING:
+            raise ValueError("another trajectory is running")
+        if self.last_q is None:
+            raise ValueError("no joint state received yet")
+        reason = check_move(self.last_q, goal, speed, self.q_min, self.q_max, self.v_max)
+        if reason is not None:
+            raise ValueError(reason)
+        self.run = JointMove(self.last_q, goal, speed, self.config.start_tolerance / 2)
+        return self.run
+
+    def _move(self, move: JointMove, stamp_ns: int, q: np.ndarray, v: np.ndarray):
+        if move.t0_ns is None:
+            move.t0_ns = stamp_ns
+            self._hold_q = None  # the next hold holds where the move leaves the arm
+        t = move.t = (stamp_ns - move.t0_ns) / 1e9
+        qdd = move.command(q, v, t, CONTROL_PERIOD_S)
+        tau = np.asarray(self.dynamics.rnea(q, v, qdd, self.config.payload_nominal)).ravel()
+        # the joints' friction along the path, fed forward (at the path's smooth velocity: no
+        # chatter at rest): the compensated friction, else the arm's description entry
+        friction = self.config.friction_compensation or self.dynamics.robot.friction
+        v_r = move.reference(t)[1]
+        tau += np.asarray(friction_torque_sx(v_r, friction.coulomb, friction.viscous)).ravel()
+        fast = np.abs(v) / self.v_max
+        off = move.error(q, t)
+        if not np.all(np.isfinite(tau)) or fast.max() > 1.0 or off > MAX_ERROR_RAD:
+            j = int(fast.argmax())
+            why = (
+                f"joint {j + 1} at {v[j]:.3f} rad/s, beyond its limit" if fast.max() > 1.0
+                else f"{off:.3f} rad off its path (at most {MAX_ERROR_RAD})"
+            )  # fmt: skip
+            self.abort(f"joint move: {why}")
+            return self._idle(q, v)
+        if t >= move.duration:
+            left = float(np.abs(move.goal - q).max())
+            if left <= move.tolerance:
+                move.finish(SUCCEEDED, Outcome(True, f"moved in {t:.3f} s, {left:.4f} rad off"))
+            elif t >= move.end_time:
+                self.abort(f"joint move did not settle: {left:.4f} rad from the goal")
+                return self._idle(q, v)
+        return np.clip(tau, -self.tau_max, self.tau_max), None, None
 
     def _reference(self, run: Run, t: float) -> np.ndarray:
         if t > run.traj.duration:

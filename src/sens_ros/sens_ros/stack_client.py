@@ -1,7 +1,7 @@
 """A process's own client of the node stack: one node in a ROS context of its own, that waits
 for answers by spinning it, with the project's one client of the controller's
 ExecuteTrajectory action (sens-execute, the ROS campaign, bringup's readiness, the tests and
-benches all use it)."""
+benches all use it) and of its MoveJoints action."""
 
 from __future__ import annotations
 
@@ -13,10 +13,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from sens_core.environment import dds_on_loopback
-from sens_msgs.action import ExecuteTrajectory
+from sens_msgs.action import ExecuteTrajectory, MoveJoints
 
 PLAN_SERVICE = "/sens_planner/plan"
 EXECUTE_ACTION = "/sens_controller/execute"
+MOVE_ACTION = "/sens_controller/move_joints"
 
 
 class NoAnswer(TimeoutError):
@@ -45,9 +46,11 @@ class StackClient:
         self.executor = executor_type(context=self.context)
         self.executor.add_node(self.node)
         self.action = ActionClient(self.node, ExecuteTrajectory, EXECUTE_ACTION)
+        self.move_action = ActionClient(self.node, MoveJoints, MOVE_ACTION)
 
     def close(self) -> None:
         self.action.destroy()
+        self.move_action.destroy()
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
@@ -77,6 +80,15 @@ class StackClient:
         goal = ExecuteTrajectory.Goal(trajectory=trajectory_msg)
         sent = self.action.send_goal_async(goal, feedback_callback=feedback)
         return self.answer(sent, timeout, "goal response")
+
+    def send_move(self, positions, timeout: float, max_speed: float = 0.0, joint_names=()):
+        """The goal handle of a MoveJoints goal to `positions` (rad), accepted or not."""
+        self.spin_until(self.move_action.server_is_ready, timeout, f"{MOVE_ACTION} action server")
+        goal = MoveJoints.Goal(
+            joint_names=list(joint_names), positions=[float(x) for x in positions],
+            max_speed=float(max_speed),
+        )  # fmt: skip
+        return self.answer(self.move_action.send_goal_async(goal), timeout, "move response")
 
     def goal_result(
         self, handle, timeout: float, between=None, period: float = 0.01
