@@ -1,14 +1,16 @@
 """Identification on franky-sim, where the truth is known: the box in its hand (each bag's
 metadata) and its joints' friction (its fr3.xml).
 
-    .venv/bin/python bench/identify_fr3.py [--bags DIR] [--runs N]
+    .venv/bin/python bench/identify_fr3.py [--bags DIR] [--runs N] [--cases C] [--out FILE]
 
-Per recorded run: `sens_core.identification.identify` with the payload only, and with each
-joint's friction (`--friction`), against the truth: the mass and centre-of-mass errors, the
-estimate's own spread, and the friction found against franky-sim's. Without --bags it
-records its own runs first (`sens-campaign --robot fr3 --franky-sim --cases init,opt`, N draws
-per case: franky-sim starts with each draw's box). Writes bench/results/identify_fr3.json and
-prints a table; nothing is asserted.
+Per recorded run (one box each): `sens_core.identification.identify` with the payload only,
+and with each joint's friction (`--friction`), against the truth: the mass, centre-of-mass and
+inertia-about-the-CoM errors (Frobenius, relative), whether the estimate is physical and the
+truth inside its 95 % ellipsoid, the estimate's own spread, and the friction found against
+franky-sim's. Without --bags it records its own runs first (`sens-campaign --robot fr3
+--franky-sim --cases C`, default init,opt; `excite`: the payload's excitation, sens-plan
+--excite; N draws per case: franky-sim starts with each draw's box). Writes
+bench/results/identify_fr3.json (or --out) and prints a table; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -24,10 +26,11 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from sens_core.friction import TERMS
 from sens_core.identification import IdentificationError, identify
-from sens_core.payload import NOMINAL, default_delta
+from sens_core.payload import NOMINAL, default_delta, inertia_matrix, physical_violation
 from sens_core.robot import Robot
 from sens_experiments.identify import load_run
 
@@ -37,9 +40,9 @@ BIN = Path(sys.executable).parent
 FRANKY_SIM = Robot("fr3").friction.to_record()
 
 
-def record(out: Path, runs: int) -> None:
+def record(out: Path, runs: int, cases: str) -> None:
     cmd = [str(BIN / "sens-campaign"), "--robot", "fr3", "--franky-sim"]
-    cmd += ["--cases", "init,opt", "--runs", str(runs), "--out", str(out)]
+    cmd += ["--cases", cases, "--runs", str(runs), "--out", str(out)]
     env = {**os.environ, "ROS_DOMAIN_ID": str(random.SystemRandom().randint(150, 199))}
     subprocess.run(cmd, env=env, check=True)
 
@@ -54,10 +57,18 @@ def one(bag: Path, robot: Robot) -> dict:
         except IdentificationError as err:
             row[name] = {"refused": str(err)}
             continue
+        error = est.payload - truth
+        inertia = np.linalg.norm(inertia_matrix(est.payload) - inertia_matrix(truth))
         row[name] = {
             "mass_error_kg": float(est.payload[0] - truth[0]),
+            "mass_error_rel": float(abs(est.payload[0] / truth[0] - 1)),
             "mass_std_kg": float(est.std[0]),
             "com_error_mm": float(1e3 * np.linalg.norm(est.payload[1:4] - truth[1:4])),
+            "inertia_error_rel": float(inertia / np.linalg.norm(inertia_matrix(truth))),
+            "physical": physical_violation(est.payload) is None,
+            "inside_95": bool(
+                error @ np.linalg.solve(est.covariance, error) <= chi2.ppf(0.95, len(error))
+            ),
             "residual_rms_nm": est.residual_rms.tolist(),
             "states": est.states,
         }
@@ -70,6 +81,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bags", type=Path, help="a franky-sim campaign's folder (its bags)")
     parser.add_argument("--runs", type=int, default=3, help="draws per case to record (3)")
+    parser.add_argument("--cases", default="init,opt", help="sens-campaign's (init,opt)")
+    parser.add_argument("--out", type=Path, default=RESULTS, help=f"(default {RESULTS})")
     args = parser.parse_args()
     missing = [m for m in ("pylibfranka", "franky_sim") if importlib.util.find_spec(m) is None]
     if args.bags is None and missing:
@@ -80,10 +93,12 @@ def main() -> int:
         folder = args.bags
         if folder is None:
             folder = Path(tmp)
-            record(folder, args.runs)
+            record(folder, args.runs, args.cases)
         rows = [one(bag, robot) for bag in sorted(folder.glob("*/run_*.mcap"))]
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps({"franky_sim": FRANKY_SIM, "runs": rows}, indent=1) + "\n")
+    args.out.parent.mkdir(exist_ok=True)
+    summary = {"cases": args.cases, **_figures(rows)}
+    text = json.dumps({"franky_sim": FRANKY_SIM, "summary": summary, "runs": rows}, indent=1)
+    args.out.write_text(text + "\n")
     print(f"{'run':22s} {'mass':>6s}  payload only: dm, σm, dc     with friction: dm, σm, dc")
     for row in rows:
         cells = []
@@ -104,8 +119,33 @@ def main() -> int:
     refused = [r["with_friction"]["refused"] for r in rows if "refused" in r["with_friction"]]
     if refused:
         print(f"friction fit refused for {len(refused)} of {len(rows)} runs: {refused[0]}")
-    print(f"wrote {RESULTS}")
+    for name, figures in summary.items():
+        if isinstance(figures, dict):
+            print(f"{name}: {figures}")
+    print(f"wrote {args.out}")
     return 0
+
+
+def _figures(rows: list[dict]) -> dict:
+    """The brief's figures over the boxes, for each fit: worst mass (relative), CoM (mm) and
+    inertia (relative) errors, and how many were physical and had the truth inside their 95 %
+    ellipsoid."""
+    out = {}
+    for name in ("payload_only", "with_friction"):
+        fits = [r[name] for r in rows if "refused" not in r[name]]
+        if fits:
+            out[name] = {
+                "boxes": len(fits),
+                "mass_error_rel_max": max(f["mass_error_rel"] for f in fits),
+                "com_error_mm_max": max(f["com_error_mm"] for f in fits),
+                "inertia_error_rel_max": max(f["inertia_error_rel"] for f in fits),
+                "inertia_error_rel_median": float(
+                    np.median([f["inertia_error_rel"] for f in fits])
+                ),
+                "physical": sum(f["physical"] for f in fits),
+                "inside_95": sum(f["inside_95"] for f in fits),
+            }
+    return out
 
 
 if __name__ == "__main__":

@@ -142,7 +142,8 @@ def _controller_args(host: str) -> list[str]:
 
 def test_fr3_in_the_controller_runs_refuses_a_panda_trajectory_and_ends_with_its_robot(fr3_sim):
     """The controller owns the FR3 (no bridge, no topic in the loop): it holds the arm and
-    publishes its states and commands; sens-execute runs an INIT to success; a Panda
+    publishes its states and commands; sens-execute runs an INIT to success, and again after
+    moving the arm back to its start (--move-to-start: the joint move); a Panda
     trajectory is refused; the simulator dying mid-run aborts the goal with libfranka's
     error, and the controller stops the robot and exits 1."""
     sim, host, log_dir = fr3_sim
@@ -174,6 +175,14 @@ def test_fr3_in_the_controller_runs_refuses_a_panda_trajectory_and_ends_with_its
             steps = np.diff(stamps[10:])  # torque control's start takes a few cycles
             assert len(stamps) > 1000 and np.all(stamps % 1_000_000 == 0) and steps.min() > 0
             assert np.mean(steps > 1_000_000) < 0.1, np.unique(steps, return_counts=True)
+
+            # The arm is where the run left it, not at the start: run again from the start
+            # after the controller's slow, checked joint move, as a robot never reset does.
+            assert not client.send(trajectory_to_msg(traj)).accepted  # not at its start
+            again = _execute(domain, log_dir / "fr3.traj.json", "--move-to-start")
+            assert again.returncode == 0, again.stdout + again.stderr
+            assert "moved to the start: moved in" in again.stderr
+            assert json.loads(again.stdout)["success"]
 
             refused = _execute(domain, log_dir / "panda.traj.json")
             assert refused.returncode == 2 and "planned for robot 'panda'" in refused.stderr
@@ -385,6 +394,35 @@ def test_sens_campaign_runs_on_franky_sim(tmp_path, log_dir):
         text=True,
     )
     assert refused.returncode == 2 and "--sim-priority is for --franky-sim" in refused.stderr
+
+
+@pytest.mark.timeout(300)
+def test_sens_campaign_runs_the_real_robot_protocol_on_one_franky_sim(tmp_path, log_dir):
+    """`sens-campaign --robot fr3 --robot-ip HOST`: the paper's real-robot protocol on one
+    franky-sim that is never restarted (as a lab runs a real arm). One controller owns it for
+    the whole campaign; each run starts from a checked joint move back to its start joints,
+    and is recorded. The box does not change: the runs are the same experiment, and land
+    within a few tenths of a millimetre of each other."""
+    pytest.importorskip("pylibfranka", reason="pylibfranka (pip install pylibfranka) missing")
+    pytest.importorskip("franky_sim", reason="franky-sim (pip install franky-sim) missing")
+    out = tmp_path / "campaign"
+    sim, host = start_franky_sim(log_dir, [])
+    try:
+        args = ["--robot", "fr3", "--robot-ip", host, "--cases", "init", "--runs", "2"]
+        campaign(_DOMAINS[1], log_dir / "campaign.log", *args, "--out", str(out), timeout=240)
+        assert sim.poll() is None  # the one simulator served every run
+    finally:
+        stop(sim)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["path"] == "robot" and summary["failed"] == []
+    (case,) = summary["cases"]
+    assert case["runs"] == 2
+    errors = np.array([r["position"] for r in case["errors"]])
+    assert np.all(np.linalg.norm(errors, axis=1) < 10e-3)
+    assert np.ptp(errors, axis=0).max() < 0.5e-3, errors  # one box, one experiment
+    assert len(list((out / "init").glob("run_*.mcap"))) == 2
+    log = (out / "controller.log").read_text()
+    assert log.count("goal done: moved in") == 2  # each run began with its joint move
 
 
 def test_fr3_backend_sends_one_command_per_cycle(monkeypatch):

@@ -246,7 +246,7 @@ def _command_lines():
     from sens_bridge import fr3_sim
     from sens_bringup import bringup
     from sens_controller import execute
-    from sens_experiments import campaign, render
+    from sens_experiments import campaign, identify, render
     from sens_ros import replay
 
     return {  # option -> (main, the arguments before it)
@@ -269,6 +269,8 @@ def _command_lines():
         "sens-campaign --seed": (campaign.main, []),
         "sens-campaign --max-tilt": (campaign.main, []),
         "sens-campaign --random-targets": (campaign.main, []),
+        "sens-execute --move-speed": (execute.main, ["x.json"]),
+        "sens-identify --runs": (identify.main, ["--excite"]),
     }
 
 
@@ -298,3 +300,32 @@ def test_command_lines_refuse_numbers_out_of_range(option, value, capsys, tmp_pa
     assert stop.value.code == 2
     err = capsys.readouterr().err
     assert f"argument {flag}" in err and ("is outside" in err or "is not" in err), err
+
+
+def test_the_robot_protocol_and_the_excitation_refuse_what_does_not_go_together(capsys):
+    """sens-campaign's robot path (--robot-ip) and excite case, sens-identify --excite: what
+    does not go together is a usage error naming why, before any node or robot is touched."""
+    from sens_experiments.config import ROBOT_PATH, parse
+    from sens_experiments.identify import main as identify_main
+
+    for argv, words in (
+        (["--operator"], "--operator needs --robot-ip"),
+        (["--robot-ip", "127.0.0.9", "--ros"], "not with --ros"),
+        (["--robot-ip", "127.0.0.9", "--plant-friction"], "MuJoCo plant"),
+        (["--attach"], "--attach needs --ros or --robot-ip"),
+        (["--ros", "--cases", "init,excite"], "excite is planned here"),
+    ):
+        with pytest.raises(SystemExit):
+            parse(argv)
+        assert words in capsys.readouterr().err, argv
+    config = parse(["--robot-ip", "127.0.0.9", "--attach", "--cases", "excite", "--operator"])
+    assert (config.path, config.attach, config.operator) == (ROBOT_PATH, True, True)
+    for argv, words in (
+        (["--excite", "run.mcap"], "or --excite"),
+        ([], "or --excite"),
+        (["run.mcap", "--runs", "3"], "are --excite's"),
+        (["run.mcap", "--robot-ip", "127.0.0.9"], "are --excite's"),
+    ):
+        with pytest.raises(SystemExit):
+            identify_main(argv)
+        assert words in capsys.readouterr().err, argv

@@ -58,9 +58,9 @@ from sens_ros.parameters import declare
 from sens_ros.qos import HISTORY_QOS, LATEST_QOS, REALTIME_HISTORY_QOS
 from sens_ros.spinning import spin_node
 
-from .joint_move import check_move
+from .joint_move import MOVE_SPEED, check_move
 from .parameters import CONTROLLER, HOSTED_SIM
-from .torque_controller import MOVE_SPEED, ControllerConfig, TorqueController
+from .torque_controller import ControllerConfig, TorqueController
 
 TICK_S = 0.01  # running goals wake at 100 Hz: a run's end is answered within 10 ms
 FEEDBACK_EVERY = 5  # ticks between feedback messages: 20 Hz
@@ -115,21 +115,20 @@ class ControllerNode(Node):
             self.spin_pause_s = SPIN_PAUSE_S  # the executor serves goals only (spinning.py)
         else:
             self.create_subscription(JointState, "joint_states", self.on_joint_state, LATEST_QOS)
-        self.action = ActionServer(
-            self,
-            ExecuteTrajectory,
-            "~/execute",
-            self.execute,
-            goal_callback=self.on_goal,
-            cancel_callback=lambda _: CancelResponse.ACCEPT,
-        )
-        self.move_action = ActionServer(
-            self,
-            MoveJoints,
-            "~/move_joints",
-            self.move,
-            goal_callback=self.on_move_goal,
-            cancel_callback=lambda _: CancelResponse.ACCEPT,
+        # a trajectory's run, and a joint move (to a run's start): each cancelable
+        self.action, self.move_action = (
+            ActionServer(
+                self,
+                kind,
+                name,
+                run,
+                goal_callback=check,
+                cancel_callback=lambda _: CancelResponse.ACCEPT,
+            )  # fmt: skip
+            for kind, name, run, check in (
+                (ExecuteTrajectory, "~/execute", self.execute, self.on_goal),
+                (MoveJoints, "~/move_joints", self.move, self.on_move_goal),
+            )
         )
         self.tick = Future()  # completed (and renewed) every TICK_S: wakes running goals
         self._checker = ThreadPoolExecutor(1, thread_name_prefix="goal_check")
@@ -333,15 +332,20 @@ class ControllerNode(Node):
         return lambda: self._executing == 0
 
     async def execute(self, goal_handle):
+        return await self._guarded(goal_handle, self._execute, ExecuteTrajectory.Result)
+
+    async def _guarded(self, goal_handle, body, result_type):
+        """`body(goal_handle)`'s result; anything unexpected in it ends the goal and aborts
+        the run or move with the error, never the node."""
         self._executing += 1
         try:
-            return await self._execute(goal_handle)
+            return await body(goal_handle)
         except Exception as err:  # noqa: BLE001 - the goal ends, the node goes on
             self.get_logger().error(f"goal failed:\n{traceback.format_exc()}")
             with self.lock:
                 self.core.abort(f"controller error: {err!r}")
             goal_handle.abort()
-            return ExecuteTrajectory.Result(message=f"controller error: {err!r}")
+            return result_type(message=f"controller error: {err!r}")
         finally:
             self._executing -= 1
 
@@ -442,17 +446,7 @@ class ControllerNode(Node):
         return GoalResponse.ACCEPT
 
     async def move(self, goal_handle):
-        self._executing += 1
-        try:
-            return await self._move(goal_handle)
-        except Exception as err:  # noqa: BLE001 - the goal ends, the node goes on
-            self.get_logger().error(f"move failed:\n{traceback.format_exc()}")
-            with self.lock:
-                self.core.abort(f"controller error: {err!r}")
-            goal_handle.abort()
-            return MoveJoints.Result(message=f"controller error: {err!r}")
-        finally:
-            self._executing -= 1
+        return await self._guarded(goal_handle, self._move, MoveJoints.Result)
 
     async def _move(self, goal_handle):
         result = MoveJoints.Result()

@@ -25,6 +25,7 @@ import numpy as np
 # that takes what the friction's feed-forward leaves (its dry part holds a joint at rest).
 K, D, K_I = 400.0, 40.0, 500.0
 MAX_ERROR_RAD = 0.1  # |q_r - q| that aborts a move
+MOVE_SPEED = 0.2  # rad/s: a move's default peak speed on any joint
 SETTLE_S = 2.0  # after the path ends: time for every joint to come within the tolerance
 MIN_DURATION_S = 1.0  # even a move of nothing takes this long: never a jump
 LIMIT_MARGIN_RAD = 0.05  # the goal's distance from each joint limit, at least

@@ -41,12 +41,11 @@ from sens_core.payload import NOMINAL, check_physical
 from sens_core.robot import CONTROL_PERIOD_S
 from sens_core.trajectory import Trajectory
 
-from .joint_move import MAX_ERROR_RAD, JointMove, check_move
+from .joint_move import MAX_ERROR_RAD, MOVE_SPEED, JointMove, check_move
 from .parameters import CONTROLLER
 
 RUNNING, SUCCEEDED, ABORTED, CANCELED = "running", "succeeded", "aborted", "canceled"
 _ON_GRID_S = 1e-9  # a reference time this close to k·period uses the precomputed row
-MOVE_SPEED = 0.2  # rad/s: a joint move's default peak speed on any joint
 NOMINAL_RTOL = 1e-9  # a plan's p_c and the law's are the same numbers, up to their printing
 
 

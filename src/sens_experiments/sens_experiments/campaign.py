@@ -34,7 +34,7 @@ from sens_planner.errors import PlanningError
 
 from .campaign_path import CampaignPath, RunBatch
 from .cases import Case, resolve_cases
-from .config import FRANKY_SIM, IN_PROCESS, ROS, CampaignConfig, parse
+from .config import FRANKY_SIM, IN_PROCESS, ROBOT_PATH, ROS, CampaignConfig, parse
 from .errors import RunFailed
 from .planning import PlanModel, case_planner
 from .progress import progress
@@ -48,6 +48,7 @@ PATHS = {
     IN_PROCESS: ("pool_campaign", "PoolPath"),
     ROS: ("ros_campaign", "LockstepPath"),
     FRANKY_SIM: ("fr3_campaign", "FrankySimPath"),
+    ROBOT_PATH: ("robot_campaign", "RobotPath"),
 }
 
 
@@ -98,7 +99,11 @@ def run_campaign(config: CampaignConfig, log=print) -> dict:
     )
     model = PlanModel(config.robot, payload, config.uncertain, friction, compensate)
     units, q0 = _specs(config)  # unit u: one target's campaign, in its own folder
-    samples = payload.sample(config.runs, np.random.default_rng(config.seed))
+    path = campaign_path(config.path)(config, model, log)
+    if path.draws_payloads:
+        samples = payload.sample(config.runs, np.random.default_rng(config.seed))
+    else:  # the box in the robot's hand: recorded as the nominal
+        samples = np.tile(payload.nominal, (config.runs, 1))
     keys = [(u, c) for u in range(len(units)) for c in cases]
     jobs = [(u, c, i) for u, c in keys for i in range(config.runs)]
     for u, c in keys:
@@ -107,7 +112,6 @@ def run_campaign(config: CampaignConfig, log=print) -> dict:
         (u, c.name, i): units[u][0] / c.name / f"run_{i:03d}.mcap" if config.record else None
         for u, c, i in jobs
     }
-    path = campaign_path(config.path)(config, model, log)
     log(f"planning {len(keys)} trajectories {path.where} ...")
     with path:
         plans = {}

@@ -53,6 +53,8 @@ class CampaignPath(ABC):
     while the campaign runs (workers, nodes) is started on entry and stopped on exit."""
 
     name: ClassVar[str]  # the summary's `path`
+    # the runs carry payloads drawn in the ellipsoid (False: the box in a robot's hand)
+    draws_payloads: ClassVar[bool] = True
 
     def __init__(self, config: CampaignConfig, model: PlanModel, log=print):
         self.config, self.model, self.log = config, model, log

@@ -13,7 +13,7 @@ from sens_ros.recording import run_metadata
 @dataclass(frozen=True)
 class Case:
     name: str
-    method: str  # "init" | "opt"
+    method: str  # "init" | "opt" | "excite" (an excitation for identification)
     integral: bool
     extra_time: float = 0.0  # s tracked after t_f
     # OPT's objective; None: the campaign's --objective (default expected)
@@ -57,8 +57,11 @@ CASES = {
         Case("init_i_5s", "init", True, 5.0),
         Case("opt_wc_i_5s", "opt", True, 5.0, objective=WORST_CASE),
         Case("opt_i_5s", "opt", True, 5.0),
+        # the payload's excitation (sens-plan --excite): runs to identify the box from
+        Case("excite", "excite", False),
     ]
 }
+PLANNED_HERE = ("excite",)  # methods the planner service does not offer
 
 
 DEFAULT_CASES = ("init", "opt_wc", "opt", "init_i", "opt_wc_i", "opt_i")

@@ -13,11 +13,12 @@ from sens_core.parameters import add_flag
 from sens_core.trajectory import PRESETS
 from sens_planner.parameters import PLANNER
 
-from .cases import CASES, DEFAULT_CASES
+from .cases import CASES, DEFAULT_CASES, PLANNED_HERE
 
 # Where a campaign plans and runs (the summary's `path`): in this process's workers (or on
-# Ray), through the ROS 2 nodes on the lockstep sim, or through them on franky-sim.
-IN_PROCESS, ROS, FRANKY_SIM = "in-process", "ros", "franky-sim"
+# Ray), through the ROS 2 nodes on the lockstep sim, through them on franky-sim, or on a robot
+# that is never reset (a real arm, or one franky-sim started once).
+IN_PROCESS, ROS, FRANKY_SIM, ROBOT_PATH = "in-process", "ros", "franky-sim", "robot"
 DESCRIPTION = (
     "`sens-campaign`: the paper's Monte Carlo experiments, in process or through the ROS 2 nodes."
 )
@@ -48,6 +49,8 @@ class CampaignConfig:
     ray: str | None = None  # a Ray cluster's address
     attach: bool = False  # ros: to nodes already running
     sim_priority: int = 0  # franky-sim: its SCHED_FIFO priority (0: normal scheduling)
+    robot_ip: str | None = None  # robot: the arm's address
+    operator: bool = False  # robot: wait for the operator's box change before each run
     plant_friction: bool = False  # MuJoCo's joints with the arm's friction
     friction_compensation: bool = False  # the controllers' law compensates the friction
     sensor_noise: bool = False  # MuJoCo's state through the arm's sensors
@@ -58,7 +61,12 @@ class CampaignConfig:
     def from_args(cls, args: argparse.Namespace) -> CampaignConfig:
         """The configuration of `build_parser`'s parsed arguments."""
         given = vars(args)
-        path = FRANKY_SIM if args.franky_sim else ROS if args.ros else IN_PROCESS
+        path = (
+            ROBOT_PATH if args.robot_ip
+            else FRANKY_SIM if args.franky_sim
+            else ROS if args.ros
+            else IN_PROCESS
+        )  # fmt: skip
         same = {f.name for f in fields(cls)} - {"path", "cases", "target"}
         target = None if args.target is None else tuple(args.target)
         return cls(path=path, cases=tuple(args.cases), target=target, **{k: given[k] for k in same})
@@ -140,7 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--attach",
         action="store_true",
         help="with --ros: use the nodes already running (sens-bringup, lockstep) on this "
-        "ROS_DOMAIN_ID instead of starting them",
+        "ROS_DOMAIN_ID instead of starting them; with --robot-ip: the controller of the "
+        "stack already running there (sens-bringup --robot-ip HOST)",
     )
     p.add_argument(
         "--franky-sim",
@@ -157,6 +166,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --franky-sim: run the simulator under SCHED_FIFO N where permitted (it "
         "stands in for the robot's own controller, which has a computer of its own; "
         "default 0: normal scheduling)",
+    )
+    p.add_argument(
+        "--robot-ip",
+        metavar="HOST",
+        help="run the cases on the arm at HOST, never reset (the paper's real-robot protocol): "
+        "one controller owns it, a slow, checked joint move brings it to each run's start; "
+        "the box in its hand is the payload (a franky-sim at HOST started once: the same)",
+    )
+    p.add_argument(
+        "--operator",
+        action="store_true",
+        help="with --robot-ip: before each run, wait for the operator to change the box and "
+        "press Enter",
     )
     add_flag(
         p,
@@ -204,15 +226,22 @@ def parse(argv=None) -> CampaignConfig:
     unknown = [c for c in args.cases if c not in CASES]
     if unknown:
         parser.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
-    if args.attach and not args.ros:
-        parser.error("--attach needs --ros")
+    if args.attach and not (args.ros or args.robot_ip):
+        parser.error("--attach needs --ros or --robot-ip")
+    here = [c for c in args.cases if c in PLANNED_HERE]
+    if here and args.ros:
+        parser.error(f"--cases {','.join(here)} is planned here: not with --ros (the service)")
+    if args.operator and not args.robot_ip:
+        parser.error("--operator needs --robot-ip")
+    if args.robot_ip and (args.ros or args.franky_sim or args.ray):
+        parser.error("--robot-ip runs on that robot: not with --ros, --franky-sim or --ray")
     if args.attach and args.friction_compensation:
         parser.error("--friction-compensation starts its own stack: drop --attach")
     for on, option in (
         (args.plant_friction, "--plant-friction"),
         (args.sensor_noise, "--sensor-noise"),
     ):
-        if on and (args.franky_sim or args.attach):
+        if on and (args.franky_sim or args.attach or args.robot_ip):
             parser.error(f"{option} is for the MuJoCo plant this campaign starts")
     if args.ray and args.ros:
         parser.error("--ray is for the in-process runs; --ros runs through the one node stack")

@@ -42,20 +42,22 @@ READY_TIMEOUT_S = 60.0
 SETTLE_S = 0.5  # after the result, what is still on its way
 
 
-def _controller(
+def robot_controller(
     host: str,
     integral: bool,
     extra_time: float,
     payload: UncertainPayload | None = None,
     payload_file: Path | None = None,
     compensate: bool = False,
+    robot: str = ROBOT,
 ) -> bringup.Child:
-    """The controller owning franky-sim's FR3 at `host`, as sens-bringup starts it (with
-    `payload`'s nominal as its p_c and setLoad, as `--payload-file` gives it, and compensating
-    the friction with `compensate`, as `--friction-compensation`)."""
+    """The controller owning the arm `robot` at `host` (franky-sim's FR3, a real one), as
+    sens-bringup starts it (with `payload`'s nominal as its p_c and setLoad, as
+    `--payload-file` gives it, and compensating the friction with `compensate`, as
+    `--friction-compensation`)."""
     search = bringup.prefixes()
     config = bringup.StackConfig(
-        ROBOT,
+        robot,
         plant="real",
         mode="realtime",
         robot_ip=host,
@@ -126,7 +128,9 @@ class Fr3Client(CampaignClient):
         values = [f"{v:.20f}" for v in np.asarray(payload, float)]
         sim, host = start_franky_sim(self.log_dir, ["--payload", *values, *self.sim_args])
         self.plant = [sim, None]  # stopped by close() whatever fails from here on
-        child = _controller(host, *self._case, self.payload, self.payload_file, self.compensate)
+        child = robot_controller(
+            host, *self._case, self.payload, self.payload_file, self.compensate
+        )
         self.controllers += 1  # its log beside the bags: its loop's timing, its errors
         child.log = self.log_dir / f"controller_{self.controllers:03d}_sample_{sample:03d}.log"
         controller = bringup.Supervisor([child], child_env())

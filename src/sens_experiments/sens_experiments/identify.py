@@ -1,6 +1,7 @@
 """sens-identify: the payload a robot carried, from recorded runs (sens_core.identification).
 
     sens-identify BAG... [--robot ARM] [--friction] [--lowpass HZ] [--json] [--out FILE]
+    sens-identify --excite --robot ARM [--robot-ip HOST] [--runs N] [--record DIR] [...]
 
 Each bag is one run of one payload, on any plant (whatever recorded /joint_states and the
 /effort_commands that answered them: the MuJoCo sim, franky-sim, a real arm). Prints the
@@ -14,6 +15,15 @@ fits the runs low-passed at that cutoff, for noisy sensors (a real arm, the sim 
 a payload file (YAML): the nominal, its standard deviations and covariance, the friction
 when estimated, the robot, and the bags it came from. Nothing is written when the data is
 refused.
+
+With `--excite` it records its own runs first, on the running stack's arm (sens-bringup
+--robot ARM --robot-ip HOST ...; with `--robot-ip HOST`, a controller of its own owns the arm
+at HOST instead: a real one, or a `sens-fr3-sim`): the payload's excitation (`sens-plan
+--excite`) planned from the ready pose, run `--runs` times (default 2) by `sens-campaign
+--robot-ip HOST --cases excite [--attach]` (a slow, checked joint move to the start before each
+run), into
+`--record DIR` (default a temporary folder, kept when the fit refuses the data); then it
+identifies from those bags. `sens-plan --payload-file FILE` plans with the result.
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +45,8 @@ from sens_core.payload import NOMINAL, PARAM_NAMES, default_delta
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_ros.bag_reader import read_run
 from sens_ros.recording import BagError
+
+from .errors import RunFailed
 
 STATES, COMMANDS = "/joint_states", "/effort_commands"
 # A bag's `payload` metadata is the truth of a simulated draw: bags of one identification
@@ -123,10 +136,48 @@ def payload_file(estimate, robot: str, files) -> dict:
     }
 
 
+def record_excitation(robot: str, host: str | None, runs: int, folder: Path) -> Path:
+    """The folder of `runs` recorded runs of the payload's excitation on the arm at `host`
+    (None: the running stack's) by the robot path of sens-campaign (a joint move to the start
+    before each)."""
+    from .campaign import run_campaign  # the nodes' clients: only for --excite
+    from .config import ROBOT_PATH, CampaignConfig
+    from .ros_campaign import StackError
+
+    config = CampaignConfig(
+        robot=robot, cases=("excite",), runs=runs, path=ROBOT_PATH, robot_ip=host or "",
+        attach=host is None, out=folder,
+    )  # fmt: skip
+    try:
+        summary = run_campaign(config, log=lambda line: print(line, file=sys.stderr))
+    except StackError as err:
+        raise RunFailed(str(err)) from None
+    if summary["failed"]:
+        raise RunFailed(f"{len(summary['failed'])} of {runs} runs failed: {summary['failed'][0]}")
+    return folder / "excite"
+
+
 def main(argv=None) -> int:
     configure()
     parser = argparse.ArgumentParser(prog="sens-identify", description=__doc__.splitlines()[0])
-    parser.add_argument("bags", nargs="+", type=Path, help="MCAP files, or folders of them")
+    parser.add_argument("bags", nargs="*", type=Path, help="MCAP files, or folders of them")
+    parser.add_argument(
+        "--excite",
+        action="store_true",
+        help="record the runs first: the payload's excitation on the arm at --robot-ip",
+    )
+    parser.add_argument(
+        "--robot-ip",
+        metavar="HOST",
+        help="with --excite: own the arm at HOST (default: the running stack's controller)",
+    )
+    parser.add_argument(
+        "--runs",
+        type=argument(Range(1, 20), integer=True),
+        default=2,
+        help="with --excite: runs of the excitation (default 2)",
+    )
+    parser.add_argument("--record", type=Path, metavar="DIR", help="with --excite: keep them here")
     parser.add_argument("--robot", help="the arm the bags must be of (default: theirs)")
     parser.add_argument(
         "--friction",
@@ -143,6 +194,22 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", type=Path, help="write the payload file (YAML) here")
     args = parser.parse_args(argv)
+    if args.excite == bool(args.bags):
+        parser.error("give BAG..., or --excite (it records its own)")
+    if not args.excite and (
+        args.record or args.robot_ip or args.runs != parser.get_default("runs")
+    ):
+        parser.error("--robot-ip, --runs and --record are --excite's")
+    if args.excite:
+        folder = args.record or Path(tempfile.mkdtemp(prefix="sens_identify_"))
+        try:
+            args.bags = [
+                record_excitation(args.robot or DEFAULT_ROBOT, args.robot_ip, args.runs, folder)
+            ]
+        except (RunFailed, ValueError) as err:  # PlanningError: no excitation in the limits
+            print(f"sens-identify: error: recording the excitation: {err}", file=sys.stderr)
+            return 2
+        print(f"sens-identify: recorded {args.runs} run(s) in {folder}", file=sys.stderr)
     files = sorted(f for b in args.bags for f in (b.glob("*.mcap") if b.is_dir() else [b]))
     try:
         if not files:

@@ -15,6 +15,7 @@ from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_core.trajectory import Trajectory, TrajectorySpec
 from sens_planner.config import PlannerConfig
 from sens_planner.evaluation import Evaluation
+from sens_planner.excitation import excite
 from sens_planner.objectives import EXPECTED
 from sens_planner.planner import Planner
 
@@ -99,7 +100,10 @@ Solve = Callable[[Case, TrajectorySpec, object, str, PlanModel], Solved]
 def solve_here(case: Case, spec: TrajectorySpec, q0, solver: str, model: PlanModel) -> Solved:
     """The case planned by this process's planner for `model`."""
     planner = case_planner(case.integral, case.planner_objective, model)
-    result = planner.plan(spec, q0, case.method, solver)
+    if case.method == "excite":
+        result = excite(planner, spec, q0)
+    else:
+        result = planner.plan(spec, q0, case.method, solver)
     errors = (result.init_evaluation.mean_error, result.evaluation.mean_error)
     return Solved(result.trajectory, result.evaluation, errors, result.solve_seconds)
 
@@ -120,7 +124,9 @@ def plan_case(
 
 
 def _plan_line(case: Case, init_error: float, error: float, seconds: float) -> str:
-    what = f"OPT ({case.planner_objective})" if case.method == "opt" else "INIT"
+    what = {"opt": f"OPT ({case.planner_objective})", "excite": "excitation"}.get(
+        case.method, "INIT"
+    )
     return (
         f"  {case.name}: {what}, predicted mean error {1e3 * error:.3f} mm "
         f"(INIT {1e3 * init_error:.3f}), {seconds:.1f} s"

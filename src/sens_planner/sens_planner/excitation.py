@@ -400,5 +400,6 @@ def excite(
         tube_radius=ev.tube_at_tbar[:3].tolist(),
         payload=cfg.payload.to_record(),
         uncertain=cfg.uncertain,
+        friction_compensation=planner.compensated_friction(),  # what the law adds
     )
     return PlanResult(init, traj, init_ev, ev, seconds)
