@@ -352,7 +352,11 @@ def excite(
     started = time.perf_counter()
     init = planner.init(spec, start_joints)
     init_ev = planner.evaluate(init)
-    if not init_ev.constraints_ok:
+    # INIT inside the arm's limits; OPT's speed margin it may miss (the FR3's Traj1 INIT uses
+    # 80.6 % of a joint's limit against the 80 % kept): SLSQP starts outside, and what it
+    # returns is checked against every constraint below.
+    within = init_ev.torque_margin >= 0 and init_ev.joint_margin >= 0 and init_ev.tilt_ok
+    if not (within and init_ev.speed_margin + cfg.speed_margin >= 0):
         raise PlanningError("INIT of this spec leaves the limits: no excitation starts from it")
     problem = ExcitationProblem(planner, init)
     z0, count, rounds = np.zeros(problem.n_z), [0], 0
