@@ -1,7 +1,8 @@
 """Identification on franky-sim, where the truth is known: the box in its hand (each bag's
 metadata) and its joints' friction (its fr3.xml).
 
-    .venv/bin/python bench/identify_fr3.py [--bags DIR] [--runs N] [--cases C] [--out FILE]
+    .venv/bin/python bench/identify_fr3.py [--bags DIR] [--runs N] [--cases C] [--tare-runs K]
+        [--out FILE]
 
 Per recorded run (one box each): `sens_core.identification.identify` with the payload only,
 and with each joint's friction (`--friction`), against the truth: the mass, centre-of-mass and
@@ -9,7 +10,10 @@ inertia-about-the-CoM errors (Frobenius, relative), whether the estimate is phys
 truth inside its 95 % ellipsoid, the estimate's own spread, and the friction found against
 franky-sim's. Without --bags it records its own runs first (`sens-campaign --robot fr3
 --franky-sim --cases C`, default init,opt; `excite`: the payload's excitation, sens-plan
---excite; N draws per case: franky-sim starts with each draw's box). Writes
+--excite; N draws per case: franky-sim starts with each draw's box). With `--tare-runs K`,
+first K excitation runs on a franky-sim with an empty hand (`sens-identify --excite --friction
+--robot-ip HOST` against `sens-fr3-sim --empty-hand`), and each friction fit also less that
+tare (`with_friction_tare`: franky-sim's hand differs from the description's). Writes
 bench/results/identify_fr3.json (or --out) and prints a table; nothing is asserted.
 """
 
@@ -29,7 +33,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from sens_core.friction import TERMS
-from sens_core.identification import IdentificationError, identify
+from sens_core.identification import IdentificationError, identify, without_tare
 from sens_core.payload import NOMINAL, default_delta, inertia_matrix, physical_violation
 from sens_core.robot import Robot
 from sens_experiments.identify import load_run
@@ -47,13 +51,36 @@ def record(out: Path, runs: int, cases: str) -> None:
     subprocess.run(cmd, env=env, check=True)
 
 
-def one(bag: Path, robot: Robot) -> dict:
+def record_tare(folder: Path, runs: int) -> tuple[np.ndarray, np.ndarray]:
+    """The empty hand's payload and covariance: `runs` excitation runs on a franky-sim with
+    nothing in its hand, identified with the friction."""
+    from sens_bridge.fr3_sim import start_franky_sim
+    from sens_core.payload_file import CONFIDENCE, read_payload_file
+    from sens_core.processes import stop
+
+    sim, host = start_franky_sim(folder, ["--empty-hand"])
+    try:
+        cmd = [str(BIN / "sens-identify"), "--excite", "--robot", "fr3", "--robot-ip", host]
+        cmd += ["--runs", str(runs), "--friction", "--out", str(folder / "tare.yaml")]
+        cmd += ["--record", str(folder / "tare")]
+        env = {**os.environ, "ROS_DOMAIN_ID": str(random.SystemRandom().randint(150, 199))}
+        subprocess.run(cmd, env=env, check=True)
+    finally:
+        stop(sim)
+    tare = read_payload_file(folder / "tare.yaml", "fr3")
+    return tare.nominal, tare.W / chi2.ppf(CONFIDENCE, len(tare.nominal))
+
+
+def one(bag: Path, robot: Robot, tare=None) -> dict:
     run, metadata = load_run(bag)
     truth = np.array(metadata["payload"].split(), float)
     row = {"bag": f"{bag.parent.name}/{bag.name}", "mass_kg": truth[0]}
-    for name, friction in (("payload_only", False), ("with_friction", True)):
+    fits = [("payload_only", False, None), ("with_friction", True, None)]
+    fits += [("with_friction_tare", True, tare)] if tare is not None else []
+    for name, friction, less in fits:
         try:
             est = identify(robot, [run], default_delta(NOMINAL), friction=friction)
+            est = est if less is None else without_tare(est, *less)
         except IdentificationError as err:
             row[name] = {"refused": str(err)}
             continue
@@ -82,6 +109,7 @@ def main() -> int:
     parser.add_argument("--bags", type=Path, help="a franky-sim campaign's folder (its bags)")
     parser.add_argument("--runs", type=int, default=3, help="draws per case to record (3)")
     parser.add_argument("--cases", default="init,opt", help="sens-campaign's (init,opt)")
+    parser.add_argument("--tare-runs", type=int, default=0, help="empty-hand runs (0: no tare)")
     parser.add_argument("--out", type=Path, default=RESULTS, help=f"(default {RESULTS})")
     args = parser.parse_args()
     missing = [m for m in ("pylibfranka", "franky_sim") if importlib.util.find_spec(m) is None]
@@ -94,7 +122,9 @@ def main() -> int:
         if folder is None:
             folder = Path(tmp)
             record(folder, args.runs, args.cases)
-        rows = [one(bag, robot) for bag in sorted(folder.glob("*/run_*.mcap"))]
+        tare = record_tare(Path(tmp), args.tare_runs) if args.tare_runs else None
+        bags = sorted(b for b in folder.glob("*/run_*.mcap") if b.parent.name != "tare")
+        rows = [one(bag, robot, tare) for bag in bags]
     args.out.parent.mkdir(exist_ok=True)
     summary = {"cases": args.cases, **_figures(rows)}
     text = json.dumps({"franky_sim": FRANKY_SIM, "summary": summary, "runs": rows}, indent=1)
@@ -131,8 +161,8 @@ def _figures(rows: list[dict]) -> dict:
     inertia (relative) errors, and how many were physical and had the truth inside their 95 %
     ellipsoid."""
     out = {}
-    for name in ("payload_only", "with_friction"):
-        fits = [r[name] for r in rows if "refused" not in r[name]]
+    for name in ("payload_only", "with_friction", "with_friction_tare"):
+        fits = [r[name] for r in rows if name in r and "refused" not in r[name]]
         if fits:
             out[name] = {
                 "boxes": len(fits),

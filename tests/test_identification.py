@@ -368,3 +368,28 @@ def test_a_run_too_short_to_identify_is_refused(rng):
     run = _with_torques(robot, _random_run(robot, rng, 200), NOMINAL)
     with pytest.raises(IdentificationError, match="too short"):
         identify(robot, [run], SCALE)
+
+
+def test_a_tare_subtracts_the_empty_hands_body_and_adds_its_uncertainty(rng):
+    """`without_tare`: what the hand carried was the box and the tare (a hand heavier than the
+    description's, say); in dynamic parameters bodies add, so the box comes back exactly, and
+    the two estimates' covariances add (the mass's variances exactly: it is linear). A tare
+    as heavy as the whole is refused."""
+    from sens_core.identification import Estimate, without_tare
+
+    box = NOMINAL * np.r_[1.1, 0.9, 1.2, 1.0, [1.05] * 6]
+    tare = np.array([0.028, 0.002, -0.001, 0.01, 2e-5, 0, 0, 2e-5, 0, 1e-5])
+    whole = payload_from_dynamic(dynamic_parameters(box) + dynamic_parameters(tare))
+    A, B = rng.normal(size=(10, 10)), rng.normal(size=(10, 10))
+    cov_whole, cov_tare = 1e-8 * A @ A.T, 1e-9 * B @ B.T
+    estimate = Estimate(
+        whole, np.sqrt(np.diag(cov_whole)), cov_whole, dynamic_parameters(whole),
+        np.zeros(7), 1000, False,
+    )  # fmt: skip
+    alone = without_tare(estimate, tare, cov_tare)
+    np.testing.assert_allclose(alone.payload, box, rtol=1e-9, atol=1e-12)
+    assert alone.covariance[0, 0] == pytest.approx(cov_whole[0, 0] + cov_tare[0, 0], rel=1e-6)
+    assert np.all(np.linalg.eigvalsh(alone.covariance) > 0)
+    assert np.all(alone.std >= 0.5 * estimate.std)
+    with pytest.raises(IdentificationError, match="weighs as much as the whole"):
+        without_tare(estimate, whole * np.r_[1.01, [1] * 9], cov_tare)

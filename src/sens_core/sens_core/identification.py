@@ -41,7 +41,7 @@ textbook σ²(YᵀY)⁻¹ would claim far more than the data says.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
@@ -236,6 +236,34 @@ class Estimate:
             "warnings": list(self.warnings),
             **extra,
         }
+
+
+def without_tare(estimate: Estimate, tare: np.ndarray, tare_covariance: np.ndarray) -> Estimate:
+    """The box alone: `estimate` (box and whatever else the hand carries that the model has
+    not: a real or simulated hand that differs from the description's) less `tare`, the
+    payload identified from the empty hand, in dynamic parameters (linear: the bodies add
+    up). The two estimates are independent, so their covariances add (mapped through ∂π/∂p
+    and back). The payload layout of a body whose mass is not above the tare's is undefined:
+    IdentificationError then."""
+    tare = np.asarray(tare, dtype=float)
+    pi = dynamic_parameters(estimate.payload) - dynamic_parameters(tare)
+    if not pi[0] > 0:
+        raise IdentificationError(
+            f"the tare ({tare[0]:.4g} kg) weighs as much as the whole "
+            f"({estimate.payload[0]:.4g} kg)"
+        )
+    J_total, J_tare = dynamic_jacobian(estimate.payload), dynamic_jacobian(tare)
+    cov_pi = J_total @ estimate.covariance @ J_total.T + J_tare @ tare_covariance @ J_tare.T
+    J_box = _payload_jacobian(pi)
+    covariance = J_box @ cov_pi @ J_box.T
+    covariance = (covariance + covariance.T) / 2
+    return replace(
+        estimate,
+        payload=payload_from_dynamic(pi),
+        std=np.sqrt(np.maximum(np.diag(covariance), 0.0)),
+        covariance=covariance,
+        dynamic=pi,
+    )
 
 
 def correlation_factor(r: np.ndarray) -> float:

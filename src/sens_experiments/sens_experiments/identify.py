@@ -1,6 +1,7 @@
 """sens-identify: the payload a robot carried, from recorded runs (sens_core.identification).
 
-    sens-identify BAG... [--robot ARM] [--friction] [--lowpass HZ] [--json] [--out FILE]
+    sens-identify BAG... [--robot ARM] [--friction] [--lowpass HZ] [--tare FILE] [--json]
+        [--out FILE]
     sens-identify --excite --robot ARM [--robot-ip HOST] [--runs N] [--record DIR] [...]
 
 Each bag is one run of one payload, on any plant (whatever recorded /joint_states and the
@@ -11,7 +12,9 @@ makes the data weak (too short, clipped, joints too slow); `--json` prints one o
 estimates each joint's Coulomb and viscous friction and armature jointly with the payload
 (a plant with friction: franky-sim, a real arm), so friction does not bias it. `--lowpass HZ`
 fits the runs low-passed at that cutoff, for noisy sensors (a real arm, the sim with
-`sensor_noise`; 20 Hz: docs/identification.md). `--out` writes
+`sensor_noise`; 20 Hz: docs/identification.md). `--tare FILE` subtracts what the empty hand
+gave (FILE: this command's `--out` for runs without a box): a hand that differs from the
+arm's description (a real one, franky-sim's) is read as payload otherwise. `--out` writes
 a payload file (YAML): the nominal, its standard deviations and covariance, the friction
 when estimated, the robot, and the bags it came from. Nothing is written when the data is
 refused.
@@ -36,12 +39,14 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from scipy.stats import chi2
 
 from sens_core.environment import configure
 from sens_core.friction import TERMS
-from sens_core.identification import IdentificationError, RunData, identify
+from sens_core.identification import IdentificationError, RunData, identify, without_tare
 from sens_core.limits import Range, argument
 from sens_core.payload import NOMINAL, PARAM_NAMES, default_delta
+from sens_core.payload_file import CONFIDENCE, read_payload_file
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_ros.bag_reader import read_run
 from sens_ros.recording import BagError
@@ -191,6 +196,12 @@ def main(argv=None) -> int:
         help="fit the runs low-passed at HZ (noisy sensors: a real arm, the sim's sensor_noise; "
         "default: as recorded)",
     )
+    parser.add_argument(
+        "--tare",
+        type=Path,
+        metavar="FILE",
+        help="subtract the empty hand's payload file (sens-identify --out of runs without a box)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", type=Path, help="write the payload file (YAML) here")
     args = parser.parse_args(argv)
@@ -224,11 +235,17 @@ def main(argv=None) -> int:
             friction=args.friction,
             lowpass_hz=args.lowpass,
         )
+        if args.tare is not None:
+            tare = read_payload_file(args.tare, robot)
+            # the file's ellipsoid is its covariance scaled to CONFIDENCE (payload_file)
+            covariance = tare.W / chi2.ppf(CONFIDENCE, len(tare.nominal))
+            estimate = without_tare(estimate, tare.nominal, covariance)
     except (BagError, IdentificationError, ValueError, KeyError, OSError) as err:
         print(f"sens-identify: error: {err}", file=sys.stderr)
         return 2
+    sources = [*files, *([f"tare: {args.tare}"] if args.tare else [])]
     if args.out:
-        args.out.write_text(yaml.safe_dump(payload_file(estimate, robot, files), sort_keys=False))
+        args.out.write_text(yaml.safe_dump(payload_file(estimate, robot, sources), sort_keys=False))
     if args.json:
         print(json.dumps({"robot": robot, **estimate.as_dict()}))
     else:
