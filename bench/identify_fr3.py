@@ -11,9 +11,9 @@ truth inside its 95 % ellipsoid, the estimate's own spread, and the friction fou
 franky-sim's. Without --bags it records its own runs first (`sens-campaign --robot fr3
 --franky-sim --cases C`, default init,opt; `excite`: the payload's excitation, sens-plan
 --excite; N draws per case: franky-sim starts with each draw's box). With `--tare-runs K`,
-first K excitation runs on a franky-sim with an empty hand (`sens-identify --excite --friction
---robot-ip HOST` against `sens-fr3-sim --empty-hand`), and each friction fit also less that
-tare (`with_friction_tare`: franky-sim's hand differs from the description's). Writes
+first K excitation runs on a franky-sim with the nominal box (known: a calibration box), and
+each friction fit also less what they found beyond that box (`with_friction_tare`:
+franky-sim's hand differs from the description's). Writes
 bench/results/identify_fr3.json (or --out) and prints a table; nothing is asserted.
 """
 
@@ -33,7 +33,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from sens_core.friction import TERMS
-from sens_core.identification import IdentificationError, identify, without_tare
+from sens_core.identification import Estimate, IdentificationError, identify, without_tare
 from sens_core.payload import NOMINAL, default_delta, inertia_matrix, physical_violation
 from sens_core.robot import Robot
 from sens_experiments.identify import load_run
@@ -52,23 +52,30 @@ def record(out: Path, runs: int, cases: str) -> None:
 
 
 def record_tare(folder: Path, runs: int) -> tuple[np.ndarray, np.ndarray]:
-    """The empty hand's payload and covariance: `runs` excitation runs on a franky-sim with
-    nothing in its hand, identified with the friction."""
+    """What franky-sim's hand adds to a box, as a payload and its covariance: `runs`
+    excitation runs with the nominal box (known) on one franky-sim (`sens-identify --excite
+    --friction --robot-ip HOST`), identified less that box. (An empty hand cannot be the tare:
+    the controller's nominal must be a body, and a 2 kg nominal on an empty hand is 20 N of
+    gravity wrong.)"""
     from sens_bridge.fr3_sim import start_franky_sim
     from sens_core.payload_file import CONFIDENCE, read_payload_file
     from sens_core.processes import stop
 
-    sim, host = start_franky_sim(folder, ["--empty-hand"])
+    sim, host = start_franky_sim(folder, [])
     try:
         cmd = [str(BIN / "sens-identify"), "--excite", "--robot", "fr3", "--robot-ip", host]
-        cmd += ["--runs", str(runs), "--friction", "--out", str(folder / "tare.yaml")]
-        cmd += ["--record", str(folder / "tare")]
+        cmd += ["--runs", str(runs), "--friction", "--out", str(folder / "known.yaml")]
+        cmd += ["--record", str(folder / "known")]
         env = {**os.environ, "ROS_DOMAIN_ID": str(random.SystemRandom().randint(150, 199))}
         subprocess.run(cmd, env=env, check=True)
     finally:
         stop(sim)
-    tare = read_payload_file(folder / "tare.yaml", "fr3")
-    return tare.nominal, tare.W / chi2.ppf(CONFIDENCE, len(tare.nominal))
+    known = read_payload_file(folder / "known.yaml", "fr3")
+    covariance = known.W / chi2.ppf(CONFIDENCE, len(known.nominal))
+    dummy = np.zeros(10)
+    whole = Estimate(known.nominal, dummy, covariance, dummy, dummy, 0, False)
+    hand = without_tare(whole, NOMINAL, np.zeros((10, 10)))
+    return hand.payload, hand.covariance
 
 
 def one(bag: Path, robot: Robot, tare=None) -> dict:

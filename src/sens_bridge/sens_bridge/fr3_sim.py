@@ -110,11 +110,6 @@ def main(argv=None) -> int:
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--payload", nargs=10, type=float, metavar="P", help="payload.py layout")
     which.add_argument(
-        "--empty-hand",
-        action="store_true",
-        help="no box in the hand (what sens-identify --tare subtracts: the hand's own difference)",
-    )
-    which.add_argument(
         "--sample",
         type=argument(Range(-1, N_SAMPLES.high), integer=True),
         default=-1,
@@ -172,12 +167,10 @@ def main(argv=None) -> int:
             hand = next((b for b in sim.worldbody.iter("body") if b.get("name") == HAND_BODY), None)
             if hand is None:
                 raise RuntimeError(f"franky-sim has no body {HAND_BODY!r}")
-            if not args.empty_hand:
-                hand.append(payload_body(payload, robot))
+            hand.append(payload_body(payload, robot))
             with franky_sim.SimulationServer(sim, **server_kwargs) as server:
                 print(
-                    f"sens-fr3-sim: FR3 at {arm.hostname}, payload "
-                    f"{'none' if args.empty_hand else _vector(payload)}, "
+                    f"sens-fr3-sim: FR3 at {arm.hostname}, payload {_vector(payload)}, "
                     f"{scheduling} scheduling",
                     flush=True,
                 )

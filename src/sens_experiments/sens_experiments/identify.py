@@ -12,9 +12,10 @@ makes the data weak (too short, clipped, joints too slow); `--json` prints one o
 estimates each joint's Coulomb and viscous friction and armature jointly with the payload
 (a plant with friction: franky-sim, a real arm), so friction does not bias it. `--lowpass HZ`
 fits the runs low-passed at that cutoff, for noisy sensors (a real arm, the sim with
-`sensor_noise`; 20 Hz: docs/identification.md). `--tare FILE` subtracts what the empty hand
-gave (FILE: this command's `--out` for runs without a box): a hand that differs from the
-arm's description (a real one, franky-sim's) is read as payload otherwise. `--out` writes
+`sensor_noise`; 20 Hz: docs/identification.md). `--tare FILE` subtracts a body the hand carries
+beside the box (FILE: a payload file of it, e.g. what runs with a known calibration box found
+beyond that box): a hand that differs from the arm's description (a real one, franky-sim's)
+is read as payload otherwise. `--out` writes
 a payload file (YAML): the nominal, its standard deviations and covariance, the friction
 when estimated, the robot, and the bags it came from. Nothing is written when the data is
 refused.
@@ -200,7 +201,7 @@ def main(argv=None) -> int:
         "--tare",
         type=Path,
         metavar="FILE",
-        help="subtract the empty hand's payload file (sens-identify --out of runs without a box)",
+        help="subtract this body (a payload file: what the hand adds beside the box)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", type=Path, help="write the payload file (YAML) here")
