@@ -33,7 +33,13 @@ import numpy as np
 from scipy.stats import chi2
 
 from sens_core.friction import TERMS
-from sens_core.identification import Estimate, IdentificationError, identify, without_tare
+from sens_core.identification import (
+    IdentificationError,
+    dynamic_parameters,
+    identify,
+    in_dynamic,
+    without_tare,
+)
 from sens_core.payload import NOMINAL, default_delta, inertia_matrix, physical_violation
 from sens_core.robot import Robot
 from sens_experiments.identify import load_run
@@ -52,7 +58,7 @@ def record(out: Path, runs: int, cases: str) -> None:
 
 
 def record_tare(folder: Path, runs: int) -> tuple[np.ndarray, np.ndarray]:
-    """What franky-sim's hand adds to a box, as a payload and its covariance: `runs`
+    """What franky-sim's hand adds to a box, in dynamic parameters, and its covariance: `runs`
     excitation runs with the nominal box (known) on one franky-sim (`sens-identify --excite
     --friction --robot-ip HOST`), identified less that box. (An empty hand cannot be the tare:
     the controller's nominal must be a body, and a 2 kg nominal on an empty hand is 20 N of
@@ -72,10 +78,8 @@ def record_tare(folder: Path, runs: int) -> tuple[np.ndarray, np.ndarray]:
         stop(sim)
     known = read_payload_file(folder / "known.yaml", "fr3")
     covariance = known.W / chi2.ppf(CONFIDENCE, len(known.nominal))
-    dummy = np.zeros(10)
-    whole = Estimate(known.nominal, dummy, covariance, dummy, dummy, 0, False)
-    hand = without_tare(whole, NOMINAL, np.zeros((10, 10)))
-    return hand.payload, hand.covariance
+    pi, cov_pi = in_dynamic(known.nominal, covariance)
+    return pi - dynamic_parameters(NOMINAL), cov_pi  # the box is known exactly
 
 
 def one(bag: Path, robot: Robot, tare=None) -> dict:

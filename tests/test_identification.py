@@ -375,7 +375,7 @@ def test_a_tare_subtracts_the_empty_hands_body_and_adds_its_uncertainty(rng):
     description's, say); in dynamic parameters bodies add, so the box comes back exactly, and
     the two estimates' covariances add (the mass's variances exactly: it is linear). A tare
     as heavy as the whole is refused."""
-    from sens_core.identification import Estimate, without_tare
+    from sens_core.identification import Estimate, in_dynamic, without_tare
 
     box = NOMINAL * np.r_[1.1, 0.9, 1.2, 1.0, [1.05] * 6]
     tare = np.array([0.028, 0.002, -0.001, 0.01, 2e-5, 0, 0, 2e-5, 0, 1e-5])
@@ -386,10 +386,10 @@ def test_a_tare_subtracts_the_empty_hands_body_and_adds_its_uncertainty(rng):
         whole, np.sqrt(np.diag(cov_whole)), cov_whole, dynamic_parameters(whole),
         np.zeros(7), 1000, False,
     )  # fmt: skip
-    alone = without_tare(estimate, tare, cov_tare)
+    alone = without_tare(estimate, *in_dynamic(tare, cov_tare))
     np.testing.assert_allclose(alone.payload, box, rtol=1e-9, atol=1e-12)
     assert alone.covariance[0, 0] == pytest.approx(cov_whole[0, 0] + cov_tare[0, 0], rel=1e-6)
     assert np.all(np.linalg.eigvalsh(alone.covariance) > 0)
     assert np.all(alone.std >= 0.5 * estimate.std)
     with pytest.raises(IdentificationError, match="weighs as much as the whole"):
-        without_tare(estimate, whole * np.r_[1.01, [1] * 9], cov_tare)
+        without_tare(estimate, *in_dynamic(whole * np.r_[1.01, [1] * 9], cov_tare))

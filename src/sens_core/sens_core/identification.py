@@ -238,24 +238,27 @@ class Estimate:
         }
 
 
+def in_dynamic(payload: np.ndarray, covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A body and its covariance in dynamic parameters: (π, ∂π/∂p Σ ∂π/∂pᵀ)."""
+    J = dynamic_jacobian(payload)
+    return dynamic_parameters(payload), J @ covariance @ J.T
+
+
 def without_tare(estimate: Estimate, tare: np.ndarray, tare_covariance: np.ndarray) -> Estimate:
-    """The box alone: `estimate` (box and whatever else the hand carries that the model has
-    not: a real or simulated hand that differs from the description's) less `tare`, the
-    payload identified from the empty hand, in dynamic parameters (linear: the bodies add
-    up). The two estimates are independent, so their covariances add (mapped through ∂π/∂p
-    and back). The payload layout of a body whose mass is not above the tare's is undefined:
-    IdentificationError then."""
-    tare = np.asarray(tare, dtype=float)
-    pi = dynamic_parameters(estimate.payload) - dynamic_parameters(tare)
+    """The box alone: `estimate` (the box and whatever else the hand carries that the model
+    has not: a hand, real or simulated, that differs from the description's) less `tare`, the
+    dynamic parameters π of that difference and their covariance (`in_dynamic`; a difference
+    need not be a body of its own). Bodies add in π; the two estimates are independent, so
+    their covariances add. IdentificationError when the tare weighs as much as the whole."""
+    pi = dynamic_parameters(estimate.payload) - np.asarray(tare, dtype=float)
     if not pi[0] > 0:
         raise IdentificationError(
             f"the tare ({tare[0]:.4g} kg) weighs as much as the whole "
             f"({estimate.payload[0]:.4g} kg)"
         )
-    J_total, J_tare = dynamic_jacobian(estimate.payload), dynamic_jacobian(tare)
-    cov_pi = J_total @ estimate.covariance @ J_total.T + J_tare @ tare_covariance @ J_tare.T
+    _, cov_whole = in_dynamic(estimate.payload, estimate.covariance)
     J_box = _payload_jacobian(pi)
-    covariance = J_box @ cov_pi @ J_box.T
+    covariance = J_box @ (cov_whole + tare_covariance) @ J_box.T
     covariance = (covariance + covariance.T) / 2
     return replace(
         estimate,

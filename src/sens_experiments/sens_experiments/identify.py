@@ -44,7 +44,13 @@ from scipy.stats import chi2
 
 from sens_core.environment import configure
 from sens_core.friction import TERMS
-from sens_core.identification import IdentificationError, RunData, identify, without_tare
+from sens_core.identification import (
+    IdentificationError,
+    RunData,
+    identify,
+    in_dynamic,
+    without_tare,
+)
 from sens_core.limits import Range, argument
 from sens_core.payload import NOMINAL, PARAM_NAMES, default_delta
 from sens_core.payload_file import CONFIDENCE, read_payload_file
@@ -240,7 +246,7 @@ def main(argv=None) -> int:
             tare = read_payload_file(args.tare, robot)
             # the file's ellipsoid is its covariance scaled to CONFIDENCE (payload_file)
             covariance = tare.W / chi2.ppf(CONFIDENCE, len(tare.nominal))
-            estimate = without_tare(estimate, tare.nominal, covariance)
+            estimate = without_tare(estimate, *in_dynamic(tare.nominal, covariance))
     except (BagError, IdentificationError, ValueError, KeyError, OSError) as err:
         print(f"sens-identify: error: {err}", file=sys.stderr)
         return 2
