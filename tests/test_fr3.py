@@ -136,7 +136,8 @@ def _controller_args(host: str) -> list[str]:
     return [
         *("-p", "robot:=fr3", "-p", "hardware:=fr3", "-p", f"robot_ip:={host}"),
         *("-p", "enable_torque_control:=true", "-p", f"command_timeout:={WATCHDOG_S}"),
-        *("-p", "stale_timeout:=0.02"),
+        # robot time: beside a full suite the slowed simulator's states came 23 ms apart
+        *("-p", "stale_timeout:=0.1"),
     ]
 
 
@@ -171,7 +172,7 @@ def test_fr3_in_the_controller_runs_refuses_a_panda_trajectory_and_ends_with_its
             client.spin_until(lambda: len(client.states) > 1000, 30.0, "the run's states")
             stamps = np.array([s[0] for s in client.states])
             # Robot time in 1 ms steps; a cycle the loop missed on this shared machine is a
-            # 2 ms step (the run's own stale_timeout, 20 ms, bounds the gaps it accepts).
+            # 2 ms step (the run's own stale_timeout, 100 ms, bounds the gaps it accepts).
             steps = np.diff(stamps[10:])  # torque control's start takes a few cycles
             assert len(stamps) > 1000 and np.all(stamps % 1_000_000 == 0) and steps.min() > 0
             assert np.mean(steps > 1_000_000) < 0.1, np.unique(steps, return_counts=True)
@@ -406,7 +407,9 @@ def test_sens_campaign_runs_the_real_robot_protocol_on_one_franky_sim(tmp_path, 
     pytest.importorskip("pylibfranka", reason="pylibfranka (pip install pylibfranka) missing")
     pytest.importorskip("franky_sim", reason="franky-sim (pip install franky-sim) missing")
     out = tmp_path / "campaign"
-    sim, host = start_franky_sim(log_dir, [])
+    # the simulator under SCHED_FIFO where permitted, as a robot's own controller runs (at
+    # normal priority beside a full suite one of its reads took 63 ms: the watchdog stopped it)
+    sim, host = start_franky_sim(log_dir, ["--priority", "40"])
     try:
         args = ["--robot", "fr3", "--robot-ip", host, "--cases", "init", "--runs", "2"]
         campaign(_DOMAINS[1], log_dir / "campaign.log", *args, "--out", str(out), timeout=240)
