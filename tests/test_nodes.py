@@ -256,9 +256,21 @@ def test_sim_lockstep_one_step_per_command(robot, log_dir):
             for k in range(1, 41):
                 n, waiting = len(client.states), stamp0 + (k - 1) * STEP_NS
                 tau = rng.uniform(-0.5, 0.5, 7) + reference.bias_forces()
-                client.cmd_pub.publish(effort_command(tau, waiting))
+                command = effort_command(tau, waiting)
+                client.cmd_pub.publish(command)
                 stepped = lambda n=n, w=waiting: any(s[0] != w for s in client.states[n:])  # noqa: E731
-                client.spin_until(stepped, 2.0, f"state {k}")
+                # Sent again for each re-offer of the waiting state, as the controller does (a
+                # first command can go before the sim's reader has matched: lost under load);
+                # a command for a state the sim has stepped from is ignored.
+                offers = lambda n=n: len(client.states) - n  # noqa: E731
+                sent = [offers()]
+
+                def again(command=command, offers=offers, sent=sent):
+                    if offers() > sent[0]:
+                        sent[0] = offers()
+                        client.cmd_pub.publish(command)
+
+                client.spin_until(stepped, 2.0, f"state {k}", between=again)
                 # A re-offer of the waiting state may still be on its way (it is sent after
                 # ~100 ms without a command): it repeats that state; the next one is the step.
                 arrived = client.states[n:]
