@@ -63,7 +63,7 @@ def main() -> int:
         {"seconds": float(t), "rad_off": float(e)}
         for t, e in MOVED.findall((out / "controller.log").read_text(errors="replace"))
     ]
-    summary.update(seconds=seconds, simulator_ended_early=restarted, moves=moves, kept=str(out))
+    summary.update(seconds=seconds, simulator_ended_early=restarted, moves=moves)
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(json.dumps(summary, indent=1) + "\n")
     for case in summary["cases"]:
