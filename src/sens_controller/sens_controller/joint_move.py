@@ -47,7 +47,11 @@ class JointMove:
 
     PEAK = 1.875  # the minimum-jerk profile's peak ṡ
 
-    def __init__(self, start: np.ndarray, goal: np.ndarray, speed: float, tolerance: float):
+    def __init__(
+        self, start: np.ndarray, goal: np.ndarray, speed: float, tolerance: float, friction
+    ):
+        """`friction`: the JointFriction fed forward along the path."""
+        self.friction = friction
         self.start, self.goal = np.array(start, dtype=float), np.array(goal, dtype=float)
         self.speed, self.tolerance = float(speed), float(tolerance)
         distance = float(np.abs(self.goal - self.start).max())
@@ -69,15 +73,16 @@ class JointMove:
         delta = self.goal - self.start
         return self.start + s * delta, ds / self.duration * delta, dds / self.duration**2 * delta
 
-    def command(self, q: np.ndarray, v: np.ndarray, t: float, dt: float) -> np.ndarray:
-        """q̈ the joint law asks for at t (its integral advanced by dt)."""
+    def command(
+        self, q: np.ndarray, v: np.ndarray, t: float, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """(q̈ the joint law asks for at t, its integral advanced by dt; the path's q̇_r; the
+        largest |q_r - q|)."""
         q_r, v_r, a_r = self.reference(t)
         error = q_r - q
         self.integral += dt * error
-        return a_r + K * error + D * (v_r - v) + K_I * self.integral
-
-    def error(self, q: np.ndarray, t: float) -> float:
-        return float(np.abs(self.reference(t)[0] - q).max())
+        qdd = a_r + K * error + D * (v_r - v) + K_I * self.integral
+        return qdd, v_r, float(np.abs(error).max())
 
     def finish(self, status: str, outcome) -> None:
         if self.status == "running":

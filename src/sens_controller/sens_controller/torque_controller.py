@@ -385,7 +385,10 @@ class TorqueController:
         reason = check_move(self.last_q, goal, speed, self.q_min, self.q_max, self.v_max)
         if reason is not None:
             raise ValueError(reason)
-        self.run = JointMove(self.last_q, goal, speed, self.config.start_tolerance / 2)
+        # the joints' friction fed forward along the path: the compensated one, else the arm's
+        friction = self.config.friction_compensation or self.dynamics.robot.friction
+        tolerance = self.config.start_tolerance / 2
+        self.run = JointMove(self.last_q, goal, speed, tolerance, friction)
         return self.run
 
     def _move(self, move: JointMove, stamp_ns: int, q: np.ndarray, v: np.ndarray):
@@ -393,15 +396,12 @@ class TorqueController:
             move.t0_ns = stamp_ns
             self._hold_q = None  # the next hold holds where the move leaves the arm
         t = move.t = (stamp_ns - move.t0_ns) / 1e9
-        qdd = move.command(q, v, t, CONTROL_PERIOD_S)
+        qdd, v_r, off = move.command(q, v, t, CONTROL_PERIOD_S)
         tau = np.asarray(self.dynamics.rnea(q, v, qdd, self.config.payload_nominal)).ravel()
-        # the joints' friction along the path, fed forward (at the path's smooth velocity: no
-        # chatter at rest): the compensated friction, else the arm's description entry
-        friction = self.config.friction_compensation or self.dynamics.robot.friction
-        v_r = move.reference(t)[1]
+        # friction fed forward at the path's smooth velocity (no chatter at rest)
+        friction = move.friction
         tau += np.asarray(friction_torque_sx(v_r, friction.coulomb, friction.viscous)).ravel()
         fast = np.abs(v) / self.v_max
-        off = move.error(q, t)
         if not np.all(np.isfinite(tau)) or fast.max() > 1.0 or off > MAX_ERROR_RAD:
             j = int(fast.argmax())
             why = (
