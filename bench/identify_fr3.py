@@ -64,7 +64,7 @@ def record_tare(folder: Path, runs: int) -> tuple[np.ndarray, np.ndarray]:
     the controller's nominal must be a body, and a 2 kg nominal on an empty hand is 20 N of
     gravity wrong.)"""
     from sens_bridge.fr3_sim import start_franky_sim
-    from sens_core.payload_file import CONFIDENCE, read_payload_file
+    from sens_core.payload_file import covariance, read_payload_file
     from sens_core.processes import stop
 
     sim, host = start_franky_sim(folder, [])
@@ -77,8 +77,7 @@ def record_tare(folder: Path, runs: int) -> tuple[np.ndarray, np.ndarray]:
     finally:
         stop(sim)
     known = read_payload_file(folder / "known.yaml", "fr3")
-    covariance = known.W / chi2.ppf(CONFIDENCE, len(known.nominal))
-    pi, cov_pi = in_dynamic(known.nominal, covariance)
+    pi, cov_pi = in_dynamic(known.nominal, covariance(known))
     return pi - dynamic_parameters(NOMINAL), cov_pi  # the box is known exactly
 
 

@@ -146,6 +146,14 @@ def compensated_friction(source: str, arm: Robot) -> JointFriction | None:
     return friction
 
 
+def covariance(payload: UncertainPayload) -> np.ndarray:
+    """The covariance a payload file's ellipsoid was made from (`covariance:`, scaled to
+    CONFIDENCE by read_payload_file); of a `delta:` box, the box's shape so scaled back."""
+    from scipy.stats import chi2
+
+    return payload.W / chi2.ppf(CONFIDENCE, len(payload.nominal))
+
+
 def read_payload_file(path, robot: str | None = None) -> UncertainPayload:
     """The uncertain payload of a payload file (YAML, as `sens-identify --out` writes it):
 

@@ -26,7 +26,7 @@ at HOST instead: a real one, or a `sens-fr3-sim`): the payload's excitation (`se
 --excite`) planned from the ready pose, run `--runs` times (default 2) by `sens-campaign
 --robot-ip HOST --cases excite [--attach]` (a slow, checked joint move to the start before each
 run), into
-`--record DIR` (default a temporary folder, kept when the fit refuses the data); then it
+`--record DIR` (default a temporary folder, kept: its path is printed); then it
 identifies from those bags. `sens-plan --payload-file FILE` plans with the result.
 """
 
@@ -40,7 +40,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy.stats import chi2
 
 from sens_core.environment import configure
 from sens_core.friction import TERMS
@@ -53,7 +52,7 @@ from sens_core.identification import (
 )
 from sens_core.limits import Range, argument
 from sens_core.payload import NOMINAL, PARAM_NAMES, default_delta
-from sens_core.payload_file import CONFIDENCE, read_payload_file
+from sens_core.payload_file import covariance, read_payload_file
 from sens_core.robot import DEFAULT_ROBOT, Robot
 from sens_ros.bag_reader import read_run
 from sens_ros.recording import BagError
@@ -244,9 +243,7 @@ def main(argv=None) -> int:
         )
         if args.tare is not None:
             tare = read_payload_file(args.tare, robot)
-            # the file's ellipsoid is its covariance scaled to CONFIDENCE (payload_file)
-            covariance = tare.W / chi2.ppf(CONFIDENCE, len(tare.nominal))
-            estimate = without_tare(estimate, *in_dynamic(tare.nominal, covariance))
+            estimate = without_tare(estimate, *in_dynamic(tare.nominal, covariance(tare)))
     except (BagError, IdentificationError, ValueError, KeyError, OSError) as err:
         print(f"sens-identify: error: {err}", file=sys.stderr)
         return 2
